@@ -1,0 +1,128 @@
+"""The Python API: the same operations as the CLI, returning result objects whose fields
+are the CLI's JSON keys plus the arrays (trajectories, error curves)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .core import scenario as _scenario
+from .core import schedule as _sched
+from .core.dynamics import SimResult, simulate_arrays
+from .core.scenario import Scenario
+
+
+def load_scenario(path) -> Scenario:
+    """Load and validate a scenario file (.toml or .json)."""
+    return _scenario.load(path)
+
+
+def scenario_from_dict(d: dict, name: str | None = None) -> Scenario:
+    """Build a scenario in code, with the same structure as the file."""
+    return _scenario.from_dict(d if name is None else {**d, "name": name})
+
+
+def bundled_scenario(name: str = "energy") -> Scenario:
+    return _scenario.load(_scenario.bundled(name))
+
+
+@dataclass
+class SimulationResult:
+    """``nashnet simulate``: JSON keys plus the arrays."""
+
+    scenario: str
+    algorithm: str
+    ne: list
+    final_estimates: list
+    relative_error: float
+    time_to_tol: float | None
+    steps: int
+    tol: float
+    denied_pairs: int
+    sim: SimResult = field(repr=False)
+    baseline: dict = field(default_factory=dict)  # on_loss -> SimulationResult
+
+    # arrays, for notebooks
+    @property
+    def error(self) -> np.ndarray:
+        return self.sim.error
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.sim.t
+
+    @property
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, estimates (S, N, n)) decimated."""
+        return self.sim.sample_steps * self.sim.h, self.sim.samples
+
+    def to_dict(self) -> dict:
+        d = {"scenario": self.scenario, "algorithm": self.algorithm, "ne": self.ne,
+             "final_estimates": self.final_estimates, "relative_error": self.relative_error,
+             "time_to_tol": self.time_to_tol, "tol": self.tol, "steps": self.steps,
+             "denied_pairs": self.denied_pairs}
+        if self.baseline:
+            d["baseline"] = {k: v.to_dict() for k, v in self.baseline.items()}
+        return d
+
+
+def simulate(scenario: Scenario, tol: float = 1e-6, max_samples: int = 2000, progress=None,
+             compare_baseline: bool = False, steps: int | None = None) -> SimulationResult:
+    """Reference simulation, in-process. With ``compare_baseline`` (and a resilient
+    scenario), the baseline runs under the same schedule with both on_loss readings."""
+    x_star = scenario.x_star
+    steps = scenario.steps if steps is None else steps
+    denied = scenario.denied(steps)
+    sim = simulate_arrays(scenario.game, scenario.graph, scenario.law, denied, scenario.X0, x_star,
+                          tol=tol, max_samples=max_samples, progress=progress)
+    res = _wrap(scenario, scenario.law.kind if scenario.law.kind == "resilient"
+                else f"baseline/{scenario.law.on_loss}", sim)
+    if compare_baseline and scenario.law.kind == "resilient":
+        for on_loss in ("hold", "zero"):
+            b = scenario.with_changes(kind="baseline", on_loss=on_loss)
+            bsim = simulate_arrays(b.game, b.graph, b.law, denied, b.X0, x_star, tol=tol,
+                                   max_samples=max_samples)
+            res.baseline[on_loss] = _wrap(b, f"baseline/{on_loss}", bsim)
+    return res
+
+
+def _wrap(scenario, algorithm, sim: SimResult) -> SimulationResult:
+    return SimulationResult(scenario=scenario.name, algorithm=algorithm, ne=sim.x_star.tolist(),
+                            final_estimates=sim.final.tolist(), relative_error=float(sim.error[-1]),
+                            time_to_tol=sim.time_to_tol, steps=sim.steps, tol=sim.tol,
+                            denied_pairs=sim.denied_pairs, sim=sim)
+
+
+def theory(scenario: Scenario, **overrides):
+    """The theorem's quantities for the scenario (see nashnet.core.theory)."""
+    from .core.theory import theory as _theory
+
+    opts = dict(scenario.theory_opts)
+    attack = scenario.raw.get("attack", {})
+    opts.setdefault("N0", attack.get("N0", 1.0))
+    if "T0" in attack:
+        opts.setdefault("T0", attack["T0"])
+    opts.update({k: v for k, v in overrides.items() if v is not None})
+    return _theory(scenario.game, scenario.graph, scenario.schedule, kappa=scenario.law.kappa,
+                   attack_gain=scenario.law.attack_gain, **opts)
+
+
+def schedule(scenario: Scenario, N0: float | None = None, T0: float | None = None) -> dict:
+    """The attack schedule and its measured frequency/duration bounds."""
+    attack = scenario.raw.get("attack", {})
+    N0 = float(attack.get("N0", 1.0) if N0 is None else N0)
+    if T0 is None:
+        T0 = attack.get("T0")
+    if T0 is None:
+        durs = [iv.duration for iv in scenario.schedule.intervals]
+        T0 = max(durs) if durs else 0.0
+    m = _sched.measure(scenario.schedule, N0, float(T0))
+    return {"scenario": scenario.name, "intervals": scenario.schedule.to_dict()["intervals"],
+            "horizon": scenario.duration, **m.to_dict()}
+
+
+def run(scenario: Scenario, **options):
+    """Networked run: local players, jammer and recorder over Zenoh (see nashnet.runtime.launcher)."""
+    from .runtime.launcher import run as _run
+
+    return _run(scenario, **options)

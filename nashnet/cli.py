@@ -1,0 +1,263 @@
+"""Command line: a thin layer over the Python API. Every command prints a readable summary,
+or exactly one JSON object on stdout with --json. Scenario errors are one line, exit 2."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from .core.errors import ConvergenceError, ScenarioError
+
+
+def _scenario(arg: str):
+    """A path, or the name of a bundled scenario (energy, cournot, nonquadratic)."""
+    from .core import scenario as sc
+
+    p = Path(arg)
+    if not p.exists() and "/" not in arg and not arg.endswith((".toml", ".json")):
+        p = sc.bundled(arg)
+    return sc.load(p)
+
+
+def _jsonable(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def emit_json(obj) -> None:
+    sys.stdout.write(json.dumps(_jsonable(obj)) + "\n")
+
+
+def _fmt(v, digits=6) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "inf" if v > 0 else "-inf"
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def table(rows, headers=None) -> str:
+    """Plain aligned columns, for summaries."""
+    rows = [[_fmt(c) for c in r] for r in rows]
+    if headers:
+        rows = [list(headers)] + rows
+    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+    out = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows]
+    if headers:
+        out.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(out)
+
+
+class Progress:
+    """A one-line progress bar on stderr; silent unless stderr is a terminal."""
+
+    def __init__(self, label: str, enabled: bool):
+        self.label, self.enabled, self.last = label, enabled and sys.stderr.isatty(), 0.0
+
+    def __call__(self, k, total, err=None, extra=""):
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.last < 0.1 and k < total:
+            return
+        self.last = now
+        frac = k / total if total else 1.0
+        bar = "#" * int(30 * frac)
+        e = f" err {err:.2e}" if err is not None else ""
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% step {k}/{total}{e}{extra}\x1b[K")
+        sys.stderr.flush()
+
+    def done(self):
+        if self.enabled:
+            sys.stderr.write("\r\x1b[K")
+            sys.stderr.flush()
+
+
+# ------------------------------------------------------------------------- commands
+
+def cmd_simulate(args) -> int:
+    from . import api
+
+    sc = _scenario(args.scenario)
+    prog = Progress(f"simulate {sc.name}", not args.json)
+    res = api.simulate(sc, tol=args.tol, progress=prog, compare_baseline=not args.no_baseline)
+    prog.done()
+    if args.json:
+        emit_json(res.to_dict())
+        return 0
+    print(f"scenario {sc.name}: {sc.game.kind} game, N = {sc.N}, {len(sc.graph.edges)} edges, "
+          f"{res.steps} steps of h = {sc.law.h}, {res.denied_pairs} denied (edge, step) pairs")
+    print("NE x* = " + ", ".join(f"{v:.4f}" for v in res.ne))
+    rows = [[res.algorithm, res.relative_error, res.time_to_tol]]
+    for k, b in res.baseline.items():
+        rows.append([b.algorithm, b.relative_error, b.time_to_tol])
+    print(table(rows, ["algorithm", "final relative error", f"time to {args.tol:g}"]))
+    return 0
+
+
+def cmd_theory(args) -> int:
+    from . import api
+
+    sc = _scenario(args.scenario)
+    th = api.theory(sc, alpha=args.alpha, beta=args.beta, N0=args.n0, T0=args.t0, eta_star=args.eta_star)
+    d = th.to_dict()
+    if args.json:
+        emit_json(d)
+        return 0
+    print(f"scenario {sc.name}: theorem quantities (Feng & Hu, Theorem 1)")
+    keys = ["epsilon", "iota", "lambda2", "kappa_min", "kappa_ok", "lambda_a", "lambda_b", "mu",
+            "eta_star", "Tf", "Tf_min", "frequency_ok", "Ta", "Ta_min", "duration_ok", "eta", "conditions_hold"]
+    print(table([[k, d.get(k)] for k in keys if k in d], ["quantity", "value"]))
+    for line in d.get("messages", []):
+        print("- " + line)
+    return 0
+
+
+def cmd_schedule(args) -> int:
+    from . import api
+
+    sc = _scenario(args.scenario)
+    d = api.schedule(sc, N0=args.n0, T0=args.t0)
+    if args.json:
+        emit_json(d)
+        return 0
+    iv = d["intervals"]
+    print(f"scenario {sc.name}: {len(iv)} attack intervals on {len({tuple(i['edge']) for i in iv})} "
+          f"edges over {d['horizon']:g} s; network: {d['attacks']} attacks, "
+          f"{d['attacked_time']:.3g} s attacked")
+    print(f"measured for N0 = {d['N0']:g}: Tf = {_fmt(d['Tf'])};  for T0 = {d['T0']:g}: Ta = {_fmt(d['Ta'])}")
+    rows = [[f"[{e['edge'][0]}, {e['edge'][1]}]", e["attacks"], e["attacked_time"], e["Tf"], e["Ta"]]
+            for e in d["per_edge"]]
+    print(table(rows, ["edge", "attacks", "attacked s", "Tf", "Ta"]))
+    if args.list:
+        print(table([[f"[{i['edge'][0]}, {i['edge'][1]}]", i["start"], i["duration"]] for i in iv],
+                    ["edge", "start", "duration"]))
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .runtime import launcher
+
+    return launcher.run_main(args)
+
+
+def cmd_demo(args) -> int:
+    from .runtime import launcher
+
+    return launcher.demo_main(args)
+
+
+def cmd_replay(args) -> int:
+    from .recorder import replay
+
+    return replay.replay_main(args)
+
+
+def cmd_player(args) -> int:
+    from .agents import player
+
+    return player.player_main(args)
+
+
+def cmd_jammer(args) -> int:
+    from .attacker import jammer
+
+    return jammer.jammer_main(args)
+
+
+def cmd_recorder(args) -> int:
+    from .recorder import process
+
+    return process.recorder_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="nashnet", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version="nashnet 0.1.0")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def scen(sp):
+        sp.add_argument("scenario", help="scenario .toml/.json, or a bundled name: energy, cournot, nonquadratic")
+        sp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+
+    s = sub.add_parser("simulate", help="reference simulation, in-process")
+    scen(s)
+    s.add_argument("--tol", type=float, default=1e-6, help="tolerance for time_to_tol (default 1e-6)")
+    s.add_argument("--no-baseline", action="store_true", help="do not run the baseline beside it")
+    s.set_defaults(fn=cmd_simulate)
+
+    s = sub.add_parser("theory", help="the theorem's quantities and whether its conditions hold")
+    scen(s)
+    s.add_argument("--alpha", type=float, help="Lyapunov weight alpha (default 1)")
+    s.add_argument("--beta", type=float, help="Lyapunov weight beta (default 1; alpha = beta gives mu = 1)")
+    s.add_argument("--n0", type=float, help="N0 for the measured Tf (default: attack.N0 or 1)")
+    s.add_argument("--t0", type=float, help="T0 for the measured Ta (default: attack.T0)")
+    s.add_argument("--eta-star", type=float, help="eta* in (0, lambda_a) (default: chosen to satisfy both)")
+    s.set_defaults(fn=cmd_theory)
+
+    s = sub.add_parser("schedule", help="the attack schedule and its measured frequency/duration bounds")
+    scen(s)
+    s.add_argument("--n0", type=float, help="N0 (default: attack.N0 or 1)")
+    s.add_argument("--t0", type=float, help="T0 (default: attack.T0, else the longest attack)")
+    s.add_argument("--list", action="store_true", help="also list every interval")
+    s.set_defaults(fn=cmd_schedule)
+
+    try:
+        from .runtime import launcher
+    except ImportError:  # pragma: no cover - only while the runtime is missing
+        launcher = None
+    s = sub.add_parser("run", help="networked run: local players, jammer and recorder over Zenoh")
+    scen(s)
+    if launcher:
+        launcher.add_run_args(s)
+    s.set_defaults(fn=cmd_run)
+    s = sub.add_parser("demo", help="the main job: energy game, 5 peers, jammer, recorder")
+    s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    if launcher:
+        launcher.add_run_args(s, demo=True)
+    s.set_defaults(fn=cmd_demo)
+
+    for name, mod, attr, helptext, fn in [
+        ("replay", "recorder.replay", "add_replay_args", "MCAP log to Rerun (viewer, or --save FILE.rrd)", cmd_replay),
+        ("player", "agents.player", "add_player_args", "one player process", cmd_player),
+        ("jammer", "attacker.jammer", "add_jammer_args", "the jammer process", cmd_jammer),
+        ("recorder", "recorder.process", "add_recorder_args", "the recorder process", cmd_recorder),
+    ]:
+        s = sub.add_parser(name, help=helptext)
+        try:
+            module = __import__(f"nashnet.{mod}", fromlist=[attr])
+            getattr(module, attr)(s)
+        except (ImportError, AttributeError):  # pragma: no cover
+            pass
+        s.set_defaults(fn=fn)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.fn(args) or 0)
+    except ScenarioError as exc:
+        print(f"nashnet: error: {exc}", file=sys.stderr)
+        return 2
+    except ConvergenceError as exc:
+        print(f"nashnet: error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("nashnet: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""The discretised dynamics of DESIGN.md, vectorised over players and edges, and the same
+update for one player (what a networked player runs).
+
+Forward Euler, step h:  x^i(k+1) = x^i(k) + h * ( -R_i^T grad_i J_i(x^i(k)) + e^i(k) ).
+
+Both laws are one weighted sum over in-edges: e^i = sum_e c_e (x^{j_e} - x^i). Normal law:
+c_e = kappa * a_ij (a_ij = omega_i * abar_ij unless weights are explicit); attack law (some
+in-edge of i denied at t_k): c_e = attack_gain for the edges that are up, 0 for denied ones.
+The baseline always uses the normal law, with a denied neighbour's estimate replaced by
+``on_loss``: its last received value (hold) or zero (zero).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ScenarioError
+from .games import Game
+from .graph import Graph
+
+KINDS = ("resilient", "baseline")
+ON_LOSS = ("hold", "zero")
+
+
+@dataclass(frozen=True)
+class Law:
+    kind: str = "resilient"
+    kappa: float = 10.0
+    h: float = 0.01
+    attack_gain: float = 1.0
+    on_loss: str = "hold"
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ScenarioError("algorithm.kind", f"unknown {self.kind!r}; allowed: {', '.join(KINDS)}")
+        if self.on_loss not in ON_LOSS:
+            raise ScenarioError("algorithm.on_loss", f"unknown {self.on_loss!r}; allowed: {', '.join(ON_LOSS)}")
+        for name in ("kappa", "h", "attack_gain"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                fld = "algorithm.step" if name == "h" else f"algorithm.{name}"
+                raise ScenarioError(fld, f"expected a positive number, got {v!r}")
+
+
+def initial_estimates(game: Game, init_own=None, init_others=None, init=None) -> np.ndarray:
+    """X(0), shape (N, n). ``init_own``: x^i_i(0) per player; ``init_others``: x^i_j(0) for
+    j != i in increasing j, skipping i (the paper's col(15, 10, 5, 0)); ``init``: the full
+    N x n matrix. Missing parts are zero."""
+    N, n = game.N, game.n
+    if init is not None:
+        X = np.asarray(init, float)
+        if X.shape != (N, n):
+            raise ScenarioError("algorithm.init", f"expected {N} rows of {n} numbers")
+        return X.copy()
+    X = np.zeros((N, n))
+    if init_others is not None:
+        if np.any(game.dims != 1):
+            raise ScenarioError("algorithm.init_others", "only for scalar actions; give algorithm.init instead")
+        o = np.asarray(init_others, float)
+        if o.shape != (N - 1,):
+            raise ScenarioError("algorithm.init_others", f"expected {N - 1} numbers (x^i_j(0) for j != i)")
+        for i in range(N):
+            X[i, np.arange(N) != i] = o
+    if init_own is not None:
+        own = np.asarray(init_own, float)
+        if own.shape != (n,):
+            raise ScenarioError("algorithm.init_own", f"expected {n} numbers (each player's own action)")
+        X[game.owner, np.arange(n)] = own
+    if not np.all(np.isfinite(X)):
+        raise ScenarioError("algorithm.init_own", "initial values must be finite")
+    return X
+
+
+def relative_error(X: np.ndarray, x_star: np.ndarray) -> float:
+    """||x - 1 (x) x*|| / ||1 (x) x*|| over the stacked estimates."""
+    denom = np.sqrt(X.shape[0]) * np.linalg.norm(x_star)
+    num = np.linalg.norm(X - x_star[None, :])
+    return float(num / denom) if denom > 0 else float(num)
+
+
+# ------------------------------------------------------------------ one player's update
+
+@dataclass
+class PlayerRule:
+    """Everything player i (0-based) knows: its own gradient, its in-neighbours and their
+    normal-law weights, and the law. ``held`` is the baseline's memory of each neighbour."""
+
+    i: int
+    senders: np.ndarray  # 0-based in-neighbours, increasing
+    weights: np.ndarray  # a_ij for those senders (normal law)
+    own: slice  # player i's coordinates in x
+    grad: object  # x^i -> grad_i J_i(x^i), shape (n_i,)
+    law: Law
+    held: np.ndarray | None = field(default=None)
+
+    @classmethod
+    def build(cls, game: Game, graph: Graph, law: Law, i: int, x0=None) -> "PlayerRule":
+        """``x0``: player i's own initial estimate vector x^i(0)."""
+        senders = graph.in_neighbours(i)
+        rule = cls(i, senders, graph.A[i, senders].copy(), slice(game.offsets[i], game.offsets[i + 1]),
+                   game.local(i), law)
+        if x0 is not None:
+            # Before anything has arrived the baseline's stand-in for a neighbour is the
+            # player's own x^i(0) (no pull from that edge): no one else's private data needed.
+            rule.held = np.repeat(np.asarray(x0, float)[None, :], len(senders), axis=0)
+        return rule
+
+    def coefficients(self, up: np.ndarray):
+        """Per in-edge coefficient c_e and whether the attack law is in force."""
+        if self.law.kind == "resilient" and not up.all():
+            return self.law.attack_gain * up.astype(float), True
+        return self.law.kappa * self.weights, False
+
+    def step(self, x: np.ndarray, nbr: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """x^i(k+1) from x^i(k), the neighbours' estimates (rows; a denied row is ignored)
+        and which in-edges delivered at step k."""
+        law = self.law
+        if law.kind == "baseline":
+            if law.on_loss == "hold":
+                self.held[up] = nbr[up]
+                src = self.held
+            else:
+                src = np.where(up[:, None], nbr, 0.0)
+            c = law.kappa * self.weights
+        else:
+            c, _ = self.coefficients(up)
+            src = np.where(up[:, None], nbr, 0.0)
+        e = (c[:, None] * src).sum(axis=0) - c.sum() * x
+        e[self.own] -= self.grad(x)
+        return x + law.h * e
+
+
+# -------------------------------------------------------------------- the simulator
+
+@dataclass
+class SimResult:
+    x_star: np.ndarray
+    final: np.ndarray  # (N, n)
+    error: np.ndarray  # (steps+1,) relative error at t_k
+    t: np.ndarray  # (steps+1,)
+    sample_steps: np.ndarray  # decimated step indices
+    samples: np.ndarray  # (S, N, n) estimates at sample_steps
+    attacked: np.ndarray  # (steps+1,) number of players under the attack law at t_k
+    denied_pairs: int  # (edge, step) pairs the schedule denied
+    steps: int
+    h: float
+    tol: float
+    time_to_tol: float | None
+
+
+def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray,
+                    x_star: np.ndarray, tol: float = 1e-6, max_samples: int = 2000,
+                    progress=None) -> SimResult:
+    """Run ``len(denied)`` steps. ``denied`` is (steps, E) bool, edges in ``graph.edges``
+    order. No Python loop over players or edges inside a step."""
+    steps, E = denied.shape
+    if E != len(graph.edges):
+        raise ValueError("denied must have one column per graph edge")
+    rcv, snd = graph.edges[:, 0], graph.edges[:, 1]
+    starts = np.flatnonzero(np.r_[True, rcv[1:] != rcv[:-1]])  # every player has an in-edge
+    w = graph.A[rcv, snd]
+    kw = law.kappa * w
+    kwsum = np.add.reduceat(kw, starts)
+    owner, cols = game.owner, np.arange(game.n)
+    h = law.h
+    X = np.array(X0, float)
+    held = X[rcv].copy()  # see PlayerRule.build: own x^i(0) until j's first delivery
+    stride = max(1, -(-(steps + 1) // max_samples))
+    sample_steps = np.unique(np.r_[np.arange(0, steps + 1, stride), steps])
+    samples = np.empty((len(sample_steps), game.N, game.n))
+    si = 0
+    err = np.empty(steps + 1)
+    attacked = np.zeros(steps + 1, int)
+    denom = np.sqrt(game.N) * np.linalg.norm(x_star)
+    denom = denom if denom > 0 else 1.0
+    resilient = law.kind == "resilient"
+    zero_loss = law.on_loss == "zero"
+    report_every = max(1, steps // 100)
+    for k in range(steps + 1):
+        err[k] = np.linalg.norm(X - x_star) / denom
+        if si < len(sample_steps) and sample_steps[si] == k:
+            samples[si] = X
+            si += 1
+        if k == steps:
+            break
+        d = denied[k]
+        Xs = X[snd]
+        if resilient:
+            if d.any():
+                under = np.logical_or.reduceat(d, starts)
+                c = np.where(under[rcv], law.attack_gain * ~d, kw)
+                Xs = np.where(d[:, None], 0.0, Xs)
+                csum = np.add.reduceat(c, starts)
+                attacked[k] = int(under.sum())
+            else:
+                c, csum = kw, kwsum
+        else:
+            c, csum = kw, kwsum
+            if d.any():
+                if zero_loss:
+                    Xs = np.where(d[:, None], 0.0, Xs)
+                else:
+                    held[~d] = Xs[~d]
+                    Xs = held
+            elif not zero_loss:
+                held[:] = Xs
+        e = np.add.reduceat(c[:, None] * Xs, starts, axis=0) - csum[:, None] * X
+        e[owner, cols] -= game.partials(X)
+        X = X + h * e
+        if progress is not None and k % report_every == 0:
+            progress(k, steps, err[k])
+    t = np.arange(steps + 1) * h
+    below = np.flatnonzero(err < tol)
+    return SimResult(x_star=x_star, final=X, error=err, t=t, sample_steps=sample_steps,
+                     samples=samples, attacked=attacked, denied_pairs=int(denied.sum()),
+                     steps=steps, h=h, tol=tol,
+                     time_to_tol=float(t[below[0]]) if len(below) else None)

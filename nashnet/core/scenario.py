@@ -1,0 +1,341 @@
+"""Scenario files (TOML, or the same structure as JSON/dict): parse, validate, build the
+game, graph, law, initial values, attack schedule and runtime settings.
+
+Every error names the file, the field and what is allowed."""
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import schedule as sched
+from .dynamics import Law, initial_estimates
+from .errors import ScenarioError
+from .games import CournotGame, EnergyGame, Game, LinearGame, PythonGame, load_callable, solve_ne
+from .graph import Graph
+
+ALLOWED = {
+    "": {"name", "description", "game", "graph", "algorithm", "attack", "runtime", "theory"},
+    "game.energy": {"kind", "a", "b", "c", "d"},
+    "game.cournot": {"kind", "a", "b", "c", "d", "f0", "f1", "players"},
+    "game.linear": {"kind", "M", "r", "dims"},
+    "game.python": {"kind", "gradient", "players", "dims", "x0"},
+    "graph": {"edges", "weights", "kind", "n", "seed", "chords"},
+    "algorithm": {"kind", "kappa", "step", "duration", "init_own", "init_others", "init",
+                  "attack_gain", "on_loss"},
+    "attack.none": {"kind"},
+    "attack.intervals": {"kind", "intervals"},
+    "attack.periodic": {"kind", "edges", "period", "duty", "phase"},
+    "attack.random": {"kind", "seed", "edges", "N0", "Tf", "T0", "Ta"},
+    "runtime": {"mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms"},
+    "theory": {"alpha", "beta", "N0", "T0", "eta_star"},
+}
+GAME_KINDS = ("energy", "cournot", "linear", "python")
+ATTACK_KINDS = ("none", "intervals", "periodic", "random")
+MODES = ("lockstep", "realtime")
+DETECTIONS = ("carrier", "timeout")
+
+
+# ----------------------------------------------------------------------- field helpers
+
+def _table(d, key, where):
+    v = d.get(key, {})
+    if not isinstance(v, dict):
+        raise ScenarioError(f"{where}{key}", "expected a table")
+    return v
+
+
+def _check_keys(tbl, allowed_key, where):
+    unknown = sorted(set(tbl) - ALLOWED[allowed_key])
+    if unknown:
+        raise ScenarioError(f"{where}{unknown[0]}", f"unknown field; allowed here: {', '.join(sorted(ALLOWED[allowed_key]))}")
+
+
+def _num(tbl, key, where, default=None, positive=False, nonneg=False, integer=False):
+    fld = f"{where}.{key}"
+    if key not in tbl:
+        if default is None:
+            raise ScenarioError(fld, "missing (required)")
+        return default
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(fld, f"expected a number, got {v!r}")
+    if integer and int(v) != v:
+        raise ScenarioError(fld, f"expected an integer, got {v!r}")
+    if positive and v <= 0:
+        raise ScenarioError(fld, f"expected a positive number, got {v!r}")
+    if nonneg and v < 0:
+        raise ScenarioError(fld, f"expected a number >= 0, got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _vec(tbl, key, where, length=None, default=None, scalar_ok=False):
+    fld = f"{where}.{key}"
+    if key not in tbl:
+        if default is None:
+            raise ScenarioError(fld, "missing (required)")
+        return default
+    v = tbl[key]
+    if scalar_ok and isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = [v] * (length if length is not None else 1)
+    if not isinstance(v, list) or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v):
+        raise ScenarioError(fld, f"expected a list of numbers{' or a number' if scalar_ok else ''}")
+    arr = np.asarray(v, float)
+    if length is not None and len(arr) != length:
+        raise ScenarioError(fld, f"expected {length} numbers (one per player), got {len(arr)}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(fld, "values must be finite")
+    return arr
+
+
+def _choice(tbl, key, where, allowed, default):
+    v = tbl.get(key, default)
+    if v not in allowed:
+        raise ScenarioError(f"{where}.{key}", f"unknown {v!r}; allowed: {', '.join(allowed)}")
+    return v
+
+
+# ----------------------------------------------------------------------- the scenario
+
+@dataclass(frozen=True)
+class Runtime:
+    mode: str = "lockstep"
+    detection: str = "carrier"
+    jammer: bool = True
+    rate_hz: float = 200.0  # realtime: ticks per second of wall time
+    time_scale: float = 1.0  # realtime: algorithm seconds per wall second = rate_hz * h by default
+    deadline_ms: float = 200.0  # lockstep + timeout: how long to wait for a step's message
+    staleness_ms: float = 50.0  # realtime + timeout: older data counts as lost
+
+
+@dataclass
+class Scenario:
+    name: str
+    game: Game
+    graph: Graph
+    law: Law
+    duration: float
+    X0: np.ndarray
+    schedule: "sched.Schedule"
+    runtime: Runtime = field(default_factory=Runtime)
+    theory_opts: dict = field(default_factory=dict)
+    raw: dict = field(default_factory=dict)
+    text: str | None = None
+    path: str | None = None
+    _x_star: np.ndarray | None = None
+
+    @property
+    def N(self) -> int:
+        return self.game.N
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.law.h))
+
+    @property
+    def x_star(self) -> np.ndarray:
+        if self._x_star is None:
+            x0 = self.raw.get("game", {}).get("x0")
+            self._x_star = solve_ne(self.game, x0=x0).x
+        return self._x_star
+
+    def denied(self, steps: int | None = None) -> np.ndarray:
+        """(steps, E) bool: edge e denied at step k, in graph.edges order."""
+        steps = self.steps if steps is None else steps
+        return sched.denied_steps(self.schedule, self.law.h, steps, self.edge_index())
+
+    def edge_index(self) -> list[tuple[int, int]]:
+        """1-based (i, j) of every edge, in graph.edges order (the simulator's column order)."""
+        return [tuple(e) for e in self.graph.edge_list()]
+
+    def with_changes(self, **algorithm) -> "Scenario":
+        """A copy with algorithm fields replaced (e.g. kind='baseline'), re-validated."""
+        raw = json.loads(json.dumps(self.raw))
+        raw.setdefault("algorithm", {}).update(algorithm)
+        return from_dict(raw, source=self.path, text=None)
+
+    def to_json(self) -> str:
+        return json.dumps(self.raw, indent=1, sort_keys=True)
+
+
+def _build_game(g: dict) -> Game:
+    kind = _choice(g, "kind", "game", GAME_KINDS, "energy")
+    _check_keys(g, f"game.{kind}", "game.")
+    if kind == "energy":
+        b = _vec(g, "b", "game")
+        N = len(b)
+        if N < 2:
+            raise ScenarioError("game.b", "need at least 2 players")
+        a = _vec(g, "a", "game", length=N, scalar_ok=True, default=np.ones(N))
+        if np.any(a <= 0):
+            raise ScenarioError("game.a", "a_i must be > 0 (strict convexity)")
+        c = _num(g, "c", "game", positive=True)
+        return EnergyGame(a, b, c, _num(g, "d", "game"))
+    if kind == "cournot":
+        b = _vec(g, "b", "game")
+        N = len(b)
+        vec = lambda k: _vec(g, k, "game", length=N, scalar_ok=True, default=np.zeros(N))  # noqa: E731
+        d = vec("d")
+        f1 = _num(g, "f1", "game", positive=True)
+        if np.any(2 * d + 2 * f1 <= 0):
+            raise ScenarioError("game.d", "need 2 d_i + 2 f1 > 0 for strict convexity")
+        return CournotGame(vec("a"), b, vec("c"), d, _num(g, "f0", "game"), f1)
+    if kind == "linear":
+        try:
+            M = np.asarray(g.get("M"), float)
+        except (TypeError, ValueError):
+            raise ScenarioError("game.M", "expected a square matrix (list of rows of numbers)") from None
+        if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] < 2:
+            raise ScenarioError("game.M", "expected a square matrix of size n >= 2 (list of rows)")
+        r = _vec(g, "r", "game", length=M.shape[0])
+        dims = g.get("dims")
+        if dims is not None:
+            dims = _vec(g, "dims", "game").astype(int)
+            if dims.sum() != M.shape[0] or np.any(dims < 1) or len(dims) < 2:
+                raise ScenarioError("game.dims", f"expected >= 2 positive integers summing to n = {M.shape[0]}")
+        return LinearGame(M, r, dims)
+    # python
+    fn = load_callable(g.get("gradient"), "game.gradient")
+    players = _num(g, "players", "game", integer=True)
+    if players < 2:
+        raise ScenarioError("game.players", "need at least 2 players")
+    dims = g.get("dims")
+    if dims is not None:
+        dims = _vec(g, "dims", "game", length=players).astype(int)
+    game = PythonGame(fn, players, dims, spec=g["gradient"])
+    try:
+        out = game.F(np.zeros(game.n))
+    except Exception as exc:  # noqa: BLE001 - surface user-code errors as scenario errors
+        raise ScenarioError("game.gradient", f"calling {g['gradient']} failed: {exc!r}") from None
+    if out.shape != (game.n,) or not np.all(np.isfinite(out)):
+        raise ScenarioError("game.gradient", "must return dJ_i/dx_i (n_i finite numbers) for (i, x)")
+    return game
+
+
+def _build_graph(g: dict, N: int) -> Graph:
+    _check_keys(g, "graph", "graph.")
+    if "edges" in g:
+        if "kind" in g:
+            raise ScenarioError("graph.kind", "give either edges or kind, not both")
+        graph = Graph.from_edges(g["edges"], N=N, weights=g.get("weights"))
+    elif "kind" in g:
+        n = g.get("n", N)
+        if n != N:
+            raise ScenarioError("graph.n", f"the game has {N} players but graph.n = {n}")
+        graph = Graph.family(g["kind"], n, seed=g.get("seed"), chords=g.get("chords", 2))
+    else:
+        graph = Graph.family("cycle", N)
+    if graph.N != N:
+        raise ScenarioError("graph.edges", f"the game has {N} players but the graph has {graph.N}")
+    return graph
+
+
+def _attack_edges(a: dict, graph: Graph):
+    v = a.get("edges", "all")
+    if v == "all":
+        return [tuple(e) for e in graph.edge_list()]
+    if not isinstance(v, list):
+        raise ScenarioError("attack.edges", 'expected "all" or a list of [i, j] edges of the graph')
+    have = {tuple(e) for e in graph.edge_list()}
+    out = []
+    for e in v:
+        if not (isinstance(e, list) and len(e) == 2 and tuple(e) in have):
+            raise ScenarioError("attack.edges", f"{e!r} is not an edge [i, j] of the graph")
+        out.append(tuple(e))
+    return out
+
+
+def _build_schedule(a: dict, graph: Graph, horizon: float):
+    kind = _choice(a, "kind", "attack", ATTACK_KINDS, "none")
+    _check_keys(a, f"attack.{kind}", "attack.")
+    all_edges = [tuple(e) for e in graph.edge_list()]
+    if kind == "none":
+        return sched.Schedule.none(all_edges, horizon)
+    if kind == "intervals":
+        iv = a.get("intervals", [])
+        if not isinstance(iv, list):
+            raise ScenarioError("attack.intervals", "expected a list of {edge = [i, j], start, duration}")
+        return sched.Schedule.from_intervals(iv, all_edges, horizon)
+    edges = _attack_edges(a, graph)
+    if kind == "periodic":
+        return sched.periodic(edges, a.get("period"), a.get("duty"), a.get("phase", 0.0), horizon)
+    return sched.random(edges, seed=a.get("seed", 0), N0=_num(a, "N0", "attack", positive=True),
+                        Tf=_num(a, "Tf", "attack", positive=True), T0=_num(a, "T0", "attack", nonneg=True),
+                        Ta=_num(a, "Ta", "attack"), horizon=horizon)
+
+
+def from_dict(d: dict, source: str | None = None, text: str | None = None) -> Scenario:
+    """Build a Scenario from the parsed file structure. ``source`` prefixes error messages."""
+    try:
+        return _from_dict(d, source, text)
+    except ScenarioError as exc:
+        if source and not str(exc.field).startswith(str(source)):
+            raise ScenarioError(f"{source}: {exc.field}", exc.message) from None
+        raise
+
+
+def _from_dict(d, source, text) -> Scenario:
+    if not isinstance(d, dict):
+        raise ScenarioError("scenario", "expected a table at the top level")
+    _check_keys(d, "", "")
+    game = _build_game(_table(d, "game", ""))
+    graph = _build_graph(_table(d, "graph", ""), game.N)
+    alg = _table(d, "algorithm", "")
+    _check_keys(alg, "algorithm", "algorithm.")
+    law = Law(kind=_choice(alg, "kind", "algorithm", ("resilient", "baseline"), "resilient"),
+              kappa=_num(alg, "kappa", "algorithm", 10.0, positive=True),
+              h=_num(alg, "step", "algorithm", 0.01, positive=True),
+              attack_gain=_num(alg, "attack_gain", "algorithm", 1.0, positive=True),
+              on_loss=_choice(alg, "on_loss", "algorithm", ("hold", "zero"), "hold"))
+    duration = _num(alg, "duration", "algorithm", 60.0, positive=True)
+    if duration / law.h > 5e7:
+        raise ScenarioError("algorithm.duration", f"{duration / law.h:.3g} steps is too many; raise step or shorten")
+    X0 = initial_estimates(game, alg.get("init_own"), alg.get("init_others"), alg.get("init"))
+    schedule = _build_schedule(_table(d, "attack", ""), graph, duration)
+    rt = _table(d, "runtime", "")
+    _check_keys(rt, "runtime", "runtime.")
+    runtime = Runtime(
+        mode=_choice(rt, "mode", "runtime", MODES, "lockstep"),
+        detection=_choice(rt, "detection", "runtime", DETECTIONS, "carrier"),
+        jammer=bool(rt.get("jammer", True)),
+        rate_hz=_num(rt, "rate_hz", "runtime", 200.0, positive=True),
+        time_scale=_num(rt, "time_scale", "runtime", 1.0, positive=True),
+        deadline_ms=_num(rt, "deadline_ms", "runtime", 200.0, positive=True),
+        staleness_ms=_num(rt, "staleness_ms", "runtime", 50.0, positive=True))
+    if not isinstance(rt.get("jammer", True), bool):
+        raise ScenarioError("runtime.jammer", "expected true or false")
+    th = _table(d, "theory", "")
+    _check_keys(th, "theory", "theory.")
+    name = d.get("name") or (Path(source).stem if source else "scenario")
+    return Scenario(name=str(name), game=game, graph=graph, law=law, duration=duration, X0=X0,
+                    schedule=schedule, runtime=runtime, theory_opts=dict(th), raw=d, text=text,
+                    path=str(source) if source else None)
+
+
+def load(path) -> Scenario:
+    """Load a scenario from a .toml (or .json) file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise ScenarioError(str(p), "file not found") from None
+    except OSError as exc:
+        raise ScenarioError(str(p), f"cannot read: {exc.strerror}") from None
+    try:
+        d = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ScenarioError(str(p), f"not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") from None
+    return from_dict(d, source=str(p), text=text)
+
+
+def bundled(name: str = "energy") -> Path:
+    """Path of a scenario shipped with the package (nashnet/scenarios/NAME.toml)."""
+    p = Path(__file__).resolve().parent.parent / "scenarios" / f"{name}.toml"
+    if not p.exists():
+        have = sorted(q.stem for q in p.parent.glob("*.toml"))
+        raise ScenarioError("scenario", f"no bundled scenario {name!r}; bundled: {', '.join(have)}")
+    return p
