@@ -1,0 +1,235 @@
+"""Start-up barrier over Zenoh liveliness, and the asyncio <-> Zenoh plumbing.
+
+* :func:`declare_alive` / :func:`wait_for_roles`: every participant declares a liveliness
+  token on ``P/alive/<role>``; ``wait_for_roles`` returns once a token exists for every
+  wanted role. It declares a liveliness subscriber (with history) *before* it queries the
+  existing tokens, so a token that appears between the two is not missed.
+* :class:`AsyncSubscriber`: a Zenoh subscriber whose callback (on a Zenoh thread) hands
+  ``(key, payload bytes)`` to the asyncio loop with ``loop.call_soon_threadsafe``, either
+  into an ``asyncio.Queue`` or to a handler called on the loop.
+* :func:`declare_block_publisher`: a publisher with ``CongestionControl.BLOCK`` (the
+  default DROP loses messages silently when a queue is full); ``express`` off by default
+  (it was measured not to lower latency, see :data:`EXPRESS_DEFAULT`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import zenoh
+
+from nashnet.core.keys import Keys
+
+__all__ = [
+    "BarrierTimeout",
+    "declare_alive",
+    "wait_for_roles",
+    "AsyncSubscriber",
+    "declare_block_publisher",
+    "wait_matching",
+    "EXPRESS_DEFAULT",
+]
+
+EXPRESS_DEFAULT = False
+"""Measured with bench/bench_zenoh_floor.py (zenoh 1.10.2, 2 CPUs, 6 runs each): ``express=True``
+does not lower latency (ping-pong RTT median 326 vs 299 us direct, 678 vs 689 us through a
+relay process: noise) but cuts pipelined throughput by half or more (12k vs 19k msg/s direct,
+6.8k vs 15k via a relay), so publishers keep Zenoh's batching."""
+
+_PUT = zenoh.SampleKind.PUT
+_Callback = zenoh.handlers.Callback
+
+
+class BarrierTimeout(TimeoutError):
+    """Raised by :func:`wait_for_roles`; ``missing`` lists the roles without a token."""
+
+    def __init__(self, missing: Iterable[str], timeout: float, run: str | None = None):
+        self.missing = sorted(missing)
+        self.timeout = timeout
+        where = f" of run {run}" if run else ""
+        super().__init__(f"start barrier{where} timed out after {timeout:g} s; "
+                         f"still missing: {', '.join(self.missing)}")
+
+
+def declare_alive(session: zenoh.Session, keys: Keys, role: str) -> zenoh.LivelinessToken:
+    """Declare the liveliness token ``P/alive/<role>``; keep it referenced while alive.
+
+    Declare it *after* your subscribers and publishers, so that whoever sees the token
+    can rely on them being declared.
+    """
+    return session.liveliness().declare_token(keys.alive(role))
+
+
+def _safe_call(loop: asyncio.AbstractEventLoop, fn: Callable, *args: Any) -> None:
+    try:
+        loop.call_soon_threadsafe(fn, *args)
+    except RuntimeError:  # loop closed: the process is shutting down
+        pass
+
+
+async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str],
+                         timeout: float) -> set[str]:
+    """Return (the set of roles) once a liveliness token exists for every role in ``roles``.
+
+    A token that disappears before all are present no longer counts. Raises
+    :class:`BarrierTimeout` (a TimeoutError naming the missing roles) after ``timeout`` s.
+    """
+    loop = asyncio.get_running_loop()
+    want = {keys.alive(r): r for r in roles}  # validates the roles
+    present: set[str] = set()
+    seen_live: set[str] = set()  # keys with a subscriber event: newer than any get reply
+    done: asyncio.Future = loop.create_future()
+    if not want:
+        return set()
+
+    def check() -> None:
+        if len(present) == len(want) and not done.done():
+            done.set_result(None)
+
+    def on_event(key: str, alive: bool) -> None:  # on the loop
+        role = want.get(key)
+        if role is None:
+            return
+        seen_live.add(key)
+        if alive:
+            present.add(role)
+        else:
+            present.discard(role)
+        check()
+
+    def on_snapshot(key: str) -> None:  # on the loop
+        role = want.get(key)
+        if role is not None and key not in seen_live:
+            present.add(role)
+            check()
+
+    def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread
+        _safe_call(loop, on_event, str(sample.key_expr), sample.kind == _PUT)
+
+    def on_reply(reply: zenoh.Reply) -> None:  # zenoh thread
+        sample = reply.ok
+        if sample is not None:
+            _safe_call(loop, on_snapshot, str(sample.key_expr))
+
+    lv = session.liveliness()
+    sub = lv.declare_subscriber(keys.alive_any(), _Callback(on_sample, indirect=False), history=True)
+    try:
+        lv.get(keys.alive_any(), _Callback(on_reply, indirect=False), timeout=max(0.1, min(timeout, 10.0)))
+        try:
+            await asyncio.wait_for(done, timeout)
+        except TimeoutError:
+            raise BarrierTimeout(set(want.values()) - present, timeout, keys.run) from None
+        return set(present)
+    finally:
+        sub.undeclare()
+
+
+class AsyncSubscriber:
+    """A Zenoh subscriber feeding an asyncio loop.
+
+    With ``handler=None`` the samples go to an unbounded ``asyncio.Queue`` (``await
+    sub.get()`` or ``async for key, payload in sub``); otherwise ``handler(key, payload)``
+    (or ``handler(key, payload, recv_ns)`` with ``with_time=True``) is called on the loop,
+    in arrival order. ``payload`` is ``bytes``; ``recv_ns`` is ``time.time_ns()`` taken on
+    the Zenoh thread when the sample arrived. DELETE samples are ignored. Must be created
+    from the loop's thread (or pass ``loop``); ``close()`` undeclares.
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str,
+                 handler: Callable[..., Any] | None = None, *,
+                 loop: asyncio.AbstractEventLoop | None = None, with_time: bool = False):
+        self.key_expr = key_expr
+        self.loop = loop if loop is not None else asyncio.get_running_loop()
+        self.queue: asyncio.Queue | None = None
+        call = self.loop.call_soon_threadsafe
+        put = _PUT
+        now = time.time_ns
+        if handler is None:
+            self.queue = asyncio.Queue()
+            deliver = self.queue.put_nowait
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                if sample.kind == put:
+                    item = (str(sample.key_expr), sample.payload.to_bytes())
+                    if with_time:
+                        item += (now(),)
+                    try:
+                        call(deliver, item)
+                    except RuntimeError:  # loop closed
+                        pass
+        else:
+            def on_sample(sample: zenoh.Sample) -> None:
+                if sample.kind == put:
+                    try:
+                        if with_time:
+                            call(handler, str(sample.key_expr), sample.payload.to_bytes(), now())
+                        else:
+                            call(handler, str(sample.key_expr), sample.payload.to_bytes())
+                    except RuntimeError:  # loop closed
+                        pass
+
+        self._sub = session.declare_subscriber(key_expr, _Callback(on_sample, indirect=False))
+        self._closed = False
+
+    async def get(self) -> tuple:
+        """The next ``(key, payload)`` (or ``(key, payload, recv_ns)``); queue mode only."""
+        if self.queue is None:
+            raise RuntimeError("AsyncSubscriber has a handler; there is no queue to get from")
+        return await self.queue.get()
+
+    def __aiter__(self) -> "AsyncSubscriber":
+        return self
+
+    async def __anext__(self) -> tuple:
+        if self._closed and (self.queue is None or self.queue.empty()):
+            raise StopAsyncIteration
+        return await self.get()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            try:
+                self._sub.undeclare()
+            except Exception:  # session already closed
+                pass
+
+    def __enter__(self) -> "AsyncSubscriber":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    async def __aenter__(self) -> "AsyncSubscriber":
+        return self
+
+    async def __aexit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def declare_block_publisher(session: zenoh.Session, key: str, *, express: bool = EXPRESS_DEFAULT,
+                            priority: zenoh.Priority | None = None) -> zenoh.Publisher:
+    """A publisher on ``key`` with ``CongestionControl.BLOCK`` (never drops in a full queue).
+
+    ``express=True`` sends each message in its own batch (no waiting for batching);
+    off by default, see :data:`EXPRESS_DEFAULT`.
+    """
+    kw: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.BLOCK, "express": express}
+    if priority is not None:
+        kw["priority"] = priority
+    return session.declare_publisher(key, **kw)
+
+
+async def wait_matching(publisher: zenoh.Publisher, timeout: float, poll: float = 0.005) -> None:
+    """Wait until ``publisher`` has a matching subscriber (else TimeoutError).
+
+    Note: zenoh 1.10's ``Publisher.matching_status`` returns a ``MatchingStatus`` object
+    (always truthy), not a bool as its type stub says: read ``.matching``.
+    """
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        if time.monotonic() >= deadline:
+            raise TimeoutError(f"no subscriber matched {publisher.key_expr} within {timeout:g} s")
+        await asyncio.sleep(poll)

@@ -1,0 +1,160 @@
+"""Zenoh configuration of nashnet processes.
+
+``add_zenoh_args`` adds zenoh-python's standard example flags (examples/common/common.py) to
+a command; ``config_from_args`` turns them into a ``zenoh.Config``. ``loopback_config`` is
+what local runs use: peer mode, multicast scouting off, gossip scouting on (so that peers
+which all connect to one seed peer learn about and connect to each other), TCP on
+127.0.0.1 only.
+
+Zenoh defaults (checked with eclipse-zenoh 1.10.2, DEFAULT_CONFIG.json5): mode peer;
+multicast scouting on (224.0.0.224:7446, autoconnect router|peer); gossip scouting on,
+multihop off, autoconnect router|peer; a peer listens on ``tcp/[::]:0`` (every
+interface) unless told otherwise, which is why ``loopback_config`` always sets
+``listen/endpoints``. Connecting to an endpoint that is not up yet does not fail in peer
+mode: ``zenoh.open`` returns after ~0.5 s and the connection is retried in the background.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from collections.abc import Iterable
+from typing import Any
+
+import zenoh
+
+__all__ = [
+    "add_zenoh_args",
+    "config_from_args",
+    "loopback_config",
+    "loopback_endpoint",
+    "free_ports",
+    "LOOPBACK",
+]
+
+LOOPBACK = "127.0.0.1"
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add zenoh-python's example flags to ``parser`` (and return it).
+
+    ``-m/--mode {peer,client,router}``, ``-e/--connect ENDPOINT`` (repeatable),
+    ``-l/--listen ENDPOINT`` (repeatable), ``-c/--config FILE`` (a Zenoh JSON5 config),
+    ``--no-multicast-scouting``, ``--cfg KEY:VALUE`` (repeatable; VALUE is JSON5).
+    Destinations: ``mode``, ``connect``, ``listen``, ``config``, ``no_multicast_scouting``, ``cfg``.
+    """
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", "-m", dest="mode", choices=["peer", "client", "router"], type=str,
+                   help="The zenoh session mode.")
+    g.add_argument("--connect", "-e", dest="connect", metavar="ENDPOINT", action="append", type=str,
+                   help="Endpoints to connect to (repeatable), e.g. tcp/127.0.0.1:7447.")
+    g.add_argument("--listen", "-l", dest="listen", metavar="ENDPOINT", action="append", type=str,
+                   help="Endpoints to listen on (repeatable).")
+    g.add_argument("--config", "-c", dest="config", metavar="FILE", type=str,
+                   help="A zenoh configuration file (JSON5).")
+    g.add_argument("--no-multicast-scouting", dest="no_multicast_scouting", default=False,
+                   action="store_true", help="Disable multicast scouting.")
+    g.add_argument("--cfg", dest="cfg", metavar="CFG", default=[], action="append", type=str,
+                   help="Arbitrary configuration changes as colon-separated KEY:VALUE pairs, where KEY "
+                        "is a config path and VALUE a JSON5 value, e.g. "
+                        "--cfg='transport/unicast/max_links:2' (repeatable).")
+    return parser
+
+
+def _insert(conf: zenoh.Config, key: str, value_json5: str, what: str) -> None:
+    try:
+        conf.insert_json5(key, value_json5)
+    except Exception as e:  # zenoh.ZError: unknown key or wrong type
+        raise ValueError(f"{what}: cannot set zenoh config {key!r} to {value_json5}: {e}") from None
+
+
+def config_from_args(args: argparse.Namespace, base: zenoh.Config | None = None) -> zenoh.Config:
+    """Build the ``zenoh.Config`` from the flags of :func:`add_zenoh_args`.
+
+    Start from ``--config FILE`` if given, else from ``base`` (e.g. a :func:`loopback_config`),
+    else from zenoh's defaults; then apply ``--mode``, ``--connect``, ``--listen``,
+    ``--no-multicast-scouting`` and finally each ``--cfg KEY:VALUE`` in order.
+    Unlike the zenoh-python example, ``--cfg`` splits at the first colon only, so values may
+    contain colons (``--cfg 'connect/endpoints:["tcp/127.0.0.1:7447"]'``).
+    Raises ValueError with the offending flag for bad input.
+    """
+    path = getattr(args, "config", None)
+    if path is not None:
+        try:
+            conf = zenoh.Config.from_file(path)
+        except Exception as e:
+            raise ValueError(f"--config {path}: {e}") from None
+    elif base is not None:
+        conf = base
+    else:
+        conf = zenoh.Config()
+    mode = getattr(args, "mode", None)
+    if mode is not None:
+        _insert(conf, "mode", json.dumps(mode), "--mode")
+    connect = getattr(args, "connect", None)
+    if connect is not None:
+        _insert(conf, "connect/endpoints", json.dumps(list(connect)), "--connect")
+    listen = getattr(args, "listen", None)
+    if listen is not None:
+        _insert(conf, "listen/endpoints", json.dumps(list(listen)), "--listen")
+    if getattr(args, "no_multicast_scouting", False):
+        _insert(conf, "scouting/multicast/enabled", "false", "--no-multicast-scouting")
+    for item in getattr(args, "cfg", None) or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ValueError(f"--cfg: expected KEY:VALUE, got {item!r}")
+        _insert(conf, key, value, f"--cfg {item!r}")
+    return conf
+
+
+def loopback_endpoint(port: int) -> str:
+    """``tcp/127.0.0.1:<port>``."""
+    return f"tcp/{LOOPBACK}:{int(port)}"
+
+
+def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), *,
+                    mode: str = "peer", timestamping: bool = False,
+                    scouting_delay_ms: int | None = None,
+                    extra: dict[str, Any] | None = None) -> zenoh.Config:
+    """Config of a local nashnet process: loopback TCP only, multicast off, gossip on.
+
+    listen_port:    port to listen on at 127.0.0.1 (None: an ephemeral port, still on 127.0.0.1).
+    connect_ports:  ports of peers (e.g. the seed) to connect to at 127.0.0.1.
+    timestamping:   set ``timestamping/enabled`` so that ``sample.timestamp`` is filled in.
+    scouting_delay_ms: zenoh's ``scouting/delay`` (default 500 ms in peer mode: ``zenoh.open``
+                    may wait that long for gossip-discovered peers; 0 makes open return at once).
+    extra:          further ``{config_path: value}`` entries (values are JSON-encoded).
+    """
+    conf = zenoh.Config()
+    _insert(conf, "mode", json.dumps(mode), "mode")
+    _insert(conf, "listen/endpoints", json.dumps([loopback_endpoint(listen_port or 0)]), "listen")
+    _insert(conf, "connect/endpoints", json.dumps([loopback_endpoint(p) for p in connect_ports]), "connect")
+    _insert(conf, "scouting/multicast/enabled", "false", "multicast")
+    _insert(conf, "scouting/gossip/enabled", "true", "gossip")
+    if timestamping:
+        _insert(conf, "timestamping/enabled", "true", "timestamping")
+    if scouting_delay_ms is not None:
+        _insert(conf, "scouting/delay", json.dumps(int(scouting_delay_ms)), "scouting/delay")
+    for key, value in (extra or {}).items():
+        _insert(conf, key, json.dumps(value), key)
+    return conf
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` distinct free TCP ports on 127.0.0.1 (bind to port 0, read, close).
+
+    All sockets are held open together so the ports are distinct; another process may still
+    grab one before it is used.
+    """
+    socks: list[socket.socket] = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind((LOOPBACK, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
