@@ -1,0 +1,345 @@
+"""A player process: one asyncio process per player, with its own Zenoh session.
+
+It knows its own cost (gradient), its in-neighbours and their normal-law weights, kappa
+and the step rules -- ``PlayerRule`` from the core -- and nothing of anyone else's cost.
+Each step it publishes its estimate on ``out/<i>`` and hears its in-neighbours on
+``in/<i>/<j>`` (through the jammer, or directly on ``out/<j>`` with no jammer).
+
+Modes (``[runtime] mode``):
+- lockstep: step k+1 starts when step k's estimate from every in-neighbour is in, or known
+  lost -- a carrier ``jam`` notice (detection = carrier) or the deadline (detection = timeout).
+  The step is taken on the Zenoh thread that delivered the last input (under a lock): no
+  event-loop hop on the hot path. Asyncio keeps the lifecycle and the deadlines.
+- realtime: ticks at ``rate_hz`` from the launcher's shared epoch and uses the freshest
+  estimate of each neighbour; a neighbour counts as lost while its latest delivery is a jam
+  notice (carrier) or older than ``staleness_ms`` (timeout).
+
+The psi handshake of Section IV-A runs on ``flag/<i>/<j>``: a receiver that starts missing
+j's data sets psi(i, j) = 1 and tells j; j then holds psi(i, j) = -1 until told 0 again.
+Both psi vectors travel in every estimate, so the recorder has them.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import statistics
+import sys
+import threading
+import time
+
+import numpy as np
+
+from ..core import wire
+from ..core.dynamics import PlayerRule
+from ..core.errors import ScenarioError
+from ..core.keys import player_role
+from ..core.keys import Keys
+from ..core.scenario import load as load_scenario
+from ..runtime.node import Node, add_common_args, open_session, print_report
+
+MAX_LOST_LISTED = 100_000  # per neighbour, in the report
+STALL_TIMEOUT_S = float(os.environ.get("NASHNET_STALL_TIMEOUT", 30.0))  # lockstep+carrier never hangs
+
+
+class Player:
+    def __init__(self, node: Node, scenario, i: int, mode: str, detection: str, jammer: bool,
+                 deadline_s: float, rate_hz: float, staleness_s: float):
+        self.node, self.sc, self.i = node, scenario, i  # i is 1-based
+        self.keys = node.keys
+        game, graph = scenario.game, scenario.graph
+        self.N, self.n, self.h = game.N, game.n, scenario.law.h
+        self.steps = scenario.steps
+        self.rule = PlayerRule.build(game, graph, scenario.law, i - 1, scenario.X0[i - 1])
+        self.senders = [int(j) + 1 for j in self.rule.senders]
+        self.receivers = sorted(int(m) + 1 for m in graph.out_neighbours(i - 1))
+        self.col = {j: c for c, j in enumerate(self.senders)}
+        self.mode, self.detection, self.jammer = mode, detection, jammer
+        self.deadline_s, self.rate_hz, self.staleness_s = deadline_s, rate_hz, staleness_s
+        self.lock = threading.Lock()
+        self.x = scenario.X0[i - 1].copy()
+        self.k = 0
+        self.running = False  # lockstep: set at start; deliveries before it are kept
+        m = len(self.senders)
+        self.nbr = np.zeros((m, self.n))
+        self.got = np.zeros(m, bool)  # something (data or notice) arrived for the current step
+        self.up = np.zeros(m, bool)  # ... and it was data
+        self.ahead: dict[int, list] = {}  # deliveries for later steps (a neighbour ran ahead)
+        self.fresh_k = np.full(m, -1)  # realtime: step of the freshest delivery per neighbour
+        self.fresh_ns = np.zeros(m, np.int64)
+        self.fresh_jam = np.zeros(m, bool)
+        self.psi_in = np.zeros(self.N, np.int8)
+        self.psi_out = np.zeros(self.N, np.int8)
+        z = lambda: {j: 0 for j in self.senders}  # noqa: E731
+        self.c_received, self.c_notices, self.c_lost, self.c_late = z(), z(), z(), z()
+        self.lost_steps = {j: [] for j in self.senders}
+        self.last_k = np.full(m, -1)  # newest step heard from each neighbour (data or notice)  # timeout: which steps were taken as lost
+        self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
+        self.jitter: list[float] = []
+        self.ages: list[float] = []
+        self.status_every = max(1, self.steps // 50)
+        self.finished = None  # asyncio future, set when the last step is taken
+        self.failure: str | None = None
+
+    # --- wiring ------------------------------------------------------------------------
+    def declare(self):
+        node, keys = self.node, self.keys
+        for j in self.senders:
+            key = keys.inbox(self.i, j) if self.jammer else keys.out(j)
+            node.subscribe_direct(key, self._make_handler(j))
+        node.subscribe_direct(keys.flags_to(self.i), self._on_flag)
+        self.out_pub = node.publisher(keys.out(self.i))
+        self.flag_pubs = {j: node.publisher(keys.flag(self.i, j)) for j in self.senders}
+
+    def _make_handler(self, j):
+        c = self.col[j]
+        run, n, N, rejected = self.keys.run, self.n, self.N, self.node.rejected
+
+        def handler(key, payload):
+            with self.lock:
+                rec = wire.safe_decode(payload, rejected, run=run, key=key, n=n, players=N)
+                if type(rec) is wire.Estimate:
+                    self._deliver(c, rec.k, rec.x, rec.stamp)
+                elif type(rec) is wire.JamNotice:
+                    self._deliver(c, rec.k, None, rec.stamp)
+        return handler
+
+    def _deliver(self, c, k, x, stamp):  # under the lock
+        j = self.senders[c]
+        if k > self.last_k[c]:
+            self.last_k[c] = k
+        if x is None:
+            self.c_notices[j] += 1
+        else:
+            self.c_received[j] += 1
+        if self.mode == "realtime":
+            if k >= self.fresh_k[c]:
+                self.fresh_k[c], self.fresh_ns[c], self.fresh_jam[c] = k, stamp, x is None
+                if x is not None:
+                    self.nbr[c] = x
+            return
+        if k == self.k:
+            self._place(c, x)
+            if self.running and self.got.all():
+                self._finish_step()
+        elif k > self.k:
+            self.ahead.setdefault(k, []).append((c, x))
+        else:
+            self.c_late[j] += 1  # missed its deadline: counted, not used
+
+    def _place(self, c, x):
+        if self.got[c]:
+            return  # a duplicate for this step
+        self.got[c] = True
+        if x is not None:
+            self.nbr[c] = x
+            self.up[c] = True
+
+    def _on_flag(self, key, payload):
+        with self.lock:
+            rec = wire.safe_decode(payload, self.node.rejected, run=self.keys.run, key=key, players=self.N)
+            if type(rec) is wire.Flag:
+                self.c_flags_received += 1
+                self.psi_out[rec.src - 1] = -1 if rec.psi == 1 else 0
+
+    # --- the algorithm -----------------------------------------------------------------
+    def publish(self, k):
+        self.out_pub.put(wire.Estimate(run=self.keys.run, src=self.i, k=k, t=k * self.h, x=self.x,
+                                       psi_in=self.psi_in, psi_out=self.psi_out).encode())
+        self.c_sent += 1
+
+    def handshake(self, k, up):
+        for c, j in enumerate(self.senders):
+            want = 0 if up[c] else 1
+            if self.psi_in[j - 1] != want:
+                self.psi_in[j - 1] = want
+                self.flag_pubs[j].put(wire.Flag(run=self.keys.run, src=self.i, dst=j, k=k, psi=want).encode())
+                self.c_flags_sent += 1
+
+    def advance(self, k, up):
+        if not up.all():
+            self.attack_steps += 1
+        self.handshake(k, up)
+        self.x = self.rule.step(self.x, self.nbr, up)
+        if k % self.status_every == 0:
+            self.node.status(k, k * self.h, {"attack_steps": self.attack_steps})
+
+    # lockstep ------------------------------------------------------------------------
+    def _finish_step(self):  # under the lock; loops while inputs for the next step are in
+        while True:
+            k = self.k
+            self.advance(k, self.up.copy())
+            self.got[:] = False
+            self.up[:] = False
+            self.k = k + 1
+            if self.k >= self.steps:
+                self.running = False
+                self._signal_done()
+                return
+            self.publish(self.k)
+            self._arm_deadline(self.k)
+            for c, x in self.ahead.pop(self.k, ()):
+                self._place(c, x)
+            if not self.got.all():
+                return
+
+    def _signal_done(self, failure: str | None = None):
+        self.failure = failure
+        fut = self.finished
+        self.node.loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(None))
+
+    def _arm_deadline(self, k):
+        if self.detection == "timeout":
+            loop = self.node.loop
+            loop.call_soon_threadsafe(loop.call_later, self.deadline_s, self._expire, k)
+        else:
+            self.last_progress = time.monotonic()
+
+    def _expire(self, k):  # on the loop, at step k's deadline
+        with self.lock:
+            if not self.running or self.k != k:
+                return
+            for c in np.flatnonzero(~self.got):
+                j = self.senders[c]
+                self.c_lost[j] += 1
+                if len(self.lost_steps[j]) < MAX_LOST_LISTED:
+                    self.lost_steps[j].append(k)
+            self.got[:] = True
+            self._finish_step()
+
+    async def run_lockstep(self):
+        self.finished = self.node.loop.create_future()
+        with self.lock:
+            self.running = True
+            for c, x in self.ahead.pop(0, ()):
+                self._place(c, x)
+            self.publish(0)
+            self._arm_deadline(0)
+            self.last_progress = time.monotonic()
+            if self.got.all():
+                self._finish_step()
+        while True:
+            try:
+                await asyncio.wait_for(asyncio.shield(self.finished), 1.0)
+                break
+            except asyncio.TimeoutError:
+                with self.lock:
+                    stalled = self.detection == "carrier" and time.monotonic() - self.last_progress > STALL_TIMEOUT_S
+                    if stalled:
+                        missing = [self.senders[c] for c in np.flatnonzero(~self.got)]
+                        msg = (f"player {self.i}: stalled at step {self.k}: nothing from {missing} "
+                               f"for {STALL_TIMEOUT_S:g} s")
+                        raise RuntimeError(msg)
+
+    # realtime ------------------------------------------------------------------------
+    async def run_realtime(self, epoch_ns: int):
+        period_ns = int(1e9 / self.rate_hz)
+        stale_ns = int(self.staleness_s * 1e9)
+        for k in range(self.steps):
+            target = epoch_ns + k * period_ns
+            delay = (target - time.time_ns()) / 1e9
+            if delay > 0:
+                await asyncio.sleep(delay)
+            with self.lock:
+                now = time.time_ns()
+                self.jitter.append((now - target) / 1e6)
+                self.k = k
+                self.publish(k)
+                have = self.fresh_k >= 0
+                up = have & ~self.fresh_jam
+                if self.detection == "timeout":
+                    up &= now - self.fresh_ns <= stale_ns
+                for c in np.flatnonzero(~up):
+                    self.c_lost[self.senders[c]] += 1
+                if up.any():
+                    self.ages.extend(((now - self.fresh_ns[up]) / 1e6).tolist())
+                self.advance(k, up)
+        self.k = self.steps
+
+    async def drain(self, linger_s: float):
+        """Before reporting, hear out what is still in flight: late messages are counted,
+        not lost silently. Delivery per edge is in order, so the last step's message (or its
+        notice) means nothing more is coming; a silently dropped last step ends by linger_s."""
+        end = time.monotonic() + linger_s
+        while time.monotonic() < end:
+            with self.lock:
+                if np.all(self.last_k >= self.steps - 1):
+                    return
+            await asyncio.sleep(0.01)
+
+    def report_data(self, wall_s: float) -> dict:
+        s = lambda d: {str(j): v for j, v in d.items()}  # noqa: E731 - msgpack map keys as text
+        data = {"player": self.i, "steps": self.k, "final": self.x.tolist(), "sent": self.c_sent,
+                "received": s(self.c_received), "jam_notices": s(self.c_notices),
+                "lost": s(self.c_lost), "late": s(self.c_late), "receivers": self.receivers,
+                "lost_steps": s(self.lost_steps),
+                "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
+                "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
+                "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,
+                "mode": self.mode, "detection": self.detection}
+        for name, vals in (("tick_jitter_ms", self.jitter), ("data_age_ms", self.ages)):
+            if vals:
+                v = sorted(vals)
+                data[name] = {"mean": statistics.fmean(v), "p50": v[len(v) // 2],
+                              "p99": v[int(0.99 * (len(v) - 1))], "max": v[-1]}
+        return data
+
+
+# ----------------------------------------------------------------------- process entry
+
+def add_player_args(p: argparse.ArgumentParser) -> None:
+    add_common_args(p, "player")
+    p.add_argument("--id", type=int, default=int(os.environ.get("NASHNET_ID", "0") or 0),
+                   help="this player's number, 1..N [env NASHNET_ID]")
+    p.add_argument("--peers", default=os.environ.get("NASHNET_PEERS", ""),
+                   help="comma-separated roles to wait for before step 0 (default: jammer and neighbours)")
+    p.add_argument("--no-jammer", action="store_true", help="talk to neighbours directly (overrides runtime.jammer)")
+
+
+async def _amain(args) -> int:
+    sc = load_scenario(args.scenario)
+    if not 1 <= args.id <= sc.N:
+        raise ScenarioError("--id", f"expected a player number in 1..{sc.N}, got {args.id}")
+    rt = sc.runtime
+    jammer = rt.jammer and not args.no_jammer
+    keys = Keys(args.run, sc.N)
+    session = open_session(args)
+    role = player_role(args.id)
+    try:
+        node = Node(session, keys, role)
+        player = Player(node, sc, args.id, rt.mode, rt.detection, jammer, rt.deadline_ms / 1e3,
+                        rt.rate_hz, rt.staleness_ms / 1e3)
+        player.declare()
+        node.announce()
+        if args.peers:
+            peers = [p for p in args.peers.split(",") if p]
+        else:
+            nb = sorted(set(player.senders) | set(player.receivers))
+            peers = (["jammer"] if jammer else []) + [player_role(j) for j in nb]
+        start = await node.wait_start(peers, args.start_timeout)
+        t0 = time.perf_counter()
+        if rt.mode == "lockstep":
+            await player.run_lockstep()
+        else:
+            await player.run_realtime(start.epoch_ns)
+        wall = time.perf_counter() - t0
+        await player.drain(max(0.5, 3 * rt.deadline_ms / 1e3) if rt.detection == "timeout" else 2.0)
+        with player.lock:
+            data = player.report_data(wall)
+        node.report(data)
+        await asyncio.sleep(0.2)  # let the report and the last flags leave before closing
+        print_report(role, data, args.json)
+        node.close()
+        return 0
+    finally:
+        session.close()
+
+
+def player_main(args) -> int:
+    if not args.scenario:
+        raise ScenarioError("--scenario", "required (or set NASHNET_SCENARIO)")
+    try:
+        return asyncio.run(_amain(args))
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet player: error: {exc}", file=sys.stderr)
+        return 1

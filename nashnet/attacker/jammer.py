@@ -1,0 +1,169 @@
+"""The jammer: a man-in-the-middle relay between the players.
+
+Players publish on ``out/<j>``; the jammer forwards each estimate, byte for byte, to
+``in/<i>/<j>`` for every receiving edge [i, j], unless the schedule denies that edge at the
+message's step (``schedule.denied_at``, the same definition the simulator uses). A denied
+message is dropped; with carrier detection the receiver gets a payload-free ``jam`` notice
+instead (the paper's assumed detector). Attack on/off events go to ``jam/<i>/<j>``.
+
+Per edge it counts received (from the sender), forwarded and dropped; a malformed message
+is dropped and counted by reason, never forwarded and never fatal."""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import threading
+import time
+
+from ..core import wire
+from ..core.errors import ScenarioError
+from ..core.keys import Keys, player_role
+from ..core.scenario import load as load_scenario
+from ..core.schedule import denied_at
+from ..runtime.node import Node, add_common_args, open_session, print_report
+
+
+class Jammer:
+    def __init__(self, node: Node, scenario, detection: str):
+        self.node, self.sc, self.keys = node, scenario, node.keys
+        self.N, self.n, self.h = scenario.N, scenario.game.n, scenario.law.h
+        self.carrier = detection == "carrier"
+        self.receivers = {j + 1: [int(i) + 1 for i in scenario.graph.out_neighbours(j)] for j in range(self.N)}
+        self.edges = [(i, j) for j, rs in self.receivers.items() for i in rs]
+        self.received = {e: 0 for e in self.edges}
+        self.forwarded = {e: 0 for e in self.edges}
+        self.dropped = {e: 0 for e in self.edges}
+        self.state = {e: False for e in self.edges}  # currently denied, as last seen
+        self.attacks = {e: 0 for e in self.edges}
+        self.messages = 0
+        self.max_k = {j: -1 for j in self.receivers}
+        self.expected_steps = scenario.steps
+        self.done = asyncio.Event()
+        self.backlog: list | None = []
+        self.lock = threading.Lock()
+        # publishers resolved once: the relay is the hot path
+        self.in_pub = {}
+        self.jam_pub = {}
+
+    def declare(self):
+        for (i, j) in self.edges:
+            self.in_pub[(i, j)] = self.node.publisher(self.keys.inbox(i, j))
+            self.jam_pub[(i, j)] = self.node.publisher(self.keys.jam(i, j))
+        # relayed on the Zenoh thread itself: no event-loop hop on the hot path
+        self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
+
+    def on_estimate(self, key, payload):
+        with self.lock:
+            rec = wire.safe_decode(payload, self.node.rejected, run=self.keys.run, key=key,
+                                   n=self.n, players=self.N)
+            if type(rec) is not wire.Estimate:
+                return
+            if self.backlog is not None:
+                # not every receiver's subscription may have reached us yet: hold, never drop
+                self.backlog.append((rec, payload))
+                return
+            self.relay(rec, payload)
+
+    def open_gate(self):
+        """Called once every player's liveliness token is seen: relay what waited."""
+        with self.lock:
+            backlog, self.backlog = self.backlog, None
+            for rec, payload in backlog:
+                self.relay(rec, payload)
+
+    def relay(self, rec, payload):
+        self.messages += 1
+        j, k = rec.src, rec.k
+        if k > self.max_k[j]:
+            self.max_k[j] = k
+        denied = denied_at(self.sc.schedule, self.h, k)
+        for i in self.receivers[j]:
+            e = (i, j)
+            self.received[e] += 1
+            on = e in denied
+            if on != self.state[e]:
+                self.state[e] = on
+                self.attacks[e] += on
+                self.jam_pub[e].put(wire.AttackEvent(
+                    run=self.keys.run, edge=e, on=on, k=k, t=rec.t).encode())
+            if on:
+                self.dropped[e] += 1
+                if self.carrier:
+                    self.in_pub[e].put(wire.JamNotice(
+                        run=self.keys.run, src=j, dst=i, k=k, t=rec.t).encode())
+            else:
+                self.forwarded[e] += 1
+                self.in_pub[e].put(payload)
+        if k >= self.expected_steps - 1 and all(m >= self.expected_steps - 1 for m in self.max_k.values()):
+            self.node.loop.call_soon_threadsafe(self.done.set)
+
+    def report_data(self, wall_s):
+        ed = lambda d: {f"{i},{j}": v for (i, j), v in d.items()}  # noqa: E731
+        return {"messages": self.messages, "received": ed(self.received), "forwarded": ed(self.forwarded),
+                "dropped": ed(self.dropped), "attacks": ed(self.attacks),
+                "dropped_total": sum(self.dropped.values()), "forwarded_total": sum(self.forwarded.values()),
+                "rejected": self.node.rejected.as_dict(), "wall_s": wall_s,
+                "detection": "carrier" if self.carrier else "timeout"}
+
+
+def add_jammer_args(p: argparse.ArgumentParser) -> None:
+    add_common_args(p, "jammer")
+    p.add_argument("--peers", default="", help="comma-separated roles to wait for (default: every player)")
+    p.add_argument("--linger", type=float, default=2.0,
+                   help="seconds to keep relaying after the last expected step (late messages)")
+
+
+async def _amain(args) -> int:
+    sc = load_scenario(args.scenario)
+    keys = Keys(args.run, sc.N)
+    session = open_session(args)
+    try:
+        node = Node(session, keys, "jammer")
+        jam = Jammer(node, sc, sc.runtime.detection)
+        jam.declare()
+        node.announce()
+        peers = [p for p in args.peers.split(",") if p] if args.peers else \
+            [player_role(j) for j in range(1, sc.N + 1)]
+        await node.wait_start(peers, args.start_timeout)
+        jam.open_gate()
+        t0 = time.perf_counter()
+        # relay until every player's last step went through (or the players' reports say
+        # they are done), then linger briefly for late messages
+        reports = set()
+        all_reports = asyncio.Event()
+
+        def on_report(key, payload):
+            rec = wire.safe_decode(payload, node.rejected, run=keys.run, key=key)
+            if isinstance(rec, wire.Report) and rec.role.startswith("player/"):
+                reports.add(rec.role)
+                if len(reports) == sc.N:
+                    all_reports.set()
+                    jam.done.set()
+
+        node.subscribe(keys.report_any(), on_report)
+        await jam.done.wait()
+        wall = time.perf_counter() - t0
+        try:  # keep relaying late messages until every player has reported
+            await asyncio.wait_for(all_reports.wait(), args.linger)
+        except asyncio.TimeoutError:
+            pass
+        with jam.lock:
+            data = jam.report_data(wall)
+        node.report(data)
+        await asyncio.sleep(0.2)
+        print_report("jammer", data, args.json)
+        node.close()
+        return 0
+    finally:
+        session.close()
+
+
+def jammer_main(args) -> int:
+    if not args.scenario:
+        raise ScenarioError("--scenario", "required (or set NASHNET_SCENARIO)")
+    try:
+        return asyncio.run(_amain(args))
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet jammer: error: {exc}", file=sys.stderr)
+        return 1

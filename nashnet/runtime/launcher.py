@@ -1,0 +1,557 @@
+"""``nashnet run`` and ``nashnet demo``: spawn every player, the jammer and the recorder as
+local processes on loopback, start them together, watch, collect, summarise, clean up.
+
+Every child runs in its own process group (``start_new_session``) and is stopped, group
+and all, whatever happens: normal end, error, Ctrl-C or SIGTERM to the launcher. Ports are
+free ones chosen at start, so two runs on one machine never collide.
+
+The launcher's own session (the seed every child connects to) also listens to ``out/*``:
+it accumulates the relative error of each step on the Zenoh thread (a few numpy operations
+per message) so the run's error curve and ``time_to_tol`` need no second pass."""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from ..core import wire
+from ..core.keys import Keys, new_run_id, player_role
+from ..core.scenario import Scenario
+from . import zconf
+from .barrier import wait_for_roles
+
+
+@dataclass
+class RunResult:
+    """``nashnet run``: JSON keys plus the arrays."""
+
+    scenario: str
+    algorithm: str
+    run: str
+    ne: list
+    final_estimates: list
+    relative_error: float
+    time_to_tol: float | None
+    steps: int
+    tol: float
+    messages: dict
+    mcap: str | None
+    edges: list
+    ok: bool
+    problems: list
+    wall_s: float
+    steps_per_s: float
+    mode: str
+    detection: str
+    reports: dict = field(repr=False, default_factory=dict)
+    error: np.ndarray = field(repr=False, default=None)  # NaN where a step was not seen whole
+    baseline: "RunResult | None" = None
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("scenario", "algorithm", "run", "ne", "final_estimates",
+                                           "relative_error", "time_to_tol", "steps", "tol", "messages",
+                                           "mcap", "edges", "ok", "problems", "wall_s", "steps_per_s",
+                                           "mode", "detection")}
+        for role, rep in self.reports.items():
+            if role.startswith("player/") and "tick_jitter_ms" in rep:
+                d.setdefault("realtime", {})[role] = {k: rep.get(k) for k in ("tick_jitter_ms", "data_age_ms")}
+        if self.baseline is not None:
+            d["baseline"] = self.baseline.to_dict()
+        return d
+
+
+class ErrorTracker:
+    """Per-step ||x - 1 (x) x*||^2 accumulated from every estimate seen on out/*."""
+
+    def __init__(self, x_star: np.ndarray, N: int, steps: int):
+        self.x_star, self.N, self.steps = x_star, N, steps
+        self.sq = np.zeros(steps + 1)
+        self.count = np.zeros(steps + 1, np.int32)
+        self.last_complete = -1
+        self.lock = threading.Lock()
+        self.denom = max(math.sqrt(N) * float(np.linalg.norm(x_star)), 1e-300)
+
+    def add(self, k: int, x: np.ndarray) -> None:
+        if 0 <= k <= self.steps:
+            d = x - self.x_star
+            with self.lock:
+                self.sq[k] += float(d @ d)
+                self.count[k] += 1
+                if self.count[k] == self.N and k > self.last_complete:
+                    self.last_complete = k
+
+    def curve(self) -> np.ndarray:
+        err = np.sqrt(self.sq) / self.denom
+        err[self.count != self.N] = np.nan
+        return err
+
+    def latest(self):
+        k = self.last_complete
+        return (k, math.sqrt(self.sq[k]) / self.denom) if k >= 0 else (None, None)
+
+
+class Children:
+    """The spawned processes; each in its own process group, all stopped on exit."""
+
+    def __init__(self, log_dir: Path):
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        self.log_dir = log_dir
+
+    def spawn(self, role: str, argv: list[str], env=None) -> None:
+        log = self.log_dir / (role.replace("/", "-") + ".log")
+        self.logs[role] = log
+        with open(log, "wb") as fh:
+            self.procs[role] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL,
+                                                start_new_session=True, env=env)
+
+    def poll(self) -> dict[str, int | None]:
+        return {r: p.poll() for r, p in self.procs.items()}
+
+    def stop(self, grace: float = 3.0) -> None:
+        live = [p for p in self.procs.values() if p.poll() is None]
+        for p in live:
+            _signal_group(p, signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for p in live:
+            try:
+                p.wait(max(0.05, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in self.procs.values():
+            # the group may hold grandchildren (a Rerun viewer): kill it whatever the leader did
+            _signal_group(p, signal.SIGKILL)
+            try:
+                p.wait(1.0)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def output(self, role: str) -> str:
+        p = self.procs[role]
+        try:
+            out, _ = p.communicate(timeout=5)
+        except (subprocess.TimeoutExpired, ValueError):
+            return ""
+        return (out or b"").decode(errors="replace")
+
+    def tail(self, role: str, n: int = 5) -> str:
+        try:
+            lines = self.logs[role].read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(lines[-n:])
+
+
+def _signal_group(p: subprocess.Popen, sig) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _scenario_file(sc: Scenario, run_dir: Path) -> Path:
+    """The file the children load: the original TOML if unchanged, else the JSON form."""
+    if sc.path and sc.text is not None and Path(sc.path).exists():
+        return Path(sc.path).resolve()
+    p = run_dir / "scenario.json"
+    p.write_text(sc.to_json())
+    return p
+
+
+def _progress_line(label, k, steps, err, denied, enabled):
+    if not enabled:
+        return
+    frac = (k + 1) / steps if k is not None else 0.0
+    e = f" err {err:.2e}" if err is not None else ""
+    sys.stderr.write(f"\r{label} [{'#' * int(30 * frac):<30}] step {0 if k is None else k}/{steps}{e} "
+                     f"denied {denied}\x1b[K")
+    sys.stderr.flush()
+
+
+async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, rerun: str,
+                     tol: float, timeout: float, progress: bool, label: str, python: str,
+                     attach: bool = False, zenoh_config=None, seed_port: int | None = None) -> RunResult:
+    """Spawn and coordinate a run, or (``attach``) only coordinate processes started
+    elsewhere -- containers, other hosts -- over the given Zenoh config."""
+    N, steps = sc.N, sc.steps
+    rt = sc.runtime
+    keys = Keys(run_id, N)
+    scen_file = _scenario_file(sc, run_dir)
+    roles = [player_role(i) for i in range(1, N + 1)] + (["jammer"] if rt.jammer else [])
+    all_roles = roles + (["recorder"] if record else [])
+    ports = zconf.free_ports(len(all_roles) + 1)
+    if seed_port:
+        ports[0] = seed_port
+    seed = zconf.loopback_endpoint(ports[0])
+    session = zenoh.open(zenoh_config if attach else zconf.loopback_config(ports[0]))
+    children = Children(run_dir)
+    mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
+    tracker = ErrorTracker(sc.x_star, N, steps)
+    reports: dict[str, dict] = {}
+    rejected = wire.RejectCounter()
+    jam_denied = {"now": 0}
+    loop = asyncio.get_running_loop()
+    all_in = asyncio.Event()
+    subs = []
+    t_start = time.perf_counter()
+    try:
+        def on_out(sample):
+            rec = wire.safe_decode(sample.payload.to_bytes(), rejected, run=run_id,
+                                   key=str(sample.key_expr), n=sc.game.n, players=N)
+            if isinstance(rec, wire.Estimate):
+                tracker.add(rec.k, rec.x)
+
+        def on_report(key, payload):
+            rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
+            if isinstance(rec, wire.Report):
+                reports[rec.role] = rec.data
+                if all(r in reports for r in all_roles):
+                    all_in.set()
+
+        def on_attack(key, payload):
+            rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
+            if isinstance(rec, wire.AttackEvent):
+                jam_denied["now"] += 1 if rec.on else -1
+
+        def threadsafe(fn):
+            def cb(sample):
+                try:
+                    loop.call_soon_threadsafe(fn, str(sample.key_expr), sample.payload.to_bytes())
+                except RuntimeError:
+                    pass
+            return zenoh.handlers.Callback(cb, indirect=False)
+
+        if not os.environ.get("NASHNET_NO_TRACK"):
+            subs.append(session.declare_subscriber(keys.out_any(), zenoh.handlers.Callback(on_out, indirect=False)))
+        subs.append(session.declare_subscriber(keys.report_any(), threadsafe(on_report)))
+        subs.append(session.declare_subscriber(f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
+
+        zargs = lambda port: ["-m", "peer", "-l", zconf.loopback_endpoint(port), "-e", seed,  # noqa: E731
+                              "--no-multicast-scouting"]
+        base = [python, "-m", "nashnet"]
+        common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        port_of = dict(zip(all_roles, ports[1:]))
+        if attach:
+            pass  # the participants were started elsewhere
+        elif record:
+            argv = base + ["recorder", *common, "--out", str(mcap_path), "--rerun", rerun,
+                           *[a for r in roles for a in ("--expect", r)], *zargs(port_of["recorder"])]
+            children.spawn("recorder", argv, env)
+        # who waits for whom before step 0: everyone it sends to must be known to it
+        rec_role = ["recorder"] if record else []
+        if rt.jammer and not attach:
+            peers = ",".join([player_role(i) for i in range(1, N + 1)] + rec_role)
+            children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *zargs(port_of["jammer"])], env)
+        for i in range(1, N + 1) if not attach else ():
+            nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
+            peers = ",".join((["jammer"] if rt.jammer else []) + rec_role + [player_role(j + 1) for j in nb])
+            children.spawn(player_role(i), base + ["player", *common, "--id", str(i), "--peers", peers,
+                                                   *zargs(port_of[player_role(i)])], env)
+
+        # start barrier: every participant's token, then the shared epoch
+        barrier = asyncio.ensure_future(wait_for_roles(session, keys, all_roles, timeout))
+        while not barrier.done():
+            await asyncio.sleep(0.05)
+            dead = {r: c for r, c in children.poll().items() if c is not None}
+            if dead:
+                barrier.cancel()
+                r, c = next(iter(dead.items()))
+                raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
+        barrier.result()
+        epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
+        start_pub = session.declare_publisher(keys.start(), congestion_control=zenoh.CongestionControl.BLOCK)
+        start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data={"steps": steps}).encode())
+        t_go = time.perf_counter()
+
+        # watch: progress, child exits, overall timeout
+        show = progress and sys.stderr.isatty()
+        deadline = time.monotonic() + timeout + (steps / rt.rate_hz if rt.mode == "realtime" else 0)
+        resent = 0.0
+        while not all_in.is_set():
+            await asyncio.sleep(0.1)
+            k, err = tracker.latest()
+            _progress_line(label, k, steps, err, max(jam_denied["now"], 0), show)
+            status = children.poll()
+            failed = {r: c for r, c in status.items() if c not in (None, 0)}
+            if failed:
+                r, c = next(iter(failed.items()))
+                raise RuntimeError(f"{r} exited with code {c}: {children.tail(r)}")
+            if status and all(c == 0 for c in status.values()):
+                await asyncio.sleep(0.3)  # reports may still be in flight
+                break
+            if k is None and time.monotonic() - resent > 1.0 and time.perf_counter() - t_go > 1.0:
+                # a child that joined the barrier late missed the start: say it again
+                start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data={"steps": steps}).encode())
+                resent = time.monotonic()
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"run did not finish within {timeout:g} s; "
+                                   f"still running: {[r for r, c in status.items() if c is None]}")
+        if show:
+            sys.stderr.write("\r\x1b[K")
+        # processes exit by themselves after reporting
+        for role, p in children.procs.items():
+            try:
+                await asyncio.get_running_loop().run_in_executor(None, p.wait, 15)
+            except subprocess.TimeoutExpired:
+                pass
+        codes = children.poll()
+        wall = time.perf_counter() - t_go
+    finally:
+        for s in subs:
+            try:
+                s.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        children.stop()
+        session.close()
+    if attach and record:
+        mcap_path = reports.get("recorder", {}).get("path")
+    return _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record)
+
+
+def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record) -> RunResult:
+    N, steps = sc.N, sc.steps
+    problems = [f"{r} exited with code {c}" for r, c in codes.items() if c != 0]
+    finals = []
+    for i in range(1, N + 1):
+        rep = reports.get(player_role(i))
+        if rep is None:
+            problems.append(f"no report from {player_role(i)}")
+            finals.append([math.nan] * sc.game.n)
+            continue
+        finals.append(rep["final"])
+        tracker.add(steps, np.asarray(rep["final"], float))
+    err = tracker.curve()
+    final_err = float(err[steps]) if not math.isnan(err[steps]) else math.nan
+    below = np.flatnonzero(err < tol)
+    ttt = float(below[0] * sc.law.h) if len(below) else None
+
+    # every count adds up, per edge: sent(j) = forwarded + dropped, forwarded = received by i
+    jam = reports.get("jammer", {})
+    edges, sent_total, delivered, dropped, notices, lost, late = [], 0, 0, 0, 0, 0, 0
+    for i in range(1, N + 1):
+        rep = reports.get(player_role(i), {})
+        sent_total += rep.get("sent", 0)
+    for i, j in sc.edge_index():
+        ri, rj = reports.get(player_role(i), {}), reports.get(player_role(j), {})
+        sent = rj.get("sent")
+        recv = ri.get("received", {}).get(str(j))
+        ntc = ri.get("jam_notices", {}).get(str(j), 0)
+        e = {"edge": [i, j], "sent": sent, "received": recv, "jam_notices": ntc,
+             "lost": ri.get("lost", {}).get(str(j), 0), "late": ri.get("late", {}).get(str(j), 0)}
+        if sc.runtime.jammer:
+            e.update(jammer_received=jam.get("received", {}).get(f"{i},{j}"),
+                     forwarded=jam.get("forwarded", {}).get(f"{i},{j}"),
+                     dropped=jam.get("dropped", {}).get(f"{i},{j}"))
+            if None not in (sent, e["forwarded"], e["dropped"]) and sent != e["forwarded"] + e["dropped"]:
+                problems.append(f"edge [{i}, {j}]: sent {sent} != forwarded {e['forwarded']} + dropped {e['dropped']}")
+            if None not in (recv, e["forwarded"]) and recv != e["forwarded"]:
+                problems.append(f"edge [{i}, {j}]: forwarded {e['forwarded']} != received {recv}")
+            dropped += e["dropped"] or 0
+        elif None not in (sent, recv) and sent != recv:
+            problems.append(f"edge [{i}, {j}]: sent {sent} != received {recv}")
+        delivered += recv or 0
+        notices += ntc
+        lost += e["lost"]
+        late += e["late"]
+        edges.append(e)
+    messages = {"sent": sent_total, "delivered": delivered, "dropped": dropped, "jam_notices": notices,
+                "lost": lost, "late": late,
+                "rejected": sum(r["rejected"].get("total", 0) for r in reports.values()
+                                if isinstance(r.get("rejected"), dict))}
+    if record:
+        rec = reports.get("recorder")
+        if rec is None:
+            problems.append("no report from the recorder")
+        messages["recorded"] = None if rec is None else rec.get("total")
+        if rec is not None:
+            messages["recorded_est"] = rec.get("est_out")
+            if rec.get("est_out") is not None and rec["est_out"] != sent_total:
+                problems.append(f"recorder wrote {rec['est_out']} estimates on out/*, players sent {sent_total}")
+    algorithm = sc.law.kind if sc.law.kind == "resilient" else f"baseline/{sc.law.on_loss}"
+    return RunResult(scenario=sc.name, algorithm=algorithm, run=run_id, ne=sc.x_star.tolist(),
+                     final_estimates=finals, relative_error=final_err, time_to_tol=ttt, steps=steps, tol=tol,
+                     messages=messages, mcap=str(mcap_path) if mcap_path else None, edges=edges,
+                     ok=not problems, problems=problems, wall_s=wall, steps_per_s=steps / wall if wall > 0 else 0.0,
+                     mode=sc.runtime.mode, detection=sc.runtime.detection, reports=reports, error=err)
+
+
+def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, record: bool = True,
+        rerun: str = "none", tol: float = 1e-6, timeout: float = 120.0, progress: bool = False,
+        compare_baseline: bool = False, run_id: str | None = None, python: str | None = None,
+        attach: bool = False, zenoh_config=None, seed_port: int | None = None) -> RunResult:
+    """Run the scenario over Zenoh with local processes; see the module docstring."""
+    run_id = run_id or new_run_id()
+    root = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="nashnet-"))
+    run_dir = root / run_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    python = python or sys.executable
+    res = _guarded(scenario, run_id=run_id, run_dir=run_dir, record=record, rerun=rerun, tol=tol,
+                   timeout=timeout, progress=progress, label=f"run {scenario.name}", python=python,
+                   attach=attach, zenoh_config=zenoh_config, seed_port=seed_port)
+    if compare_baseline and scenario.law.kind == "resilient":
+        b = scenario.with_changes(kind="baseline", on_loss="hold")
+        b.name = scenario.name
+        res.baseline = _guarded(b, run_id=run_id + "-baseline", run_dir=run_dir, record=record, rerun="none",
+                                tol=tol, timeout=timeout, progress=progress, label=f"baseline {scenario.name}",
+                                python=python)
+    return res
+
+
+def _guarded(sc, **kw) -> RunResult:
+    """Run with SIGTERM turned into an exception, so the children are always stopped."""
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGTERM, on_term) if threading.current_thread() is threading.main_thread() else None
+    try:
+        return asyncio.run(_run_async(sc, **kw))
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def add_run_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
+    p.add_argument("--out", default="runs", help="directory for the run's MCAP, logs and .rrd (default ./runs)")
+    p.add_argument("--tol", type=float, default=1e-6, help="tolerance for time_to_tol (default 1e-6)")
+    p.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds (default 300)")
+    p.add_argument("--rerun", default="save" if demo else "none",
+                   help="live Rerun: none | spawn | save (FILE.rrd beside the MCAP) | connect URL")
+    p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    if demo:
+        p.add_argument("--no-baseline", action="store_true", help="skip the baseline run beside it")
+    else:
+        p.add_argument("--baseline", action="store_true", help="also run the baseline over the same network and schedule")
+        p.add_argument("--runtime-mode", dest="runtime_mode", choices=["lockstep", "realtime"],
+                       help="override runtime.mode (--mode is Zenoh's session mode)")
+        p.add_argument("--detection", choices=["carrier", "timeout"], help="override runtime.detection")
+        p.add_argument("--attach", action="store_true",
+                       help="start nothing: coordinate players/jammer/recorder started elsewhere "
+                            "(containers, other hosts) over the Zenoh flags below; needs --run")
+        p.add_argument("--run", dest="run_id", help="run id (default: a fresh one)")
+        from . import zconf as _z
+        _z.add_zenoh_args(p)
+
+
+def _print_summary(res: RunResult) -> None:
+    from ..cli import table
+
+    m = res.messages
+    print(f"run {res.run}: {res.scenario}, {len(res.final_estimates)} players, {res.steps} steps, "
+          f"{res.mode}/{res.detection}, {res.wall_s:.2f} s wall ({res.steps_per_s:.0f} steps/s)")
+    print("NE x* = " + ", ".join(f"{v:.4f}" for v in res.ne))
+    rows = [[res.algorithm, res.relative_error, res.time_to_tol]]
+    if res.baseline is not None:
+        rows.append([res.baseline.algorithm, res.baseline.relative_error, res.baseline.time_to_tol])
+    print(table(rows, ["algorithm", "final relative error", f"time to {res.tol:g}"]))
+    print(f"messages: sent {m['sent']}, delivered {m['delivered']}, dropped by the jammer {m['dropped']}, "
+          f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
+          + (f", recorded {m.get('recorded')}" if "recorded" in m else ""))
+    if res.mcap:
+        print(f"MCAP: {res.mcap}")
+    if res.baseline is not None and res.baseline.mcap:
+        print(f"baseline MCAP: {res.baseline.mcap}")
+    for p in res.problems + (res.baseline.problems if res.baseline else []):
+        print(f"problem: {p}")
+
+
+def _apply_overrides(sc: Scenario, args) -> Scenario:
+    rt = {k: getattr(args, a) for k, a in (("mode", "runtime_mode"), ("detection", "detection"))
+          if getattr(args, a, None)}
+    if not rt:
+        return sc
+    from ..core.scenario import from_dict
+
+    raw = json.loads(json.dumps(sc.raw))
+    raw.setdefault("runtime", {}).update(rt)
+    return from_dict(raw, source=sc.path)
+
+
+def _rerun_target(arg: str, run_dir_hint: Path) -> str:
+    return arg
+
+
+def run_main(args) -> int:
+    from ..cli import _scenario, emit_json
+
+    sc = _apply_overrides(_scenario(args.scenario), args)
+    zc = None
+    if args.attach:
+        if not args.run_id:
+            print("nashnet run: error: --attach needs --run RUN (the run id the participants use)", file=sys.stderr)
+            return 2
+        try:
+            zc = zconf.config_from_args(args)
+        except ValueError as exc:
+            print(f"nashnet run: error: {exc}", file=sys.stderr)
+            return 2
+    try:
+        res = run(sc, out_dir=args.out, record=not args.no_record, rerun=args.rerun, tol=args.tol,
+                  timeout=args.timeout, progress=not args.json, compare_baseline=args.baseline and not args.attach,
+                  run_id=args.run_id, attach=args.attach, zenoh_config=zc)
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet run: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        emit_json(res.to_dict())
+    else:
+        _print_summary(res)
+    ok = res.ok and (res.baseline is None or res.baseline.ok)
+    return 0 if ok else 1
+
+
+def demo_main(args) -> int:
+    """The main job on the embedded default: energy game, 5 peers, jammer, recorder."""
+    from ..cli import emit_json
+    from ..core import scenario as scn
+
+    sc = scn.load(scn.bundled("energy"))
+    try:
+        res = run(sc, out_dir=args.out, record=not args.no_record, rerun="none", tol=args.tol,
+                  timeout=args.timeout, progress=not args.json, compare_baseline=not args.no_baseline)
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet demo: error: {exc}", file=sys.stderr)
+        return 1
+    rrd = None
+    if res.mcap and args.rerun != "none":
+        rrd = _replay_to_rrd(res, args)
+    if args.json:
+        d = res.to_dict()
+        d["rrd"] = rrd
+        emit_json(d)
+    else:
+        _print_summary(res)
+        if rrd:
+            print(f"Rerun recording: {rrd}   (open with: rerun {rrd})")
+    ok = res.ok and (res.baseline is None or res.baseline.ok)
+    return 0 if ok else 1
+
+
+def _replay_to_rrd(res: RunResult, args) -> str | None:
+    """The demo's .rrd: both runs' MCAP logs replayed into one recording."""
+    try:
+        from ..recorder.replay import replay
+    except ImportError:
+        return None
+    paths = [res.mcap] + ([res.baseline.mcap] if res.baseline is not None and res.baseline.mcap else [])
+    rrd = str(Path(res.mcap).with_suffix(".rrd"))
+    if args.rerun == "spawn":
+        replay(paths, spawn=True)
+        return None
+    replay(paths, save=rrd, spawn=False)
+    return rrd

@@ -1,0 +1,140 @@
+"""What every nashnet process shares: its Zenoh session, its liveliness token, the start
+signal, samples handed from Zenoh's threads to asyncio, and its final report.
+
+Zenoh subscriber callbacks run on Zenoh threads; ``Node.subscribe`` hands each sample to
+the asyncio loop with ``call_soon_threadsafe`` so that all state is touched by one thread."""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import sys
+import time
+
+import zenoh
+
+from ..core import wire
+from ..core.keys import Keys
+from . import zconf
+
+
+def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
+    """Flags shared by player, jammer and recorder; each has an environment fallback
+    (NASHNET_SCENARIO, NASHNET_RUN, ...) for containers."""
+    p.add_argument("--scenario", default=os.environ.get("NASHNET_SCENARIO"),
+                   help="scenario file (.toml/.json) [env NASHNET_SCENARIO]")
+    p.add_argument("--run", default=os.environ.get("NASHNET_RUN", "default"),
+                   help="run id: the key prefix nashnet/<run> [env NASHNET_RUN]")
+    p.add_argument("--start-timeout", type=float, default=float(os.environ.get("NASHNET_START_TIMEOUT", 60)),
+                   help="seconds to wait for every participant and the start signal")
+    p.add_argument("--json", action="store_true", help="print the final report as one JSON object")
+    zconf.add_zenoh_args(p)
+
+
+def open_session(args) -> zenoh.Session:
+    try:
+        conf = zconf.config_from_args(args)
+    except ValueError as exc:
+        raise SystemExit(f"nashnet: error: {exc}") from None
+    return zenoh.open(conf)
+
+
+class Node:
+    """One participant: session, keys, liveliness token, start barrier, report."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, role: str):
+        self.session, self.keys, self.role = session, keys, role
+        self.loop = asyncio.get_running_loop()
+        self.rejected = wire.RejectCounter()
+        self._subs, self._pubs = [], {}
+        self._token = None
+        self._start = self.loop.create_future()
+
+    # --- plumbing -----------------------------------------------------------------------
+    def subscribe(self, key: str, handler) -> None:
+        """handler(key: str, payload: bytes) runs on the asyncio loop."""
+        loop, call = self.loop, self.loop.call_soon_threadsafe
+
+        def on_sample(sample):
+            try:
+                call(handler, str(sample.key_expr), sample.payload.to_bytes())
+            except RuntimeError:  # loop closed during shutdown
+                pass
+
+        self._subs.append(self.session.declare_subscriber(
+            key, zenoh.handlers.Callback(on_sample, indirect=False)))
+
+    def subscribe_direct(self, key: str, handler) -> None:
+        """handler(key: str, payload: bytes) runs on a Zenoh thread: the hot path, with no
+        hop through the event loop. The handler must lock what it shares."""
+        def on_sample(sample):
+            handler(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._subs.append(self.session.declare_subscriber(
+            key, zenoh.handlers.Callback(on_sample, indirect=False)))
+
+    def publisher(self, key: str):
+        """A publisher that blocks rather than drops (Zenoh's default DROP loses data)."""
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False)
+        return pub
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.publisher(key).put(payload)
+
+    # --- lifecycle ----------------------------------------------------------------------
+    def announce(self) -> None:
+        """Declare the liveliness token, after every subscriber is declared."""
+        self.subscribe(self.keys.start(), self._on_start)
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.role))
+
+    def _on_start(self, key, payload):
+        rec = wire.safe_decode(payload, self.rejected, run=self.keys.run, key=key)
+        if isinstance(rec, wire.Start) and not self._start.done():
+            self._start.set_result(rec)
+
+    async def wait_start(self, peers: list[str], timeout: float) -> "wire.Start":
+        """Wait for the launcher's start signal, then for the liveliness tokens of the
+        peers this node exchanges data with (so their subscriptions have reached us)."""
+        from .barrier import wait_for_roles
+
+        try:
+            start = await asyncio.wait_for(asyncio.shield(self._start), timeout)
+        except asyncio.TimeoutError:
+            raise TimeoutError(f"{self.role}: no start signal on {self.keys.start()} within {timeout:g} s") from None
+        if peers:
+            await wait_for_roles(self.session, self.keys, peers, timeout)
+        return start
+
+    def report(self, data: dict) -> None:
+        self.put(self.keys.report(self.role), wire.Report(run=self.keys.run, role=self.role, data=data).encode())
+
+    def status(self, k: int, t: float, data: dict) -> None:
+        self.put(self.keys.status(self.role),
+                 wire.Status(run=self.keys.run, role=self.role, k=k, t=t, data=data).encode())
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                pass
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def print_report(role: str, data: dict, as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps({"role": role, **data}, default=str) + "\n")
+    else:
+        print(f"{role}: " + ", ".join(f"{k}={v}" for k, v in data.items() if not isinstance(v, (list, dict))))
+
+
+def now_ns() -> int:
+    return time.time_ns()

@@ -1,0 +1,27 @@
+import copy
+
+import pytest
+
+import nashnet
+
+PAPER_EDGES = [[2, 1], [3, 2], [4, 3], [5, 4], [1, 5], [1, 2]]
+
+
+def energy_dict(duration=5.0, attack=True, **runtime):
+    d = {
+        "name": "energy-test",
+        "game": {"kind": "energy", "a": [1, 1, 1, 1, 1], "b": [10, 15, 20, 25, 30], "c": 0.1, "d": 10},
+        "graph": {"edges": copy.deepcopy(PAPER_EDGES)},
+        "algorithm": {"kind": "resilient", "kappa": 10, "step": 0.01, "duration": duration,
+                      "init_own": [-2, -4, -6, -8, -10], "init_others": [15, 10, 5, 0]},
+        "attack": ({"kind": "random", "seed": 1, "N0": 1, "Tf": 1.0, "T0": 0.3, "Ta": 2.5}
+                   if attack else {"kind": "none"}),
+    }
+    if runtime:
+        d["runtime"] = runtime
+    return d
+
+
+@pytest.fixture
+def energy_scenario():
+    return lambda **kw: nashnet.scenario_from_dict(energy_dict(**kw))

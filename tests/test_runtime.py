@@ -1,0 +1,199 @@
+"""The networked runtime: real player and jammer processes over real Zenoh peers on
+127.0.0.1, compared with the reference simulator."""
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+import nashnet
+from nashnet.core.keys import Keys
+from nashnet.runtime import zconf
+from nashnet.runtime.launcher import run
+
+from conftest import energy_dict
+
+
+def rel(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+def assert_matches_simulation(res, sc):
+    sim = nashnet.simulate(sc, tol=res.tol)
+    assert res.ok, res.problems
+    assert rel(res.final_estimates, sim.final_estimates) < 1e-9
+    # the whole relative-error curve, step by step
+    assert np.all(np.isfinite(res.error))
+    assert rel(res.error, sim.error) < 1e-9
+    assert res.time_to_tol == sim.time_to_tol
+    return sim
+
+
+@pytest.mark.parametrize("attack", [True, False], ids=["attack", "calm"])
+def test_lockstep_carrier_reproduces_the_simulator_energy(tmp_path, attack):
+    sc = nashnet.scenario_from_dict(energy_dict(duration=6.0, attack=attack))
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120)
+    sim = assert_matches_simulation(res, sc)
+    # the jammer dropped exactly the (edge, step) pairs the schedule denies
+    assert res.messages["dropped"] == sim.denied_pairs == int(sc.denied().sum())
+    assert (res.messages["dropped"] > 0) == attack
+    assert res.messages["jam_notices"] == res.messages["dropped"]
+    assert res.messages["sent"] == sc.N * sc.steps
+    assert res.messages["delivered"] == len(sc.graph.edges) * sc.steps - res.messages["dropped"]
+    for e in res.edges:  # every count adds up, per edge
+        assert e["sent"] == e["forwarded"] + e["dropped"]
+        assert e["forwarded"] == e["received"] == e["jammer_received"] - e["dropped"]
+    # the psi handshake ran: every denied-then-restored channel was flagged both ways
+    flags_sent = sum(r["flags_sent"] for role, r in res.reports.items() if role.startswith("player/"))
+    flags_recv = sum(r["flags_received"] for role, r in res.reports.items() if role.startswith("player/"))
+    assert flags_sent == flags_recv and (flags_sent > 0) == attack
+
+
+def test_lockstep_carrier_reproduces_the_simulator_cournot(tmp_path):
+    sc = nashnet.load_scenario(nashnet.core.scenario.bundled("cournot")).with_changes(duration=4.0)
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120)
+    sim = assert_matches_simulation(res, sc)
+    assert res.messages["dropped"] == sim.denied_pairs > 0
+
+
+def effective_denied(res, sc):
+    """(steps, E) mask of what each receiver really took as lost (timeout detection)."""
+    col = {tuple(e): c for c, e in enumerate(sc.edge_index())}
+    mask = np.zeros((sc.steps, len(col)), bool)
+    for role, rep in res.reports.items():
+        if role.startswith("player/"):
+            i = rep["player"]
+            for j, ks in rep["lost_steps"].items():
+                mask[ks, col[(i, int(j))]] = True
+    return mask
+
+
+def test_timeout_detection_on_loopback(tmp_path):
+    """Timeout detection: a denied message is simply absent and the receiver's deadline says
+    so. A receiver waiting out a deadline delays its own next estimate, so downstream
+    players may time out too and then see that estimate arrive late: counted, not used.
+    Wherever no message missed its deadline the run is the simulator's: the trajectory
+    equals a simulation under exactly the losses the players saw."""
+    from nashnet.core.dynamics import simulate_arrays
+
+    d = energy_dict(duration=3.0, attack=False, detection="timeout", deadline_ms=150)
+    d["attack"] = {"kind": "intervals", "intervals": [{"edge": [1, 5], "start": 0.5, "duration": 0.05},
+                                                      {"edge": [3, 2], "start": 1.5, "duration": 0.03}]}
+    sc = nashnet.scenario_from_dict(d)
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120)
+    assert res.ok, res.problems
+    assert res.messages["jam_notices"] == 0
+    lost = effective_denied(res, sc)
+    denied = sc.denied()
+    assert res.messages["dropped"] == int(denied.sum()) == 8
+    assert np.all(lost[denied])  # every dropped message was detected as lost
+    assert lost.sum() == res.messages["lost"] == res.messages["dropped"] + res.messages["late"]
+    sim = simulate_arrays(sc.game, sc.graph, sc.law, lost, sc.X0, sc.x_star)
+    assert rel(res.final_estimates, sim.final) < 1e-9
+    assert rel(res.error, sim.error) < 1e-9
+
+
+def test_timeout_detection_counts_late_messages(tmp_path):
+    """A deadline shorter than a hop: messages arrive after it, are counted as late and
+    not used; nothing is lost silently (received = forwarded still holds)."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=1.0, attack=False, detection="timeout",
+                                                deadline_ms=0.05))
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120)
+    assert res.messages["late"] > 0
+    assert res.messages["lost"] >= res.messages["late"]
+    assert res.ok, res.problems  # the counts add up even so
+    assert res.messages["delivered"] == len(sc.graph.edges) * sc.steps
+
+
+def test_realtime_converges_and_reports_jitter(tmp_path):
+    d = energy_dict(duration=45.0, attack=True, mode="realtime", rate_hz=400)
+    d["algorithm"]["step"] = 0.02
+    sc = nashnet.scenario_from_dict(d)
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120)
+    assert res.ok, res.problems
+    assert res.relative_error < 1e-4
+    rt = res.to_dict()["realtime"]
+    assert set(rt) == {f"player/{i}" for i in range(1, 6)}
+    for r in rt.values():
+        assert r["tick_jitter_ms"]["p50"] >= 0 and r["data_age_ms"]["p50"] > 0
+
+
+def test_baseline_runs_over_the_same_network(tmp_path):
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120, compare_baseline=True)
+    assert res.baseline is not None and res.baseline.algorithm == "baseline/hold"
+    base_sim = nashnet.simulate(sc.with_changes(kind="baseline", on_loss="hold"))
+    assert rel(res.baseline.final_estimates, base_sim.final_estimates) < 1e-9
+    assert res.baseline.messages["dropped"] == res.messages["dropped"] > 0
+    assert "baseline" in res.to_dict()
+
+
+def test_malformed_messages_are_dropped_and_counted(tmp_path):
+    """Garbage on the players' and the jammer's keys during a run: dropped, counted, and the
+    trajectory is exactly the simulator's."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=4.0))
+    seed = zconf.free_ports(1)[0]
+    run_id = "garbage-test"
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("res", run(
+        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed)))
+    t.start()
+    keys = Keys(run_id)
+    s = zenoh.open(zconf.loopback_config(None, [seed]))
+    try:
+        bad = [b"", b"\xc1", b"\x93\x01\x02\x03", b"not msgpack at all",
+               __import__("msgpack").packb({"v": 1, "kind": "est", "run": run_id})]
+        deadline = time.monotonic() + 60
+        while t.is_alive() and time.monotonic() < deadline:
+            for key in (keys.out(1), keys.inbox(2, 1), keys.flag(1, 2), keys.out(3)):
+                for b in bad:
+                    s.put(key, b)
+            time.sleep(0.05)
+    finally:
+        t.join(120)
+        s.close()
+    res = out["res"]
+    assert_matches_simulation(res, sc)
+    assert res.messages["rejected"] > 0
+    jam_rej = res.reports["jammer"]["rejected"]
+    assert jam_rej["total"] > 0
+
+
+def _children_of_run(run_id):
+    out = subprocess.run(["pgrep", "-f", run_id], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in out if int(p) != os.getpid()]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_stopping_the_launcher_stops_every_child(tmp_path, sig):
+    scen = tmp_path / "long.json"
+    import json
+    scen.write_text(json.dumps(energy_dict(duration=600.0)))
+    run_id = f"stoptest-{sig.name.lower()}"
+    p = subprocess.Popen([sys.executable, "-m", "nashnet", "run", str(scen), "--no-record", "--run", run_id,
+                          "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(_children_of_run(run_id)) < 7:
+            time.sleep(0.2)
+        assert len(_children_of_run(run_id)) >= 7, "players and jammer did not start"
+        time.sleep(1.0)
+        p.send_signal(sig)
+        p.wait(30)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and _children_of_run(run_id):
+            time.sleep(0.2)
+        assert _children_of_run(run_id) == []
+        assert p.returncode != 0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        for pid in _children_of_run(run_id):
+            os.kill(pid, signal.SIGKILL)
