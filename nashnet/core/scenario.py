@@ -106,8 +106,8 @@ class Runtime:
     mode: str = "lockstep"
     detection: str = "carrier"
     jammer: bool = True
-    rate_hz: float = 200.0  # realtime: ticks per second of wall time
-    time_scale: float = 1.0  # realtime: algorithm seconds per wall second = rate_hz * h by default
+    rate_hz: float = 200.0  # realtime: ticks per second of wall time (one Euler step a tick)
+    time_scale: float = 2.0  # realtime: algorithm seconds per wall second, = rate_hz * h
     deadline_ms: float = 200.0  # lockstep + timeout: how long to wait for a step's message
     staleness_ms: float = 50.0  # realtime + timeout: older data counts as lost
 
@@ -298,12 +298,20 @@ def _from_dict(d, source, text) -> Scenario:
     schedule = _build_schedule(_table(d, "attack", ""), graph, duration)
     rt = _table(d, "runtime", "")
     _check_keys(rt, "runtime", "runtime.")
+    # realtime: one Euler step per tick, so giving time_scale (algorithm s per wall s) fixes
+    # the tick rate; giving both must agree
+    rate_hz = _num(rt, "rate_hz", "runtime", 200.0, positive=True)
+    if "time_scale" in rt:
+        ts = _num(rt, "time_scale", "runtime", positive=True)
+        if "rate_hz" in rt and not math.isclose(ts, rate_hz * law.h, rel_tol=1e-9):
+            raise ScenarioError("runtime.time_scale", f"must equal rate_hz * step = {rate_hz * law.h:g} "
+                                "(one step a tick); give one of the two")
+        rate_hz = ts / law.h
     runtime = Runtime(
         mode=_choice(rt, "mode", "runtime", MODES, "lockstep"),
         detection=_choice(rt, "detection", "runtime", DETECTIONS, "carrier"),
         jammer=bool(rt.get("jammer", True)),
-        rate_hz=_num(rt, "rate_hz", "runtime", 200.0, positive=True),
-        time_scale=_num(rt, "time_scale", "runtime", 1.0, positive=True),
+        rate_hz=rate_hz, time_scale=rate_hz * law.h,
         deadline_ms=_num(rt, "deadline_ms", "runtime", 200.0, positive=True),
         staleness_ms=_num(rt, "staleness_ms", "runtime", 50.0, positive=True))
     if not isinstance(rt.get("jammer", True), bool):
