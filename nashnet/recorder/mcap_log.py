@@ -1,0 +1,634 @@
+"""MCAP log of a run: the writer the recorder uses and the reader replay and ``--check`` use.
+
+Layout of a nashnet MCAP file (profile ``nashnet``):
+
+* one **schema** record shared by every channel: name ``wire.SCHEMA_NAME``, encoding
+  ``jsonschema``, data = the JSON of ``wire.SCHEMA``;
+* one **channel** per Zenoh key expression (the full key, e.g. ``nashnet/run1/out/3``),
+  created on its first message, message encoding ``msgpack``;
+* **messages**: the wire bytes exactly as they arrived; ``log_time`` = receive time (ns since
+  the Unix epoch), ``publish_time`` = the sender's ``stamp`` when the bytes are a msgpack map
+  with an integer ``stamp`` (else the receive time), ``sequence`` = 1, 2, 3 ... per channel;
+* **metadata** records, written at open so that a killed recorder keeps them: whatever the
+  caller passes (see :func:`run_metadata` for the names replay understands), and at a clean
+  close a final ``counts`` record (topic -> number of messages written on it);
+* **attachments** (the scenario file).
+
+Chunks are zstd-compressed; the writer closes the chunk in progress and flushes it to the
+operating system at least every ``flush_interval`` seconds (default 0.5 s), so a SIGKILLed
+recorder loses at most that much.  Python's buffered file and python-mcap's chunk builder are
+the only places data waits; once ``Writer.flush()`` has run, the bytes are in the page cache and
+survive the death of the process (``fsync`` additionally makes them survive a power loss).
+
+Reading: :func:`read_log` opens the file with python-mcap's seeking reader to get the summary
+(present only in a cleanly closed file), then walks the data section record by record, stopping
+at the first record that is not complete; every complete chunk of a truncated file is recovered.
+One code path serves clean and truncated files; for a clean one the message count read is
+checked against the summary's statistics.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import struct
+import time
+import zlib
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, BinaryIO
+
+import msgpack
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.writer import CompressionType, Writer
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+PROFILE = "nashnet"
+MESSAGE_ENCODING = "msgpack"
+SCHEMA_ENCODING = "jsonschema"
+COUNTS_METADATA = "counts"
+
+__all__ = [
+    "COUNTS_METADATA",
+    "LogAttachment",
+    "LoggedMessage",
+    "McapLog",
+    "McapLogReader",
+    "McapLogWriter",
+    "check",
+    "read_log",
+    "run_metadata",
+    "stamp_of",
+]
+
+
+def _library_id() -> str:
+    try:
+        from importlib.metadata import version
+
+        return f"nashnet {version('nashnet')}"
+    except Exception:  # pragma: no cover - not installed
+        return "nashnet"
+
+
+def _schema_bytes() -> tuple[str, bytes]:
+    from nashnet.core import wire
+
+    if hasattr(wire, "schema_json"):
+        return wire.SCHEMA_NAME, wire.schema_json()
+    schema = wire.SCHEMA
+    if isinstance(schema, (bytes, bytearray)):
+        data = bytes(schema)
+    elif isinstance(schema, str):
+        data = schema.encode()
+    else:
+        data = json.dumps(schema, sort_keys=True, separators=(",", ":")).encode()
+    return wire.SCHEMA_NAME, data
+
+
+_unpackb = msgpack.unpackb
+
+
+def stamp_of(data: bytes) -> int | None:
+    """The sender's ``stamp`` of a wire message, or None when the bytes do not carry one.
+
+    Cheap on purpose (one msgpack unpack, no schema check): the recorder calls it for every
+    message.  Strict checking is replay's job.
+    """
+    try:
+        obj = _unpackb(data)
+    except Exception:
+        return None
+    if type(obj) is dict:
+        st = obj.get("stamp")
+        if type(st) is int and 0 <= st < 1 << 64:
+            return st
+    return None
+
+
+@dataclass(frozen=True)
+class LogAttachment:
+    name: str
+    data: bytes
+    media_type: str = "application/octet-stream"
+    create_time: int = 0
+    log_time: int = 0
+
+
+def _as_attachment(a: Any) -> LogAttachment:
+    if isinstance(a, LogAttachment):
+        return a
+    if isinstance(a, Attachment):
+        return LogAttachment(a.name, bytes(a.data), a.media_type, a.create_time, a.log_time)
+    if isinstance(a, Mapping):
+        return LogAttachment(**a)
+    if isinstance(a, (str, os.PathLike)):
+        p = os.fspath(a)
+        with open(p, "rb") as f:
+            data = f.read()
+        media = "application/toml" if p.endswith(".toml") else "application/octet-stream"
+        st = os.stat(p)
+        return LogAttachment(os.path.basename(p), data, media, int(st.st_mtime_ns), time.time_ns())
+    name, data, *rest = a
+    return LogAttachment(name, bytes(data), *rest)
+
+
+def run_metadata(
+    *,
+    run: str | None = None,
+    name: str | None = None,
+    scenario_text: str | None = None,
+    scenario_path: str | None = None,
+    ne: Iterable[float] | None = None,
+    n_players: int | None = None,
+    edges: Iterable[Iterable[int]] | None = None,
+    algorithm: Mapping[str, Any] | None = None,
+    schedule: Iterable[Any] | None = None,
+    versions: Mapping[str, str] | None = None,
+    **extra: Mapping[str, Any],
+) -> dict[str, dict[str, str]]:
+    """Metadata records in the form replay reads them (every value a string).
+
+    ``run``: {"run", "name"}; ``scenario``: {"toml", "path"}; ``ne``: {"x": JSON list};
+    ``graph``: {"n": N, "edges": JSON list of [i, j] (i receives from j)};
+    ``algorithm``: the [algorithm] table with at least ``kind`` (resilient | baseline) and
+    ``step``; ``schedule``: {"intervals": JSON list of {edge, start, duration} or lists};
+    ``versions``: package -> version.  ``extra`` adds further records (values JSON-encoded
+    unless already strings).
+    """
+
+    def s(v: Any) -> str:
+        return v if isinstance(v, str) else json.dumps(v)
+
+    md: dict[str, dict[str, str]] = {}
+    if run is not None or name is not None:
+        md["run"] = {k: v for k, v in (("run", run), ("name", name)) if v is not None}
+    if scenario_text is not None or scenario_path is not None:
+        md["scenario"] = {}
+        if scenario_text is not None:
+            md["scenario"]["toml"] = scenario_text
+        if scenario_path is not None:
+            md["scenario"]["path"] = str(scenario_path)
+    if ne is not None:
+        md["ne"] = {"x": json.dumps([float(v) for v in ne])}
+    if edges is not None or n_players is not None:
+        md["graph"] = {}
+        if n_players is not None:
+            md["graph"]["n"] = str(int(n_players))
+        if edges is not None:
+            md["graph"]["edges"] = json.dumps([[int(i), int(j)] for i, j in edges])
+    if algorithm is not None:
+        md["algorithm"] = {str(k): s(v) for k, v in algorithm.items()}
+    if schedule is not None:
+        md["schedule"] = {"intervals": json.dumps(list(schedule), default=_json_default)}
+    if versions is not None:
+        md["versions"] = {str(k): str(v) for k, v in versions.items()}
+    for rec_name, rec in extra.items():
+        md[rec_name] = {str(k): s(v) for k, v in rec.items()}
+    return md
+
+
+def _json_default(o: Any) -> Any:
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    if hasattr(o, "__dict__"):
+        return o.__dict__
+    if isinstance(o, tuple):
+        return list(o)
+    return str(o)
+
+
+class McapLogWriter:
+    """Writes received wire messages to an MCAP file, one channel per key expression.
+
+    Not thread-safe: one thread (the recorder's writer loop) owns it.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        attachments: Iterable[Any] = (),
+        *,
+        chunk_size: int = 1 << 20,
+        compression: str = "zstd",
+        flush_interval: float = 0.5,
+        fsync: bool = False,
+    ) -> None:
+        self.path = os.fspath(path)
+        self._file: BinaryIO = open(self.path, "wb")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+        self._writer.start(profile=PROFILE, library=_library_id())
+        schema_name, schema_data = _schema_bytes()
+        self._schema_id = self._writer.register_schema(schema_name, SCHEMA_ENCODING, schema_data)
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self._flush_ns = int(flush_interval * 1e9)
+        self._fsync = fsync
+        self._last_flush = time.time_ns()
+        self.messages = 0
+        self.flushes = 0
+        self.closed = False
+        for name, rec in (metadata or {}).items():
+            self.write_metadata(name, rec)
+        for a in attachments:
+            self.add_attachment(_as_attachment(a))
+        # Header, schema, metadata and attachments are on disk before the first message.
+        self.flush()
+
+    # -- writing ---------------------------------------------------------------------------
+    def channel_id(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._writer.register_channel(topic, MESSAGE_ENCODING, self._schema_id)
+            self._channels[topic] = cid
+            self._seq[topic] = 0
+        return cid
+
+    def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None) -> int:
+        """Append one message; returns its sequence number on the channel (1-based)."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self.channel_id(topic)
+        seq = self._seq[topic] + 1
+        self._seq[topic] = seq
+        if publish_time is None:
+            publish_time = stamp_of(data)
+            if publish_time is None:
+                publish_time = log_time
+        self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time, sequence=seq & 0xFFFFFFFF)
+        self.messages += 1
+        if log_time - self._last_flush >= self._flush_ns:
+            self.flush()
+        return seq
+
+    def write_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        self._writer.add_metadata(name, {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()})
+
+    def add_attachment(self, a: Any) -> None:
+        a = _as_attachment(a)
+        self._writer.add_attachment(
+            create_time=a.create_time, log_time=a.log_time or time.time_ns(), name=a.name, media_type=a.media_type, data=a.data
+        )
+
+    def maybe_flush(self, now_ns: int | None = None) -> bool:
+        """Flush if the flush interval has passed since the last flush (call when idle)."""
+        now_ns = time.time_ns() if now_ns is None else now_ns
+        if now_ns - self._last_flush >= self._flush_ns:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS (and the disk if fsync)."""
+        self._writer.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+        self._last_flush = time.time_ns()
+        self.flushes += 1
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(self._seq)
+
+    def close(self, final_metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
+        """Write the ``counts`` record (and any other final metadata), the summary, and close."""
+        if self.closed:
+            return self.counts
+        counts = self.counts
+        for name, rec in (final_metadata or {}).items():
+            self.write_metadata(name, rec)
+        self._writer.add_metadata(COUNTS_METADATA, {k: str(v) for k, v in sorted(counts.items())})
+        self._writer.finish()
+        self._file.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+        self._file.close()
+        self.closed = True
+        return counts
+
+    def __enter__(self) -> McapLogWriter:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+# -- reading ---------------------------------------------------------------------------------
+
+
+class LoggedMessage(tuple):
+    """(topic, log_time, publish_time, sequence, data) - a plain tuple with names."""
+
+    __slots__ = ()
+    _fields = ("topic", "log_time", "publish_time", "sequence", "data")
+
+    def __new__(cls, topic: str, log_time: int, publish_time: int, sequence: int, data: bytes):
+        return tuple.__new__(cls, (topic, log_time, publish_time, sequence, data))
+
+    topic = property(lambda self: self[0])
+    log_time = property(lambda self: self[1])
+    publish_time = property(lambda self: self[2])
+    sequence = property(lambda self: self[3])
+    data = property(lambda self: self[4])
+
+    def __repr__(self) -> str:
+        return f"LoggedMessage(topic={self[0]!r}, log_time={self[1]}, publish_time={self[2]}, sequence={self[3]}, data=<{len(self[4])} bytes>)"
+
+
+@dataclass
+class McapLog:
+    path: str
+    messages: list[LoggedMessage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: list[LogAttachment] = field(default_factory=list)
+    schemas: dict[str, str] = field(default_factory=dict)  # name -> encoding
+    closed_cleanly: bool = False
+    file_size: int = 0
+    recovered_bytes: int = 0  # bytes of complete records read from the start of the file
+    chunks: int = 0  # complete chunks read
+    bad_chunks: int = 0  # complete by length but undecodable (CRC, decompression): skipped
+    orphan_messages: int = 0  # messages whose channel record was not found
+    error: str | None = None  # why reading stopped before a footer, if it did
+    summary_messages: int | None = None  # message count in the summary (clean files)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        c: dict[str, int] = {}
+        for m in self.messages:
+            c[m[0]] = c.get(m[0], 0) + 1
+        return c
+
+    @property
+    def lost_bytes(self) -> int:
+        return self.file_size - self.recovered_bytes
+
+
+_MESSAGE = int(Opcode.MESSAGE)
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time (22 bytes)
+_REC_HEAD = struct.Struct("<BQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")  # message start/end time, uncompressed size, uncompressed crc
+
+
+def _chunk_records(body: bytes) -> list[tuple[int, bytes]]:
+    """The (opcode, record body) pairs inside one Chunk record's body (decompressed, CRC-checked).
+
+    Hand-rolled (python-mcap's ``breakup_chunk`` builds a dataclass per record and is ~4x slower).
+    """
+    _, _, usize, ucrc = _CHUNK_HEAD.unpack_from(body)
+    (clen,) = struct.unpack_from("<I", body, 28)
+    compression = body[32 : 32 + clen].decode()
+    pos = 32 + clen
+    (rlen,) = struct.unpack_from("<Q", body, pos)
+    data = body[pos + 8 : pos + 8 + rlen]
+    if len(data) != rlen:
+        raise McapError("chunk records truncated")
+    if compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+    elif compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(data)
+    elif compression:
+        raise McapError(f"unsupported chunk compression {compression!r}")
+    if len(data) != usize:
+        raise McapError(f"chunk decompressed to {len(data)} bytes, expected {usize}")
+    if ucrc and zlib.crc32(data) != ucrc:
+        raise McapError("chunk CRC mismatch")
+    out = []
+    append = out.append
+    unpack = _REC_HEAD.unpack_from
+    i, end = 0, len(data)
+    mv = data
+    while i < end:
+        op, ln = unpack(mv, i)
+        j = i + 9 + ln
+        if j > end:
+            raise McapError("record runs past the end of its chunk")
+        append((op, mv[i + 9 : j]))
+        i = j
+    return out
+
+
+class McapLogReader:
+    """Reads a nashnet MCAP, clean or truncated (see the module docstring)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = os.fspath(path)
+
+    def summary(self):
+        """python-mcap's Summary of a cleanly closed file, or None (truncated / no footer)."""
+        try:
+            with open(self.path, "rb") as f:
+                return SeekingReader(f).get_summary()
+        except Exception:
+            return None
+
+    def read(self, keep_messages: bool = True, on_message=None) -> McapLog:
+        """Read everything; ``on_message(LoggedMessage)`` is called for each message in file order."""
+        log = McapLog(path=self.path, file_size=os.path.getsize(self.path))
+        summary = self.summary()
+        if summary is not None and summary.statistics is not None:
+            log.summary_messages = summary.statistics.message_count
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, str] = {}
+        msgs = log.messages
+        footer = False
+        for op, body in self._records(log):
+            if op == Opcode.CHUNK:
+                try:
+                    inner = _chunk_records(body)
+                except Exception as e:  # corrupt chunk (CRC, decompression): skip it, keep going
+                    log.bad_chunks += 1
+                    log.error = f"bad chunk: {e!r}"
+                    continue
+                log.chunks += 1
+                for rop, rbody in inner:
+                    if rop == _MESSAGE:
+                        cid, seq, lt, pt = _MSG_HEAD.unpack_from(rbody)
+                        topic = channels.get(cid)
+                        if topic is None:
+                            log.orphan_messages += 1
+                            continue
+                        m = LoggedMessage(topic, lt, pt, seq, rbody[22:])
+                        if keep_messages:
+                            msgs.append(m)
+                        if on_message is not None:
+                            on_message(m)
+                    elif rop == Opcode.CHANNEL:
+                        r = Channel.read(ReadDataStream(io.BytesIO(rbody)))
+                        channels[r.id] = r.topic
+                    elif rop == Opcode.SCHEMA:
+                        r = Schema.read(ReadDataStream(io.BytesIO(rbody)))
+                        schemas[r.id] = r
+                        log.schemas[r.name] = r.encoding
+                continue
+            stream = ReadDataStream(io.BytesIO(body))
+            try:
+                if op == Opcode.MESSAGE:
+                    r = Message.read(stream, len(body))
+                    topic = channels.get(r.channel_id)
+                    if topic is None:
+                        log.orphan_messages += 1
+                        continue
+                    m = LoggedMessage(topic, r.log_time, r.publish_time, r.sequence, r.data)
+                    if keep_messages:
+                        msgs.append(m)
+                    if on_message is not None:
+                        on_message(m)
+                elif op == Opcode.CHANNEL:
+                    r = Channel.read(stream)
+                    channels[r.id] = r.topic
+                elif op == Opcode.SCHEMA:
+                    r = Schema.read(stream)
+                    schemas[r.id] = r
+                    log.schemas[r.name] = r.encoding
+                elif op == Opcode.METADATA:
+                    r = Metadata.read(stream)
+                    log.metadata[r.name] = dict(r.metadata)
+                elif op == Opcode.ATTACHMENT:
+                    r = Attachment.read(stream)
+                    log.attachments.append(_as_attachment(r))
+                elif op == Opcode.FOOTER:
+                    footer = True
+            except Exception as e:
+                log.error = f"bad record 0x{op:02x}: {e!r}"
+        log.closed_cleanly = footer and summary is not None
+        if log.closed_cleanly and log.summary_messages is not None and keep_messages:
+            if log.summary_messages != len(msgs) + log.orphan_messages:
+                log.error = f"read {len(msgs)} messages, summary says {log.summary_messages}"
+        return log
+
+    def _records(self, log: McapLog) -> Iterator[tuple[int, bytes]]:
+        """Top-level records of the file, in order, each complete; stops at the first incomplete one."""
+        size = log.file_size
+        with open(self.path, "rb") as f:
+            magic = f.read(8)
+            if magic != MCAP_MAGIC:
+                log.error = "not an MCAP file (bad magic)"
+                return
+            pos = 8
+            log.recovered_bytes = pos
+            read = f.read
+            unpack = struct.unpack
+            while True:
+                hdr = read(9)
+                if len(hdr) < 9:
+                    if log.error is None:
+                        log.error = "truncated: file ends without a footer" if hdr or pos == size else "truncated"
+                    return
+                op, length = unpack("<BQ", hdr)
+                if pos + 9 + length > size:
+                    log.error = f"truncated: record 0x{op:02x} at byte {pos} needs {length} bytes, {size - pos - 9} left"
+                    return
+                body = read(length)
+                pos += 9 + length
+                log.recovered_bytes = pos
+                yield op, body
+                if op == Opcode.FOOTER:
+                    if read(8) == MCAP_MAGIC:
+                        log.recovered_bytes = pos + 8
+                    else:
+                        log.error = "footer not followed by magic"
+                    return
+
+
+def read_log(path: str | os.PathLike) -> McapLog:
+    """Every message, metadata record and attachment of a nashnet MCAP, clean or truncated."""
+    return McapLogReader(path).read()
+
+
+def _span(first: int | None, last: int | None) -> dict[str, Any]:
+    if first is None or last is None:
+        return {"first_log_time": None, "last_log_time": None, "duration_s": 0.0}
+    return {"first_log_time": first, "last_log_time": last, "duration_s": (last - first) / 1e9}
+
+
+def check(path: str | os.PathLike) -> dict[str, Any]:
+    """What is in an MCAP log: channels and per-channel counts, whether it was closed cleanly,
+    recovered bytes against the file size, and the time span of the messages."""
+    reader = McapLogReader(path)
+    size = os.path.getsize(reader.path)
+    summary = reader.summary()
+    out: dict[str, Any] = {"path": reader.path, "file_size": size}
+    if summary is not None and summary.statistics is not None:
+        st = summary.statistics
+        chans = {cid: ch.topic for cid, ch in summary.channels.items()}
+        counts = {chans.get(cid, f"#{cid}"): n for cid, n in st.channel_message_counts.items()}
+        for topic in chans.values():
+            counts.setdefault(topic, 0)
+        with open(reader.path, "rb") as f:
+            r = SeekingReader(f)
+            metadata_names = sorted({m.name for m in r.iter_metadata()})
+            attachment_names = [a.name for a in r.iter_attachments()]
+        out.update(
+            closed_cleanly=True,
+            recovered_bytes=size,
+            lost_bytes=0,
+            messages=st.message_count,
+            channels=dict(sorted(counts.items())),
+            chunks=st.chunk_count,
+            bad_chunks=0,
+            metadata=metadata_names,
+            attachments=attachment_names,
+            error=None,
+            **_span(st.message_start_time if st.message_count else None, st.message_end_time if st.message_count else None),
+        )
+        return out
+    first: list[int | None] = [None]
+    last: list[int | None] = [None]
+    counts: dict[str, int] = {}
+
+    def on_message(m: LoggedMessage) -> None:
+        counts[m[0]] = counts.get(m[0], 0) + 1
+        lt = m[1]
+        if first[0] is None or lt < first[0]:
+            first[0] = lt
+        if last[0] is None or lt > last[0]:
+            last[0] = lt
+
+    log = reader.read(keep_messages=False, on_message=on_message)
+    out.update(
+        closed_cleanly=log.closed_cleanly,
+        recovered_bytes=log.recovered_bytes,
+        lost_bytes=log.lost_bytes,
+        messages=sum(counts.values()),
+        channels=dict(sorted(counts.items())),
+        chunks=log.chunks,
+        bad_chunks=log.bad_chunks,
+        metadata=sorted(log.metadata),
+        attachments=[a.name for a in log.attachments],
+        error=log.error,
+        **_span(first[0], last[0]),
+    )
+    return out
+
+
+def format_check(info: Mapping[str, Any]) -> str:
+    """A readable summary of :func:`check`'s result."""
+    lines = [f"{info['path']}: {'closed cleanly' if info['closed_cleanly'] else 'NOT closed cleanly (truncated)'}"]
+    pct = 100.0 * info["recovered_bytes"] / info["file_size"] if info["file_size"] else 0.0
+    lines.append(
+        f"  {info['messages']} messages on {len(info['channels'])} channels in {info['chunks']} chunks, "
+        f"span {info['duration_s']:.3f} s; read {info['recovered_bytes']} of {info['file_size']} bytes ({pct:.1f}%)"
+    )
+    if info.get("bad_chunks"):
+        lines.append(f"  {info['bad_chunks']} corrupt chunks skipped")
+    if info.get("error") and not info["closed_cleanly"]:
+        lines.append(f"  stopped: {info['error']}")
+    lines.append(f"  metadata: {', '.join(info['metadata']) or '-'}; attachments: {', '.join(info['attachments']) or '-'}")
+    width = max((len(t) for t in info["channels"]), default=0)
+    for topic, n in info["channels"].items():
+        lines.append(f"  {topic:<{width}}  {n}")
+    return "\n".join(lines)
+
+
+__all__ += ["format_check", "McapError"]

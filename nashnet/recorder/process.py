@@ -1,0 +1,550 @@
+"""The recorder process: everything under the run's key prefix, to MCAP (and live to Rerun).
+
+Data path, built so that nothing on a Zenoh thread waits for the disk or for the GIL:
+
+* one Zenoh subscriber on ``P/**`` with a ``FifoChannel`` handler: samples wait in Rust, and
+  no Python code runs on Zenoh's threads (a Python callback appending to a deque is the
+  alternative, ``receive="callback"``; it costs ~3x more CPU per message at 50k msg/s,
+  because the GIL then bounces between the Zenoh thread and the writer thread);
+* one writer thread that takes the samples off the channel, stamps the receive time, writes
+  them to :class:`McapLogWriter` (which closes a chunk at least every ``flush_interval`` s),
+  notes the ``report`` of every expected role, and hands each batch to the live Rerun sink,
+  if any (which decodes it on its own thread, see :mod:`nashnet.recorder.live`);
+* the asyncio side declares the subscriber, *then* the liveliness token ``P/alive/recorder``
+  (so the launcher's start barrier implies the recorder is already listening: nothing from
+  step 0 on is missed), waits for the writer thread, and publishes ``P/report/recorder``.
+
+It stops when every expected role's report has arrived (then lingers ``linger`` s for
+stragglers), on ``stop`` (an asyncio or threading Event; ``main`` sets it on SIGINT/SIGTERM),
+or after ``timeout`` s; in every case the MCAP file is closed cleanly with a final ``counts``
+metadata record (topic -> messages written), the same counts its report carries.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import collections
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import zenoh
+
+from nashnet.core import wire
+from nashnet.core.keys import Keys, check_role
+
+from .mcap_log import LogAttachment, McapLogWriter, run_metadata
+from .mcap_log import stamp_of as _stamp_of
+
+__all__ = [
+    "RecorderResult",
+    "run_recorder",
+    "expected_roles",
+    "recorder_argv",
+    "add_recorder_args",
+    "recorder_main",
+    "main",
+    "package_versions",
+]
+
+ROLE = "recorder"
+
+
+@dataclass
+class RecorderResult:
+    path: str
+    counts: dict[str, int]  # key expression -> messages written (all of them, own report included)
+    total: int
+    reported: list[str]  # expected roles whose report arrived
+    missing: list[str]  # expected roles whose report did not
+    stopped_by: str  # "reports" | "stop" | "timeout" | "idle"
+    no_stamp: int  # messages without a decodable stamp (publish_time = receive time)
+    max_backlog: int  # most messages the writer took in one go (capped at _Writer.BATCH)
+    seconds: float
+    file_size: int
+    flushes: int
+    live: dict[str, Any] | None = None
+    data: dict[str, Any] = field(default_factory=dict)  # what report/recorder carried
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def expected_roles(n_players: int, *, jammer: bool = True, launcher: bool = False) -> list[str]:
+    """``player/1..N`` (+ ``jammer``, + ``launcher``): the roles whose report ends a run."""
+    roles = [f"player/{i}" for i in range(1, n_players + 1)]
+    if jammer:
+        roles.append("jammer")
+    if launcher:
+        roles.append("launcher")
+    return roles
+
+
+def package_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": sys.version.split()[0]}
+    for pkg in ("nashnet", "eclipse-zenoh", "mcap", "rerun-sdk", "msgpack", "numpy", "zstandard"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+class _Writer(threading.Thread):
+    """Drains the received samples into the MCAP writer (and the live sink).
+
+    ``fifo``: a Zenoh ``FifoChannel`` handler, pulled with ``try_recv`` (samples wait in Rust,
+    no GIL is taken on the Zenoh thread); ``buf``: the deque a callback appends to.
+    """
+
+    BATCH = 4096
+
+    def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
+                 idle_timeout: float | None, linger: float, *, fifo: Any = None,
+                 buf: collections.deque | None = None) -> None:
+        super().__init__(name="nashnet-recorder-writer", daemon=True)
+        self.fifo = fifo
+        self.buf = buf
+        self.writer = writer
+        self.report_keys = dict(report_keys)  # key -> role
+        self.reported: list[str] = []
+        self.sink = sink
+        self.timeout = timeout
+        self.idle_timeout = idle_timeout
+        self.linger = linger
+        self.stop_event = threading.Event()  # external stop: finish after draining
+        self.finish_event = threading.Event()  # stop now (after draining)
+        self.stopped_by = ""
+        self.max_backlog = 0
+        self.no_stamp = 0
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+        self.last_message = time.monotonic()
+        self.lock = threading.Lock()  # drain() may also be called from the asyncio side at the end
+
+    def _write(self, key: str, data: bytes, t: int, batch: list) -> None:
+        st = _stamp_of(data)
+        if st is None:
+            self.no_stamp += 1
+            st = t
+        self.writer.write(key, data, t, st)
+        batch.append((key, data, t))
+        if key in self.report_keys:
+            self.reported.append(self.report_keys.pop(key))
+
+    def drain(self, limit: int | None = None) -> int:
+        """Write what is waiting (at most ``limit`` messages); returns how many."""
+        with self.lock:
+            batch: list = []
+            n = 0
+            limit = self.BATCH if limit is None else limit
+            if self.fifo is not None:
+                recv = self.fifo.try_recv
+                now = time.time_ns
+                put = zenoh.SampleKind.PUT
+                while n < limit:
+                    try:
+                        smp = recv()
+                    except zenoh.ZError:  # undeclared and empty
+                        break
+                    if smp is None:
+                        break
+                    if smp.kind == put:
+                        self._write(str(smp.key_expr), smp.payload.to_bytes(), now(), batch)
+                    n += 1
+            else:
+                buf = self.buf
+                k = min(len(buf), limit)
+                if k > self.max_backlog:
+                    self.max_backlog = k
+                popleft = buf.popleft
+                for _ in range(k):
+                    key, data, t = popleft()
+                    self._write(key, data, t, batch)
+                n = k
+            if n:
+                if n > self.max_backlog:
+                    self.max_backlog = n
+                if self.sink is not None:
+                    self.sink.feed(batch)
+                self.last_message = time.monotonic()
+            return n
+
+    def drain_all(self) -> int:
+        total = 0
+        while True:
+            n = self.drain()
+            total += n
+            if n == 0:
+                return total
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except BaseException as e:  # never lose the file: the caller closes it
+            self.error = e
+            self.stopped_by = self.stopped_by or f"error: {e!r}"
+        finally:
+            self.done.set()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        deadline = None if self.timeout is None else t0 + self.timeout
+        all_in_at: float | None = None
+        sleep = time.sleep
+        while True:
+            n = self.drain()
+            if n == self.BATCH:
+                continue  # more waiting: keep writing, check the rest every batch only
+            now = time.monotonic()
+            if all_in_at is None and not self.report_keys and self.reported:
+                all_in_at = now
+            if self.finish_event.is_set():
+                self.stopped_by = self.stopped_by or "stop"
+                break
+            if all_in_at is not None and now - all_in_at >= self.linger:
+                self.stopped_by = "reports"
+                break
+            if self.stop_event.is_set():
+                self.stopped_by = "stop"
+                break
+            if deadline is not None and now >= deadline:
+                self.stopped_by = "timeout"
+                break
+            if self.idle_timeout is not None and now - self.last_message >= self.idle_timeout:
+                self.stopped_by = "idle"
+                break
+            if n == 0:
+                self.writer.maybe_flush()
+                sleep(0.001)
+        self.drain_all()
+
+
+async def run_recorder(
+    session: zenoh.Session,
+    keys: Keys,
+    expect: Iterable[str],
+    out_path: str | os.PathLike,
+    metadata: Mapping[str, Mapping[str, str]] | None = None,
+    rerun_sink: Any = None,
+    *,
+    attachments: Iterable[Any] = (),
+    stop: asyncio.Event | threading.Event | None = None,
+    timeout: float | None = None,
+    idle_timeout: float | None = None,
+    linger: float = 0.3,
+    flush_interval: float = 0.5,
+    fsync: bool = False,
+    ready: asyncio.Event | None = None,
+    publish_report: bool = True,
+    declare_token: bool = True,
+    receive: str = "fifo",
+    fifo_capacity: int = 1 << 18,
+) -> RecorderResult:
+    """Record everything under ``keys.all()`` into ``out_path`` until the run ends.
+
+    expect:     roles (``player/<i>``, ``jammer``, ``launcher``) whose ``report`` ends the run.
+    metadata:   MCAP metadata records {name: {key: str}} (see :func:`mcap_log.run_metadata`),
+                written at once; ``attachments``: files / (name, bytes[, media type]) to attach.
+    rerun_sink: a started :class:`nashnet.recorder.live.LiveSink` (or None); it is closed here.
+    stop:       set it to stop early (the file is still closed cleanly).
+    timeout:    give up waiting for reports after this many seconds (None: never).
+    idle_timeout: stop when nothing has arrived for this long (None: never).
+    ready:      set once the subscriber and the liveliness token are declared.
+    receive:    ``fifo`` (default): a Zenoh FifoChannel of ``fifo_capacity`` samples that the
+                writer thread drains (no GIL on the Zenoh thread; when full it holds the sender
+                back instead of dropping); ``callback``: a callback appending to a deque.
+                Measured here (bench/bench_recorder.py): fifo takes ~3x fewer CPU per message.
+                The receive time is taken when the writer takes the sample off the channel.
+    """
+    t0 = time.monotonic()
+    expect = [check_role(r) for r in expect]
+    report_keys = {keys.report(r): r for r in expect}
+    out_path = os.fspath(out_path)
+    writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync)
+    if receive == "fifo":
+        sub = session.declare_subscriber(keys.all(), zenoh.handlers.FifoChannel(fifo_capacity))
+        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, fifo=sub.handler)
+    elif receive == "callback":
+        buf: collections.deque = collections.deque()
+        append = buf.append
+        now = time.time_ns
+        put = zenoh.SampleKind.PUT
+
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: minimal work
+            if sample.kind == put:
+                append((str(sample.key_expr), sample.payload.to_bytes(), now()))
+
+        sub = session.declare_subscriber(keys.all(), zenoh.handlers.Callback(on_sample, indirect=False))
+        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf)
+    else:
+        writer.close()
+        raise ValueError(f"receive must be 'fifo' or 'callback', not {receive!r}")
+    token = session.liveliness().declare_token(keys.alive(ROLE)) if declare_token else None
+    if ready is not None:
+        ready.set()
+    wt.start()
+    try:
+        while not wt.done.is_set():
+            if stop is not None and stop.is_set():
+                wt.stop_event.set()
+            await asyncio.sleep(0.02)
+    except asyncio.CancelledError:
+        wt.finish_event.set()
+        wt.done.wait(10)
+        raise
+    finally:
+        if not wt.done.is_set():
+            wt.finish_event.set()
+            wt.done.wait(10)
+    counts_before = writer.counts
+    missing = [r for r in expect if r not in wt.reported]
+    out_prefix = keys.prefix + "/out/"
+    data = {
+        "counts": dict(sorted(counts_before.items())),
+        "total": sum(counts_before.values()),
+        "est_out": sum(n for k, n in counts_before.items() if k.startswith(out_prefix)),
+        "path": os.path.abspath(out_path),
+        "stopped_by": wt.stopped_by,
+        "missing_reports": missing,
+        "no_stamp": wt.no_stamp,
+        "max_backlog": wt.max_backlog,
+        "error": None if wt.error is None else repr(wt.error),
+    }
+    if publish_report:
+        report = wire.Report(keys.run, ROLE, data).encode()
+        own = keys.report(ROLE)
+        try:
+            session.put(own, report, congestion_control=zenoh.CongestionControl.BLOCK)
+        except Exception:
+            pass
+        # our own report comes back through the subscriber (same session): record it too
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline and writer.counts.get(own, 0) == 0:
+            wt.drain_all()
+            await asyncio.sleep(0.005)
+    try:
+        sub.undeclare()
+    except Exception:
+        pass
+    wt.drain_all()
+    live_stats = None
+    if rerun_sink is not None:
+        try:
+            live_stats = rerun_sink.close()
+        except Exception as e:  # the live view is best-effort; the MCAP is the record
+            live_stats = {"error": repr(e)}
+    counts = writer.close()
+    if token is not None:
+        try:
+            token.undeclare()
+        except Exception:
+            pass
+    size = os.path.getsize(out_path)
+    if wt.error is not None and not isinstance(wt.error, Exception):
+        raise wt.error  # KeyboardInterrupt, SystemExit: after the file was closed
+    return RecorderResult(
+        path=out_path,
+        counts=dict(sorted(counts.items())),
+        total=sum(counts.values()),
+        reported=list(wt.reported),
+        missing=missing,
+        stopped_by=wt.stopped_by,
+        no_stamp=wt.no_stamp,
+        max_backlog=wt.max_backlog,
+        seconds=time.monotonic() - t0,
+        file_size=size,
+        flushes=writer.flushes,
+        live=live_stats,
+        data=data,
+    )
+
+
+# -- command line -----------------------------------------------------------------------------
+
+
+def add_recorder_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The flags of ``nashnet recorder``: those every nashnet process has (``--scenario``, ``--run``,
+    ``--start-timeout``, ``--json`` and Zenoh's own flags, from ``nashnet.runtime.node``) and its own."""
+    try:
+        from nashnet.runtime.node import add_common_args
+    except ImportError:  # pragma: no cover - the runtime is part of the package
+        add_common_args = None
+    if add_common_args is not None:
+        add_common_args(parser, "recorder")
+    else:  # pragma: no cover
+        from nashnet.runtime.zconf import add_zenoh_args
+
+        parser.add_argument("--run", default=os.environ.get("NASHNET_RUN", "default"), help="run id")
+        parser.add_argument("--scenario", default=os.environ.get("NASHNET_SCENARIO"), help="scenario file")
+        parser.add_argument("--start-timeout", type=float, default=60.0)
+        parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+        add_zenoh_args(parser)
+    parser.add_argument("--out", required=True, metavar="FILE.mcap", help="MCAP file to write")
+    parser.add_argument("--expect", action="append", default=[], metavar="ROLE",
+                        help="role whose report ends the run (repeatable): player/<i>, jammer, launcher")
+    parser.add_argument("--players", type=int, default=None, metavar="N",
+                        help="shorthand for --expect player/1 ... --expect player/N")
+    parser.add_argument("--metadata", metavar="FILE.json",
+                        help="more metadata records, a JSON object {name: {key: value}} (values become strings)")
+    parser.add_argument("--rerun", nargs="+", default=["none"], metavar="MODE",
+                        help="live view: none | spawn | save [FILE.rrd] (default: beside the MCAP) | connect [URL] "
+                             "(default none)")
+    parser.add_argument("--timeout", type=float, default=None, metavar="S",
+                        help="stop after S seconds even if some reports are missing")
+    parser.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                        help="stop after S seconds without any message")
+    parser.add_argument("--linger", type=float, default=0.3, metavar="S",
+                        help="keep recording S seconds after the last expected report (default 0.3)")
+    parser.add_argument("--flush-interval", type=float, default=0.5, metavar="S",
+                        help="close a chunk at least this often (default 0.5 s)")
+    parser.add_argument("--receive", choices=["fifo", "callback"], default="fifo",
+                        help="how samples reach the writer thread (default fifo: a Zenoh FifoChannel)")
+    parser.add_argument("--fsync", action="store_true", help="fsync at every flush (survive power loss too)")
+    return parser
+
+
+def _load_metadata(args: argparse.Namespace) -> tuple[dict[str, dict[str, str]], list[LogAttachment]]:
+    md: dict[str, dict[str, str]] = {}
+    atts: list[LogAttachment] = []
+    md.update(run_metadata(run=args.run, versions=package_versions()))
+    if args.scenario:
+        with open(args.scenario, "rb") as f:
+            raw = f.read()
+        text = raw.decode("utf-8", errors="replace")
+        md.update(run_metadata(scenario_text=text, scenario_path=os.path.abspath(args.scenario)))
+        md.update(_scenario_facts(args.scenario))
+        atts.append(LogAttachment(os.path.basename(args.scenario), raw, "application/toml",
+                                  os.stat(args.scenario).st_mtime_ns, time.time_ns()))
+    if args.metadata:
+        with open(args.metadata) as f:
+            extra = json.load(f)
+        for name, rec in extra.items():
+            md[str(name)] = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in rec.items()}
+    return md, atts
+
+
+def _scenario_facts(path: str) -> dict[str, dict[str, str]]:
+    """NE, graph and algorithm of a scenario file, best effort (the launcher may pass them instead)."""
+    try:
+        from nashnet.core import scenario as sc
+
+        s = sc.load(path)
+    except Exception:
+        return {}
+    out: dict[str, dict[str, str]] = {}
+    try:
+        alg = dict(s.raw.get("algorithm", {}))
+        alg.setdefault("kind", getattr(s.law, "kind", "resilient"))
+        alg.setdefault("step", getattr(s.law, "h", None))
+        out.update(run_metadata(n_players=s.N, edges=s.edge_index(), algorithm={k: v for k, v in alg.items() if v is not None}))
+    except Exception:
+        pass
+    try:
+        out.update(run_metadata(ne=[float(v) for v in s.x_star]))
+    except Exception:
+        pass
+    try:
+        out.update(run_metadata(schedule=s.schedule.to_dict().get("intervals", [])))
+    except Exception:
+        pass
+    return out
+
+
+def recorder_argv(run: str, out: str, expect: Sequence[str], *, connect: Sequence[str] = (), listen: Sequence[str] = (),
+                  scenario: str | None = None, metadata: str | None = None, rerun: Sequence[str] = ("none",),
+                  timeout: float | None = None, python: str | None = None, extra: Sequence[str] = ()) -> list[str]:
+    """argv that starts the recorder as a subprocess (``python -m nashnet.recorder.process ...``)."""
+    argv = [python or sys.executable, "-m", "nashnet.recorder.process", "--run", run, "--out", os.fspath(out)]
+    for r in expect:
+        argv += ["--expect", r]
+    for e in connect:
+        argv += ["-e", e]
+    for e in listen:
+        argv += ["-l", e]
+    if scenario:
+        argv += ["--scenario", os.fspath(scenario)]
+    if metadata:
+        argv += ["--metadata", os.fspath(metadata)]
+    argv += ["--rerun", *rerun]
+    if timeout is not None:
+        argv += ["--timeout", str(timeout)]
+    argv += list(extra)
+    return argv
+
+
+def recorder_main(args: argparse.Namespace) -> int:
+    """Run ``nashnet recorder`` with parsed ``args``; returns the exit code."""
+    from nashnet.runtime.zconf import config_from_args
+
+    from .live import LiveSink, parse_rerun_spec
+
+    try:
+        keys = Keys(args.run)
+        expect = list(args.expect)
+        if args.players:
+            expect += [f"player/{i}" for i in range(1, args.players + 1) if f"player/{i}" not in expect]
+        for r in expect:
+            check_role(r)
+        mode, target = parse_rerun_spec(args.rerun)
+        if mode == "save" and not target:
+            target = os.path.splitext(args.out)[0] + ".rrd"
+        md, atts = _load_metadata(args)
+        conf = config_from_args(args)
+    except (ValueError, OSError) as e:
+        print(f"nashnet recorder: {e}", file=sys.stderr)
+        return 2
+
+    async def go() -> RecorderResult:
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+        sink = None
+        if mode != "none":
+            sink = LiveSink(mode, target, md, run=args.run)
+            sink.start()
+        session = zenoh.open(conf)
+        try:
+            return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
+                                      timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
+                                      flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive)
+        finally:
+            session.close()
+
+    res = asyncio.run(go())
+    if args.json:
+        print(json.dumps(res.as_dict(), sort_keys=True))
+    else:
+        print(f"recorder: {res.total} messages on {len(res.counts)} keys -> {res.path} ({res.file_size} bytes) "
+              f"in {res.seconds:.2f} s; stopped by {res.stopped_by}")
+        if res.missing:
+            print(f"  no report from: {', '.join(res.missing)}")
+        if res.live:
+            print(f"  live: {res.live}")
+    if res.data.get("error"):
+        print(f"nashnet recorder: writer failed: {res.data['error']}", file=sys.stderr)
+        return 1
+    return 0 if not res.missing else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nashnet recorder", description="Record a nashnet run to MCAP.")
+    add_recorder_args(parser)
+    return recorder_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

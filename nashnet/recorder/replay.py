@@ -1,0 +1,294 @@
+"""``nashnet replay``: MCAP logs to a Rerun recording (viewer, ``--save FILE.rrd`` or ``--connect``).
+
+Rerun's own MCAP import understands protobuf and ROS 2, not msgpack, so replay reads the log
+itself (:mod:`nashnet.recorder.mcap_log`: every complete chunk, also of a truncated file),
+decodes each message strictly (:mod:`nashnet.core.wire`) and logs in bulk with
+``send_columns`` (:mod:`nashnet.recorder.entities`), with the default layout of
+:mod:`nashnet.recorder.blueprint`. Several files make one recording, each a named run (by
+default the algorithm kind from its metadata: ``resilient``, ``baseline``), so that their
+relative errors overlay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import rerun as rr
+
+from .blueprint import default_blueprint
+from .entities import RunEntities, RunInfo, entity_name
+from .live import open_recording
+from .mcap_log import McapLogReader, check, format_check
+
+__all__ = ["replay", "ReplayResult", "add_replay_args", "replay_main"]
+
+FLUSH_EVERY = 250_000  # messages between flushes (bounds the buffers of a long log)
+
+
+@dataclass
+class ReplayedRun:
+    name: str
+    path: str
+    run: str | None
+    kind: str | None
+    closed_cleanly: bool
+    file_size: int
+    recovered_bytes: int
+    messages: int
+    chunks: int
+    bad_chunks: int
+    read_error: str | None
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d.update(d.pop("stats"))
+        d["messages"] = self.messages
+        return d
+
+
+@dataclass
+class ReplayResult:
+    runs: list[ReplayedRun]
+    rrd: str | None
+    target: str
+    seconds: float
+    read_seconds: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"runs": [r.as_dict() for r in self.runs], "rrd": self.rrd, "target": self.target,
+                "seconds": round(self.seconds, 3), "read_seconds": round(self.read_seconds, 3)}
+
+
+def _names(infos: list[RunInfo], paths: list[str], names: Sequence[str] | None) -> list[str]:
+    out: list[str] = []
+    for k, (info, path) in enumerate(zip(infos, paths)):
+        if names and k < len(names) and names[k]:
+            base = names[k]
+        else:
+            base = info.display_name if len(paths) > 1 else (info.name or info.kind or "run")
+        name = entity_name(base)
+        if name in out:
+            name = entity_name(f"{base}_{os.path.splitext(os.path.basename(path))[0]}")
+        while name in out:
+            name += "_"
+        out.append(name)
+    return out
+
+
+def replay(
+    mcap_path: str | os.PathLike | Sequence[str | os.PathLike],
+    save: str | os.PathLike | None = None,
+    spawn: bool = True,
+    *,
+    connect: str | None = None,
+    names: Sequence[str] | None = None,
+    application_id: str = "nashnet",
+    recording_id: str | None = None,
+) -> ReplayResult:
+    """Turn one or more MCAP logs into one Rerun recording.
+
+    save:    write an .rrd file (no viewer); connect: send to a running viewer/server at URL;
+    else spawn a viewer if ``spawn`` (it needs a screen), else only compute (nothing is sent).
+    names:   run names, one per file (default: the metadata's algorithm kind, else run id).
+    """
+    t0 = time.perf_counter()
+    paths = [os.fspath(mcap_path)] if isinstance(mcap_path, (str, os.PathLike)) else [os.fspath(p) for p in mcap_path]
+    if not paths:
+        raise ValueError("replay needs at least one MCAP file")
+    logs = []
+    for p in paths:
+        log = McapLogReader(p).read()
+        if log.error and log.recovered_bytes <= 8 and not log.messages:
+            raise ValueError(f"{p}: {log.error}")
+        logs.append(log)
+    read_s = time.perf_counter() - t0
+    infos = [RunInfo.from_metadata(log.metadata) for log in logs]
+    run_names = _names(infos, paths, names)
+    # N for the layout: from the metadata, else from the first estimate
+    for info, log in zip(infos, logs):
+        if info.n_players is None:
+            info.n_players = _guess_players(log)
+    spans = [s for s in (_t_span(log) for log in logs) if s is not None]
+    t_range = (min(s[0] for s in spans), max(s[1] for s in spans)) if spans else None
+    bp = default_blueprint([(nm, info.n_players or 0) for nm, info in zip(run_names, infos)], t_range=t_range)
+    if save is not None:
+        mode, target = "save", os.fspath(save)
+    elif connect is not None:
+        mode, target = "connect", connect
+    elif spawn:
+        mode, target = "spawn", None
+    else:
+        mode, target = "none", None
+    rec = open_recording(mode, target, bp, application_id=application_id,
+                         recording_id=recording_id or (infos[0].run if len(infos) == 1 else None))
+    runs: list[ReplayedRun] = []
+    try:
+        for name, info, log in zip(run_names, infos, logs):
+            ents = RunEntities(rec, info, name)
+            if info.scenario:
+                rec.log(f"{ents.p['root']}/scenario", rr.TextDocument(info.scenario, media_type="text/plain"), static=True)
+            if not log.closed_cleanly:
+                pct = 100.0 * log.recovered_bytes / log.file_size if log.file_size else 0.0
+                ents._event(f"{os.path.basename(log.path)} was not closed cleanly: recovered {len(log.messages)} messages "
+                            f"from {log.recovered_bytes} of {log.file_size} bytes ({pct:.1f}%); {log.error}", "WARN", 0, 0.0)
+            add = ents.add
+            count = 0
+            for topic, log_time, _pub, _seq, data in log.messages:
+                add(topic, data, log_time)
+                count += 1
+                if count % FLUSH_EVERY == 0:
+                    ents.flush()
+            stats = ents.finish()
+            runs.append(ReplayedRun(name=name, path=log.path, run=info.run, kind=info.kind,
+                                    closed_cleanly=log.closed_cleanly, file_size=log.file_size,
+                                    recovered_bytes=log.recovered_bytes, messages=len(log.messages),
+                                    chunks=log.chunks, bad_chunks=log.bad_chunks,
+                                    read_error=None if log.closed_cleanly else log.error, stats=stats))
+            log.messages = []  # free memory before the next file
+    finally:
+        rec.flush()
+        if mode != "none":
+            rec.disconnect()
+    return ReplayResult(runs=runs, rrd=target if mode == "save" else None, target=mode,
+                        seconds=time.perf_counter() - t0, read_seconds=read_s)
+
+
+def _t_span(log) -> tuple[float, float] | None:
+    """Algorithm time of the first and the last estimate in the log (cheap: decodes two)."""
+    from nashnet.core import wire
+
+    def first_t(msgs) -> float | None:
+        for m in msgs:
+            if "/out/" in m.topic:
+                try:
+                    rec = wire.decode(m.data)
+                except Exception:
+                    continue
+                if rec.KIND == "est":
+                    return rec.t
+        return None
+
+    a, b = first_t(log.messages), first_t(reversed(log.messages))
+    return None if a is None or b is None else (min(a, 0.0), b)
+
+
+def _guess_players(log) -> int | None:
+    from nashnet.core import wire
+
+    for m in log.messages:
+        if "/out/" in m.topic:
+            try:
+                rec = wire.decode(m.data)
+            except Exception:
+                continue
+            if rec.KIND == "est":
+                return len(rec.psi_in)
+    return None
+
+
+# -- command line -----------------------------------------------------------------------------
+
+
+def add_replay_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("mcap", nargs="+", metavar="FILE.mcap", help="MCAP log(s); several files are overlaid as named runs")
+    parser.add_argument("--save", metavar="FILE.rrd", help="write a Rerun .rrd file instead of opening a viewer")
+    parser.add_argument("--connect", metavar="URL", help="send to a running Rerun viewer/server (e.g. rerun+http://127.0.0.1:9876/proxy)")
+    parser.add_argument("--no-spawn", action="store_true", help="do not start a viewer (only decode and summarise)")
+    parser.add_argument("--name", action="append", default=None, metavar="NAME",
+                        help="name of each run, in file order (default: the algorithm kind in the metadata)")
+    parser.add_argument("--check", action="store_true",
+                        help="only check the file(s): channels, counts, closed cleanly, recovered bytes, time span")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    return parser
+
+
+def _fmt_run(r: ReplayedRun) -> list[str]:
+    st = r.stats
+    head = f"{r.name}: {r.path} ({r.kind or 'kind ?'}, run {r.run or '?'})"
+    lines = [head]
+    if r.closed_cleanly:
+        lines.append(f"  closed cleanly; {r.messages} messages in {r.chunks} chunks")
+    else:
+        pct = 100.0 * r.recovered_bytes / r.file_size if r.file_size else 0.0
+        lines.append(f"  NOT closed cleanly: recovered {r.messages} messages from {r.recovered_bytes} of "
+                     f"{r.file_size} bytes ({pct:.1f}%) in {r.chunks} complete chunks; {r.read_error}")
+    kinds = ", ".join(f"{k} {n}" for k, n in st.get("by_kind", {}).items())
+    lines.append(f"  by kind: {kinds or '-'}")
+    steps = st.get("steps", {})
+    if steps:
+        lines.append("  steps logged per player: " + ", ".join(f"{j}: {n}" for j, n in steps.items()))
+    err = st.get("relative_error")
+    lines.append(f"  final relative error: {err:.3e} ({st.get('error_steps', 0)} steps with all estimates)"
+                 if err is not None else "  relative error: not computed (no NE in metadata or no complete step)")
+    rej = st.get("rejected", {})
+    lines.append(f"  attacks on/off: {st.get('attacks_on', 0)}/{st.get('attacks_off', 0)}; "
+                 f"late (as the receivers reported): {st.get('late', 0)}; "
+                 f"rejected here: {rej.get('total', 0)}" + (f" {rej.get('reasons')}" if rej.get("total") else "")
+                 + f", by the participants: {st.get('rejected_by_participants', 0)}"
+                 + (f"; duplicates: {st['duplicates']}" if st.get("duplicates") else ""))
+    if st.get("reports"):
+        lines.append(f"  reports from: {', '.join(st['reports'])}")
+    return lines
+
+
+def replay_main(args: argparse.Namespace) -> int:
+    """Run ``nashnet replay`` with parsed ``args``. Exit code: 0 ok; with --check, 3 if a file
+    was not closed cleanly (its complete chunks are still readable); 1 on an unreadable file."""
+    if args.check:
+        infos = []
+        code = 0
+        for p in args.mcap:
+            try:
+                info = check(p)
+            except OSError as e:
+                info = {"path": p, "error": str(e), "closed_cleanly": False, "readable": False}
+                code = 1
+            else:
+                info["readable"] = info.get("recovered_bytes", 0) > 8
+                if not info["readable"]:
+                    code = 1
+                elif not info["closed_cleanly"] and code == 0:
+                    code = 3
+            infos.append(info)
+        if args.json:
+            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True))
+        else:
+            for info in infos:
+                print(format_check(info) if "channels" in info else f"{info['path']}: {info['error']}")
+        return code
+    try:
+        res = replay(args.mcap, save=args.save, spawn=not args.no_spawn, connect=args.connect, names=args.name)
+    except (OSError, ValueError) as e:
+        if args.json:
+            print(json.dumps({"error": str(e)}))
+        else:
+            print(f"nashnet replay: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(res.as_dict(), sort_keys=True))
+        return 0
+    for r in res.runs:
+        print("\n".join(_fmt_run(r)))
+    where = {"save": f"saved to {res.rrd}", "connect": f"sent to {args.connect}", "spawn": "sent to a new viewer",
+             "none": "nothing sent (--no-spawn)"}[res.target]
+    print(f"replayed {sum(r.messages for r in res.runs)} messages in {res.seconds:.2f} s "
+          f"(reading {res.read_seconds:.2f} s); {where}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nashnet replay", description="MCAP log(s) to Rerun.")
+    add_replay_args(parser)
+    return replay_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

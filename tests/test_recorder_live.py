@@ -1,0 +1,138 @@
+"""Live Rerun streaming from the recorder process (--rerun save FILE.rrd), over real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from nashnet.recorder import mcap_log as ml
+from nashnet.recorder.live import LiveSink, parse_rerun_spec
+from nashnet.recorder.process import recorder_argv
+from nashnet.recorder.synthetic import SyntheticRun
+from nashnet.runtime.zconf import free_ports, loopback_endpoint
+
+PY = sys.executable
+RERUN = os.path.join(os.path.dirname(PY), "rerun")
+
+
+def _rerun_processes() -> set[int]:
+    found = set()
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    exe = f.read().split(b"\0")[0]
+            except OSError:
+                continue
+            if exe.endswith(b"/rerun") or b"rerun_cli" in exe:
+                found.add(int(pid))
+    return found
+
+
+@pytest.fixture(scope="module")
+def rerun_env(tmp_path_factory):
+    home = tmp_path_factory.mktemp("home")
+    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_DATA_HOME=str(home / ".local/share"), XDG_CACHE_HOME=str(home / ".cache"))
+    r = subprocess.run([RERUN, "analytics", "disable"], env=env, capture_output=True, text=True, timeout=60,
+                       start_new_session=True)
+    assert r.returncode == 0, r.stderr
+    before = _rerun_processes()
+    yield env
+    assert _rerun_processes() - before == set(), "a Rerun process was left running"
+
+
+def _wait_port(port: int, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(port)
+
+
+def test_parse_rerun_spec():
+    assert parse_rerun_spec(["none"]) == ("none", None)
+    assert parse_rerun_spec(["spawn"]) == ("spawn", None)
+    assert parse_rerun_spec(["save", "a.rrd"]) == ("save", "a.rrd")
+    assert parse_rerun_spec("save=a.rrd") == ("save", "a.rrd")
+    assert parse_rerun_spec(["connect", "rerun+http://127.0.0.1:9876/proxy"]) == ("connect", "rerun+http://127.0.0.1:9876/proxy")
+    assert parse_rerun_spec(["connect"]) == ("connect", None)
+    assert parse_rerun_spec(["save"]) == ("save", None)  # the recorder puts it beside the MCAP
+    for bad in (["save", "a", "b"], ["spawn", "x"], ["bogus"]):
+        with pytest.raises(ValueError):
+            parse_rerun_spec(bad)
+
+
+def test_recorder_streams_live_to_rrd(tmp_path, rerun_env):
+    run = "live1"
+    (port,) = free_ports(1)
+    out, rrd = tmp_path / "live.mcap", tmp_path / "live.rrd"
+    meta = tmp_path / "meta.json"
+    srun = SyntheticRun(run=run, steps=400)
+    meta.write_text(json.dumps(srun.metadata()))
+    argv = recorder_argv(run, str(out), [f"player/{i}" for i in range(1, 6)] + ["jammer"], listen=[loopback_endpoint(port)],
+                         metadata=str(meta), rerun=("save", str(rrd)), timeout=40,
+                         extra=["--no-multicast-scouting", "--json"])
+    rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=rerun_env,
+                           start_new_session=True)
+    pub = None
+    try:
+        _wait_port(port)
+        pub = subprocess.Popen([PY, "-m", "nashnet.recorder.synthetic", "--run", run, "--steps", "400", "--rate", "20000",
+                                "-e", loopback_endpoint(port), "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        pub_out, pub_err = pub.communicate(timeout=40)
+        rec_out, rec_err = rec.communicate(timeout=40)
+    finally:
+        for p in (rec, pub):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.communicate()
+    assert pub.returncode == 0, pub_err
+    assert rec.returncode == 0, rec_err
+    res = json.loads(rec_out)
+    live = res["live"]
+    assert live["error"] is None and live["dropped"] == 0
+    assert live["messages"] == res["total"]  # every recorded message went to the live view
+    assert live["batches"] >= 2  # in batches, not one by one, not all at the end
+    log = ml.read_log(out)
+    assert log.metadata["ne"] == srun.metadata()["ne"]
+    r = subprocess.run([RERUN, "rrd", "verify", str(rrd)], env=rerun_env, capture_output=True, text=True, timeout=120,
+                       start_new_session=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, list] = {}
+    for c in RrdReader(str(rrd)).stream().to_chunks():
+        if c.is_static:
+            continue
+        rb = c.to_record_batch()
+        if "Scalars:scalars" in rb.schema.names:
+            rows.setdefault(c.entity_path, []).extend(zip(rb.column("step").to_pylist(), rb.column("Scalars:scalars").to_pylist()))
+    final = srun.final_estimates()
+    for j in range(1, 6):
+        est = sorted(rows[f"/resilient/estimates/p{j}"])
+        assert [s for s, _ in est] == list(range(400))
+        np.testing.assert_array_equal(est[-1][1], final[j])
+    assert len(rows["/error/resilient/log10"]) == 400
+    assert live["relative_error"] == pytest.approx(
+        np.linalg.norm(np.concatenate([final[j] for j in range(1, 6)]) - np.tile(srun.ne, 5)) / np.linalg.norm(np.tile(srun.ne, 5)))
+
+
+def test_live_sink_none_mode_decodes_without_sending(tmp_path):
+    srun = SyntheticRun(steps=50)
+    sink = LiveSink("none", None, srun.metadata(), interval=0.02).start()
+    items = list(srun.messages())
+    for i in range(0, len(items), 100):
+        sink.feed(items[i:i + 100])
+    stats = sink.close()
+    assert stats["messages"] == len(items) and stats["error"] is None and stats["relative_error"] is not None

@@ -1,0 +1,160 @@
+"""MCAP log: write protocol-exact messages (built with nashnet.core.wire), read them back."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import msgpack
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from nashnet.core import wire
+from nashnet.core.keys import Keys
+from nashnet.recorder import mcap_log as ml
+from nashnet.recorder.synthetic import SyntheticRun, write_synthetic_mcap
+
+RUN = "t1"
+K = Keys(RUN)
+
+
+def _messages(steps: int = 50, N: int = 3):
+    """(key, bytes, log_time, stamp) of a small protocol-exact exchange."""
+    out = []
+    t = 1_800_000_000_000_000_000
+    for k in range(steps):
+        for j in range(1, N + 1):
+            stamp = t - 1000 * j - 7  # sender's clock, before the receive time
+            data = wire.Estimate(RUN, j, k, k * 0.1, np.full(N, float(k + j)), np.zeros(N, np.int8),
+                                 np.zeros(N, np.int8), stamp=stamp).encode()
+            out.append((K.out(j), data, t, stamp))
+            t += 500
+        if k == 10:
+            stamp = t - 3
+            out.append((K.jam(2, 1), wire.AttackEvent(RUN, (2, 1), True, k, k * 0.1, stamp=stamp).encode(), t, stamp))
+            t += 500
+    stamp = t - 11
+    out.append((K.report("player/1"), wire.Report(RUN, "player/1", {"steps": steps}, stamp=stamp).encode(), t, stamp))
+    return out
+
+
+def test_roundtrip_counts_metadata_attachment_sequence_publish_time(tmp_path):
+    path = tmp_path / "a.mcap"
+    msgs = _messages()
+    md = ml.run_metadata(run=RUN, scenario_text="[game]\nkind = 'energy'\n", ne=[1.0, 2.0, 3.0], n_players=3,
+                         edges=[(2, 1), (3, 2), (1, 3)], algorithm={"kind": "resilient", "step": 0.1},
+                         versions={"nashnet": "test"})
+    with ml.McapLogWriter(path, md, [("scenario.toml", b"[game]\n", "application/toml")]) as w:
+        for key, data, t, _ in msgs:
+            w.write(key, data, t)
+    log = ml.read_log(path)
+    assert log.closed_cleanly and log.error is None
+    assert log.recovered_bytes == log.file_size == os.path.getsize(path)
+    assert len(log.messages) == len(msgs)
+    # per channel: counts, sequence 1..n in order, data byte-identical, times
+    expected_counts: dict[str, int] = {}
+    for key, *_ in msgs:
+        expected_counts[key] = expected_counts.get(key, 0) + 1
+    assert log.counts == expected_counts
+    seq: dict[str, int] = {}
+    for m, (key, data, t, stamp) in zip(log.messages, msgs):
+        seq[key] = seq.get(key, 0) + 1
+        assert (m.topic, m.data, m.log_time, m.publish_time, m.sequence) == (key, data, t, stamp, seq[key])
+    # metadata as given, plus the final counts record
+    for name, rec in md.items():
+        assert log.metadata[name] == rec
+    assert {k: int(v) for k, v in log.metadata["counts"].items()} == expected_counts
+    assert json.loads(log.metadata["ne"]["x"]) == [1.0, 2.0, 3.0]
+    assert [(a.name, a.data, a.media_type) for a in log.attachments] == [("scenario.toml", b"[game]\n", "application/toml")]
+    # the file as python-mcap sees it: one schema shared by all channels, msgpack encoding, zstd chunks
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert len(summary.schemas) == 1
+    (schema,) = summary.schemas.values()
+    assert schema.name == wire.SCHEMA_NAME and schema.encoding == "jsonschema"
+    assert json.loads(schema.data) == wire.SCHEMA
+    assert sorted(ch.topic for ch in summary.channels.values()) == sorted(expected_counts)
+    assert {ch.message_encoding for ch in summary.channels.values()} == {"msgpack"}
+    assert {ch.schema_id for ch in summary.channels.values()} == {schema.id}
+    assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    # and the strict decoder accepts every stored message on the key it came on
+    for m in log.messages:
+        assert wire.decode(m.data, key=m.topic, run=RUN).stamp == m.publish_time
+
+
+def test_check_summarises_a_clean_file(tmp_path):
+    path = tmp_path / "s.mcap"
+    run, counts = write_synthetic_mcap(str(path), SyntheticRun(steps=30))
+    info = ml.check(path)
+    assert info["closed_cleanly"] and info["channels"] == dict(sorted(counts.items()))
+    assert info["messages"] == sum(counts.values())
+    assert info["recovered_bytes"] == info["file_size"] and info["lost_bytes"] == 0
+    assert info["duration_s"] == pytest.approx((sum(counts.values()) - 1) * run.dt_ns / 1e9)
+    assert {"scenario", "ne", "graph", "algorithm", "counts"} <= set(info["metadata"])
+    assert info["attachments"] == ["scenario.toml"]
+    text = ml.format_check(info)
+    assert "closed cleanly" in text and K.out(1).replace(RUN, "synth") in text
+
+
+def test_undecodable_bytes_are_kept_and_get_receive_time(tmp_path):
+    path = tmp_path / "u.mcap"
+    junk = [b"\xc1not msgpack", msgpack.packb([1, 2, 3]), msgpack.packb({"stamp": "x"})]
+    with ml.McapLogWriter(path) as w:
+        for i, d in enumerate(junk):
+            w.write(K.out(1), d, 1000 + i)
+    log = ml.read_log(path)
+    assert [(m.data, m.log_time, m.publish_time) for m in log.messages] == [(d, 1000 + i, 1000 + i) for i, d in enumerate(junk)]
+
+
+def test_flushed_chunks_are_readable_before_close(tmp_path):
+    """What the writer flushed (at least every flush_interval of receive time) is on disk."""
+    path = tmp_path / "f.mcap"
+    w = ml.McapLogWriter(path, {"run": {"run": RUN}}, flush_interval=0.5)
+    t0 = 1_800_000_000_000_000_000
+    data = wire.Report(RUN, "player/1", {}, stamp=t0).encode()
+    for i in range(2000):  # 2 s of receive time, 1 ms apart
+        w.write(K.report("player/1"), data, t0 + i * 1_000_000)
+    log = ml.read_log(path)  # the writer is still open: no footer yet
+    assert not log.closed_cleanly and log.metadata["run"] == {"run": RUN}
+    last = max(m.log_time for m in log.messages)
+    assert last >= t0 + 1_999 * 1_000_000 - 500_000_000  # at most one flush interval behind
+    assert [m.sequence for m in log.messages] == list(range(1, len(log.messages) + 1))
+    w.close()
+    assert ml.read_log(path).closed_cleanly
+
+
+def test_truncated_file_recovers_every_complete_chunk(tmp_path):
+    full = tmp_path / "full.mcap"
+    run = SyntheticRun(steps=400)
+    w = ml.McapLogWriter(full, run.metadata(), chunk_size=16 * 1024)
+    for key, data, t in run.messages():
+        w.write(key, data, t)
+    w.flush()
+    unclosed = full.read_bytes()  # as a killed writer leaves it: no summary, no footer
+    w.close()
+    all_msgs = ml.read_log(full).messages
+    for cut in (len(unclosed), len(unclosed) - 3, len(unclosed) // 2, len(unclosed) // 5 + 11, 200):
+        p = tmp_path / f"cut{cut}.mcap"
+        p.write_bytes(unclosed[:cut])
+        log = ml.read_log(p)
+        assert not log.closed_cleanly and log.error
+        assert log.file_size == cut and log.recovered_bytes <= cut
+        assert log.messages == all_msgs[: len(log.messages)]  # a prefix, nothing invented
+        info = ml.check(p)
+        assert not info["closed_cleanly"] and info["messages"] == len(log.messages)
+        assert info["recovered_bytes"] == log.recovered_bytes
+        if cut == len(unclosed):
+            assert len(log.messages) == len(all_msgs)  # every flushed chunk
+            assert log.metadata["ne"] == run.metadata()["ne"]
+    # a reader that needs the footer refuses the same bytes
+    with open(tmp_path / f"cut{len(unclosed) // 2}.mcap", "rb") as f:
+        with pytest.raises(Exception):
+            list(make_reader(f).iter_messages())
+
+
+def test_not_an_mcap_file(tmp_path):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"hello world, not mcap")
+    log = ml.read_log(p)
+    assert not log.closed_cleanly and not log.messages and "magic" in log.error
