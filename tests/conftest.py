@@ -25,3 +25,21 @@ def energy_dict(duration=5.0, attack=True, **runtime):
 @pytest.fixture
 def energy_scenario():
     return lambda **kw: nashnet.scenario_from_dict(energy_dict(**kw))
+
+
+@pytest.fixture(scope="session")
+def rerun_env(tmp_path_factory):
+    """Environment for processes that use Rerun: a temporary HOME with analytics disabled,
+    so nothing is written outside it."""
+    import os
+    import subprocess
+    import sys
+
+    home = tmp_path_factory.mktemp("rerun-home")
+    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_DATA_HOME=str(home / ".local/share"), XDG_CACHE_HOME=str(home / ".cache"))
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    r = subprocess.run([rerun, "analytics", "disable"], env=env, capture_output=True, text=True,
+                       timeout=60, start_new_session=True)
+    assert r.returncode == 0, r.stderr
+    return env

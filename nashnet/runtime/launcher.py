@@ -106,13 +106,13 @@ class ErrorTracker:
 class Children:
     """The spawned processes; each in its own process group, all stopped on exit."""
 
-    def __init__(self, log_dir: Path):
+    def __init__(self, log_dir: Path, prefix: str = ""):
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
-        self.log_dir = log_dir
+        self.log_dir, self.prefix = log_dir, prefix
 
     def spawn(self, role: str, argv: list[str], env=None) -> None:
-        log = self.log_dir / (role.replace("/", "-") + ".log")
+        log = self.log_dir / (self.prefix + role.replace("/", "-") + ".log")
         self.logs[role] = log
         with open(log, "wb") as fh:
             self.procs[role] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL,
@@ -197,7 +197,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         ports[0] = seed_port
     seed = zconf.loopback_endpoint(ports[0])
     session = zenoh.open(zenoh_config if attach else zconf.loopback_config(ports[0]))
-    children = Children(run_dir)
+    children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
     tracker = ErrorTracker(sc.x_star, N, steps)
     reports: dict[str, dict] = {}
@@ -234,8 +234,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                     pass
             return zenoh.handlers.Callback(cb, indirect=False)
 
-        if not os.environ.get("NASHNET_NO_TRACK"):
-            subs.append(session.declare_subscriber(keys.out_any(), zenoh.handlers.Callback(on_out, indirect=False)))
+        subs.append(session.declare_subscriber(keys.out_any(), zenoh.handlers.Callback(on_out, indirect=False)))
         subs.append(session.declare_subscriber(keys.report_any(), threadsafe(on_report)))
         subs.append(session.declare_subscriber(f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
 
@@ -275,6 +274,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
         start_pub = session.declare_publisher(keys.start(), congestion_control=zenoh.CongestionControl.BLOCK)
         start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data={"steps": steps}).encode())
+        start_count = 1
         t_go = time.perf_counter()
 
         # watch: progress, child exits, overall timeout
@@ -296,6 +296,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             if k is None and time.monotonic() - resent > 1.0 and time.perf_counter() - t_go > 1.0:
                 # a child that joined the barrier late missed the start: say it again
                 start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data={"steps": steps}).encode())
+                start_count += 1
                 resent = time.monotonic()
             if time.monotonic() > deadline:
                 raise TimeoutError(f"run did not finish within {timeout:g} s; "
@@ -320,10 +321,31 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         session.close()
     if attach and record:
         mcap_path = reports.get("recorder", {}).get("path")
-    return _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record)
+    return _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
 
 
-def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record) -> RunResult:
+def _check_recorded(recorded: dict, reports: dict, start_count: int) -> list[str]:
+    """The MCAP holds exactly what was sent on each key: every participant's own count of
+    what it published (its report's ``published``) against the recorder's count per key."""
+    sent: dict[str, int] = {}
+    for role, rep in reports.items():
+        if role != "recorder":
+            for key, n in rep.get("published", {}).items():
+                sent[key] = sent.get(key, 0) + n
+    problems = []
+    for key in sorted(set(sent) | set(recorded)):
+        kind = key.split("/")[2] if key.count("/") >= 2 else ""
+        if kind == "report" or key.endswith("/status/recorder"):
+            continue  # reports cross in flight with the recorder's own end; checked by presence
+        want = start_count if key.endswith("/ctl/start") else sent.get(key, 0)
+        got = recorded.get(key, 0)
+        if got != want:
+            problems.append(f"{key}: sent {want}, recorded {got}")
+    return problems
+
+
+def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record,
+               start_count=1) -> RunResult:
     N, steps = sc.N, sc.steps
     problems = [f"{r} exited with code {c}" for r, c in codes.items() if c != 0]
     finals = []
@@ -380,8 +402,7 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
         messages["recorded"] = None if rec is None else rec.get("total")
         if rec is not None:
             messages["recorded_est"] = rec.get("est_out")
-            if rec.get("est_out") is not None and rec["est_out"] != sent_total:
-                problems.append(f"recorder wrote {rec['est_out']} estimates on out/*, players sent {sent_total}")
+            problems += _check_recorded(rec.get("counts", {}), reports, start_count)
     algorithm = sc.law.kind if sc.law.kind == "resilient" else f"baseline/{sc.law.on_loss}"
     return RunResult(scenario=sc.name, algorithm=algorithm, run=run_id, ne=sc.x_star.tolist(),
                      final_estimates=finals, relative_error=final_err, time_to_tol=ttt, steps=steps, tol=tol,

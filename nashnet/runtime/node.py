@@ -74,16 +74,21 @@ class Node:
         self._subs.append(self.session.declare_subscriber(
             key, zenoh.handlers.Callback(on_sample, indirect=False)))
 
-    def publisher(self, key: str):
-        """A publisher that blocks rather than drops (Zenoh's default DROP loses data)."""
+    def publisher(self, key: str) -> "CountingPublisher":
+        """A publisher that blocks rather than drops (Zenoh's default DROP loses data) and
+        counts what it sent, so every count in the final report can be checked."""
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False)
+            pub = self._pubs[key] = CountingPublisher(self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False))
         return pub
 
     def put(self, key: str, payload: bytes) -> None:
         self.publisher(key).put(payload)
+
+    def published(self) -> dict[str, int]:
+        """Messages sent per key so far (the report's own key not included)."""
+        return {k: p.count for k, p in self._pubs.items() if p.count}
 
     # --- lifecycle ----------------------------------------------------------------------
     def announce(self) -> None:
@@ -110,6 +115,7 @@ class Node:
         return start
 
     def report(self, data: dict) -> None:
+        data = {**data, "published": self.published()}
         self.put(self.keys.report(self.role), wire.Report(run=self.keys.run, role=self.role, data=data).encode())
 
     def status(self, k: int, t: float, data: dict) -> None:
@@ -127,6 +133,22 @@ class Node:
                 self._token.undeclare()
             except Exception:  # noqa: BLE001
                 pass
+
+
+class CountingPublisher:
+    """A Zenoh publisher and the number of messages put through it."""
+
+    __slots__ = ("pub", "count")
+
+    def __init__(self, pub):
+        self.pub, self.count = pub, 0
+
+    def put(self, payload: bytes) -> None:
+        self.pub.put(payload)
+        self.count += 1
+
+    def undeclare(self) -> None:
+        self.pub.undeclare()
 
 
 def print_report(role: str, data: dict, as_json: bool) -> None:
