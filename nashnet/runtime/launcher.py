@@ -454,6 +454,7 @@ def add_run_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--rerun", default="save" if demo else "none",
                    help="live Rerun: none | spawn | save (FILE.rrd beside the MCAP) | connect URL")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--port", type=int, help="the launcher's seed port on 127.0.0.1 (default: a free one)")
     if demo:
         p.add_argument("--no-baseline", action="store_true", help="skip the baseline run beside it")
     else:
@@ -483,6 +484,12 @@ def _print_summary(res: RunResult) -> None:
     print(f"messages: sent {m['sent']}, delivered {m['delivered']}, dropped by the jammer {m['dropped']}, "
           f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
           + (f", recorded {m.get('recorded')}" if "recorded" in m else ""))
+    rt = res.to_dict().get("realtime")
+    if rt:
+        jit = max(r["tick_jitter_ms"]["p99"] for r in rt.values())
+        ages = [r["data_age_ms"]["p50"] for r in rt.values() if r.get("data_age_ms")]
+        age = f", data age p50 {max(ages):.2f} ms (worst player)" if ages else ""
+        print(f"realtime: tick jitter p99 {jit:.2f} ms (worst player){age}")
     if res.mcap:
         print(f"MCAP: {res.mcap}")
     if res.baseline is not None and res.baseline.mcap:
@@ -524,7 +531,7 @@ def run_main(args) -> int:
     try:
         res = run(sc, out_dir=args.out, record=not args.no_record, rerun=args.rerun, tol=args.tol,
                   timeout=args.timeout, progress=not args.json, compare_baseline=args.baseline and not args.attach,
-                  run_id=args.run_id, attach=args.attach, zenoh_config=zc)
+                  run_id=args.run_id, attach=args.attach, zenoh_config=zc, seed_port=args.port)
     except (RuntimeError, TimeoutError) as exc:
         print(f"nashnet run: error: {exc}", file=sys.stderr)
         return 1
