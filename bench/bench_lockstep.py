@@ -3,7 +3,10 @@ jammer, with and without attacks (energy game, ring-with-chords digraph, carrier
 and beside it the floor Zenoh itself sets on this machine, measured in the same run
 (bench_zenoh_floor: publish -> relay process -> subscribe), as a ratio.
 
-    python bench/bench_lockstep.py [--steps 3000] [--players 5,10,20] [--record]
+Then what recording and live Rerun streaming cost the step rate: N = 5 with attacks, run without
+the recorder, with it (MCAP only) and with it streaming to Rerun (``--rerun save``), as ratios.
+
+    python bench/bench_lockstep.py [--steps 3000] [--players 5,10,20] [--record] [--no-live-cost]
 
 Targets on a 2-core machine: N = 5 at 2,000 steps/s or more, N = 10 at 800 or more."""
 import argparse
@@ -35,6 +38,7 @@ def main():
     ap.add_argument("--players", default="5,10,20")
     ap.add_argument("--record", action="store_true", help="with the recorder running")
     ap.add_argument("--no-floor", action="store_true")
+    ap.add_argument("--no-live-cost", action="store_true", help="skip the recorder / live Rerun comparison")
     args = ap.parse_args()
     floor = None
     if not args.no_floor:
@@ -52,6 +56,27 @@ def main():
             ratio = f"{res.steps_per_s / floor['steps_per_s_ceiling']:.2f}" if floor else "-"
             print(f"{N:>3} {str(attack):>8} {res.steps:>6} {res.steps_per_s:>8.0f} {ratio:>9} "
                   f"{res.messages['dropped']:>8} {'yes' if res.ok else 'NO':>3}", flush=True)
+    if not args.no_live_cost:
+        live_cost(out, args.steps)
+
+
+def live_cost(out: str, steps: int, N: int = 5) -> None:
+    """Step rate with no recorder, with the MCAP recorder, and with it streaming live to Rerun.
+    Interleaved twice so that drift in the machine's load hits every variant alike."""
+    variants = (("no recorder", dict(record=False)), ("MCAP", dict(record=True, rerun="none")),
+                ("MCAP + live Rerun", dict(record=True, rerun="save")))
+    rates: dict[str, list[float]] = {name: [] for name, _ in variants}
+    for _ in range(2):
+        for name, kw in variants:
+            res = run(scenario(N, steps, True), out_dir=out, timeout=600, **kw)
+            if not res.ok:
+                raise SystemExit(f"{name}: run failed: {res.problems}")
+            rates[name].append(res.steps_per_s)
+    base = max(rates["no recorder"])
+    print(f"\nrecording cost, N = {N} with attacks, best of 2 interleaved runs:")
+    for name, _ in variants:
+        r = max(rates[name])
+        print(f"  {name:<18} {r:>7.0f} steps/s  ({r / base:.2f} x no recorder)")
 
 
 if __name__ == "__main__":
