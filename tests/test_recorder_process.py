@@ -95,7 +95,7 @@ def test_recorder_subprocess_records_exactly_what_was_sent(tmp_path):
     assert all(m.publish_time <= m.log_time + 10**9 for m in log.messages)
 
 
-def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path):
+def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     run = "rec-kill"
     (port,) = free_ports(1)
     out = tmp_path / "killed.mcap"
@@ -145,6 +145,13 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path):
     j = json.loads(chk.stdout)
     assert j["closed_cleanly"] is False and j["messages"] == len(log.messages)
     assert j["recovered_bytes"] == log.recovered_bytes and j["file_size"] == log.file_size
+    # and it still replays into a Rerun recording that says what it recovered
+    rrd = tmp_path / "killed.rrd"
+    rep = subprocess.run([PY, "-m", "nashnet.recorder.replay", str(out), "--save", str(rrd)], env=rerun_env,
+                         capture_output=True, text=True, timeout=120, start_new_session=True)
+    assert rep.returncode == 0, rep.stderr
+    assert f"NOT closed cleanly: recovered {len(log.messages)} messages" in rep.stdout, rep.stdout
+    assert rrd.stat().st_size > 0
 
 
 @pytest.mark.parametrize("receive", ["fifo", "callback"])
