@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -29,21 +28,14 @@ import time
 PY = sys.executable
 
 
-def _wait_port(port: int, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(port)
+
 
 
 def run_once(tmp: str, count: int, *, live: bool = False, rate: float | None = None, express: bool = True,
              env: dict | None = None, tag: str = "", baseline_cpu: float | None = None) -> dict:
     from nashnet.recorder import mcap_log as ml
     from nashnet.recorder.process import recorder_argv
-    from nashnet.runtime.zconf import free_ports, loopback_endpoint
+    from nashnet.runtime.zconf import free_ports, loopback_endpoint, wait_port
 
     run = f"bench{tag}"
     (port,) = free_ports(1)
@@ -54,7 +46,7 @@ def run_once(tmp: str, count: int, *, live: bool = False, rate: float | None = N
                          rerun=("save", rrd) if live else ("none",), timeout=300,
                          extra=["--no-multicast-scouting", "--json"])
     rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    _wait_port(port)
+    wait_port(port, timeout=20)
     pub_argv = [PY, "-m", "nashnet.recorder.synthetic", "--run", run, "--kind", "steady", "--count", str(count),
                 "--players", str(players), "--reports", "--prebuild", "--wait", "120",
                 "-e", loopback_endpoint(port), "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"]

@@ -27,10 +27,28 @@ def energy_scenario():
     return lambda **kw: nashnet.scenario_from_dict(energy_dict(**kw))
 
 
-@pytest.fixture(scope="session")
+def rerun_processes() -> set[int]:
+    """Pids of running Rerun binaries (the viewer/server that the `rerun` wrapper starts)."""
+    import os
+
+    found = set()
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                exe = f.read().split(b"\0")[0]
+        except OSError:
+            continue
+        if exe.endswith(b"/rerun") or b"rerun_cli" in exe:
+            found.add(int(pid))
+    return found
+
+
+@pytest.fixture(scope="module")
 def rerun_env(tmp_path_factory):
-    """Environment for processes that use Rerun: a temporary HOME with analytics disabled,
-    so nothing is written outside it."""
+    """Environment for processes that use Rerun: a temporary HOME with analytics disabled, so
+    nothing is written outside it; at the end of the module, no Rerun process may be left."""
     import os
     import subprocess
     import sys
@@ -42,4 +60,6 @@ def rerun_env(tmp_path_factory):
     r = subprocess.run([rerun, "analytics", "disable"], env=env, capture_output=True, text=True,
                        timeout=60, start_new_session=True)
     assert r.returncode == 0, r.stderr
-    return env
+    before = rerun_processes()
+    yield env
+    assert rerun_processes() - before == set(), "a Rerun process was left running"

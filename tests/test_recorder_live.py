@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -16,47 +14,13 @@ from nashnet.recorder import mcap_log as ml
 from nashnet.recorder.live import LiveSink, parse_rerun_spec
 from nashnet.recorder.process import recorder_argv
 from nashnet.recorder.synthetic import SyntheticRun
-from nashnet.runtime.zconf import free_ports, loopback_endpoint
+from nashnet.runtime.zconf import free_ports, loopback_endpoint, wait_port
 
 PY = sys.executable
 RERUN = os.path.join(os.path.dirname(PY), "rerun")
 
 
-def _rerun_processes() -> set[int]:
-    found = set()
-    for pid in os.listdir("/proc"):
-        if pid.isdigit():
-            try:
-                with open(f"/proc/{pid}/cmdline", "rb") as f:
-                    exe = f.read().split(b"\0")[0]
-            except OSError:
-                continue
-            if exe.endswith(b"/rerun") or b"rerun_cli" in exe:
-                found.add(int(pid))
-    return found
 
-
-@pytest.fixture(scope="module")
-def rerun_env(tmp_path_factory):
-    home = tmp_path_factory.mktemp("home")
-    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
-               XDG_DATA_HOME=str(home / ".local/share"), XDG_CACHE_HOME=str(home / ".cache"))
-    r = subprocess.run([RERUN, "analytics", "disable"], env=env, capture_output=True, text=True, timeout=60,
-                       start_new_session=True)
-    assert r.returncode == 0, r.stderr
-    before = _rerun_processes()
-    yield env
-    assert _rerun_processes() - before == set(), "a Rerun process was left running"
-
-
-def _wait_port(port: int, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(port)
 
 
 def test_parse_rerun_spec():
@@ -86,7 +50,7 @@ def test_recorder_streams_live_to_rrd(tmp_path, rerun_env):
                            start_new_session=True)
     pub = None
     try:
-        _wait_port(port)
+        wait_port(port)
         pub = subprocess.Popen([PY, "-m", "nashnet.recorder.synthetic", "--run", run, "--steps", "400", "--rate", "20000",
                                 "-e", loopback_endpoint(port), "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,20 +18,13 @@ from nashnet.recorder import mcap_log as ml
 from nashnet.recorder.process import recorder_argv, run_recorder
 from nashnet.recorder.synthetic import SyntheticRun
 from nashnet.runtime.barrier import declare_block_publisher, wait_for_roles, wait_matching
-from nashnet.runtime.zconf import free_ports, loopback_config, loopback_endpoint
+from nashnet.runtime.zconf import free_ports, loopback_config, loopback_endpoint, wait_port
 
 PY = sys.executable
 ZFLAGS = ["--no-multicast-scouting"]
 
 
-def _wait_port(port: int, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on {port}")
+
 
 
 def _publisher(run: str, port: int, *args: str) -> subprocess.Popen:
@@ -60,7 +51,7 @@ def test_recorder_subprocess_records_exactly_what_was_sent(tmp_path):
     rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pub = None
     try:
-        _wait_port(port)
+        wait_port(port)
         pub = _publisher(run, port, "--steps", "300")
         pub_out, pub_err = pub.communicate(timeout=40)
         rec_out, rec_err = rec.communicate(timeout=40)
@@ -103,7 +94,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pub = None
     try:
-        _wait_port(port)
+        wait_port(port)
         rate = 4000
         pub = _publisher(run, port, "--kind", "steady", "--rate", str(rate), "--duration", "3.5", "--players", "4")
         # let it record for a while, then kill it in the middle of the stream

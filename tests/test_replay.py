@@ -23,36 +23,6 @@ PY = sys.executable
 RERUN = os.path.join(os.path.dirname(PY), "rerun")
 
 
-def _rerun_processes() -> set[int]:
-    """Pids of running Rerun binaries (the viewer/server the `rerun` wrapper starts)."""
-    found = set()
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                argv = f.read().split(b"\0")
-        except OSError:
-            continue
-        if argv and (argv[0].endswith(b"rerun_cli/rerun") or argv[0].endswith(b"/rerun") or b"rerun_cli" in argv[0]):
-            found.add(int(pid))
-    return found
-
-
-@pytest.fixture(scope="module")
-def rerun_env(tmp_path_factory):
-    """Environment for Rerun subprocesses: a temporary HOME with analytics disabled."""
-    home = tmp_path_factory.mktemp("home")
-    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
-               XDG_DATA_HOME=str(home / ".local/share"), XDG_CACHE_HOME=str(home / ".cache"))
-    r = subprocess.run([RERUN, "analytics", "disable"], env=env, capture_output=True, text=True, timeout=60,
-                       start_new_session=True)
-    assert r.returncode == 0, r.stderr
-    before = _rerun_processes()
-    yield env
-    assert _rerun_processes() - before == set(), "a Rerun process was left running"
-
-
 @pytest.fixture
 def rerun_home(rerun_env, monkeypatch):
     """The same temporary HOME for Rerun used inside this process."""

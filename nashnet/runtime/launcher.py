@@ -206,7 +206,6 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     loop = asyncio.get_running_loop()
     all_in = asyncio.Event()
     subs = []
-    t_start = time.perf_counter()
     try:
         def on_out(sample):
             rec = wire.safe_decode(sample.payload.to_bytes(), rejected, run=run_id,

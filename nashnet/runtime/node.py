@@ -54,7 +54,7 @@ class Node:
     # --- plumbing -----------------------------------------------------------------------
     def subscribe(self, key: str, handler) -> None:
         """handler(key: str, payload: bytes) runs on the asyncio loop."""
-        loop, call = self.loop, self.loop.call_soon_threadsafe
+        call = self.loop.call_soon_threadsafe
 
         def on_sample(sample):
             try:

@@ -158,3 +158,16 @@ def free_ports(n: int) -> list[int]:
         for s in socks:
             s.close()
 
+
+
+def wait_port(port: int, timeout: float = 15.0, host: str = LOOPBACK) -> None:
+    """Block until something accepts TCP connections on ``host:port`` (a peer's listener is up)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex((host, port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on {host}:{port} after {timeout:.0f} s")
