@@ -161,37 +161,30 @@ def replay(
                         seconds=time.perf_counter() - t0, read_seconds=read_s)
 
 
-def _t_span(log) -> tuple[float, float] | None:
-    """Algorithm time of the first and the last estimate in the log (cheap: decodes two)."""
+def _first_estimate(msgs):
+    """The first ``est`` message on an ``out/`` key among ``msgs``, decoded, or None."""
     from nashnet.core import wire
 
-    def first_t(msgs) -> float | None:
-        for m in msgs:
-            if "/out/" in m.topic:
-                try:
-                    rec = wire.decode(m.data)
-                except Exception:
-                    continue
-                if rec.KIND == "est":
-                    return rec.t
-        return None
-
-    a, b = first_t(log.messages), first_t(reversed(log.messages))
-    return None if a is None or b is None else (min(a, 0.0), b)
-
-
-def _guess_players(log) -> int | None:
-    from nashnet.core import wire
-
-    for m in log.messages:
+    for m in msgs:
         if "/out/" in m.topic:
             try:
                 rec = wire.decode(m.data)
-            except Exception:
+            except Exception:  # rejected records are counted where they are replayed
                 continue
             if rec.KIND == "est":
-                return len(rec.psi_in)
+                return rec
     return None
+
+
+def _t_span(log) -> tuple[float, float] | None:
+    """Algorithm time of the first and the last estimate in the log (cheap: decodes two)."""
+    a, b = _first_estimate(log.messages), _first_estimate(reversed(log.messages))
+    return None if a is None or b is None else (min(a.t, 0.0), b.t)
+
+
+def _guess_players(log) -> int | None:
+    rec = _first_estimate(log.messages)
+    return None if rec is None else len(rec.psi_in)
 
 
 # -- command line -----------------------------------------------------------------------------
