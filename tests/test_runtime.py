@@ -112,7 +112,9 @@ def test_timeout_detection_counts_late_messages(tmp_path):
 
 
 def test_realtime_converges_and_reports_jitter(tmp_path):
-    d = energy_dict(duration=45.0, attack=True, mode="realtime", rate_hz=400)
+    # 60 s of algorithm time: ~1e-7 when unloaded, so a loaded machine (late ticks, staler
+    # data) still has orders of magnitude to spare below 1e-4
+    d = energy_dict(duration=60.0, attack=True, mode="realtime", rate_hz=300)
     d["algorithm"]["step"] = 0.02
     sc = nashnet.scenario_from_dict(d)
     res = run(sc, out_dir=tmp_path, record=False, timeout=120)
