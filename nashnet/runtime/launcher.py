@@ -354,6 +354,9 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
             problems.append(f"no report from {player_role(i)}")
             finals.append([math.nan] * sc.game.n)
             continue
+        if rep.get("steps") != steps:  # --attach: the participants may run another scenario file
+            problems.append(f"{player_role(i)} took {rep.get('steps')} steps, the scenario has {steps}: "
+                            f"not the scenario the participants run?")
         finals.append(rep["final"])
         tracker.add(steps, np.asarray(rep["final"], float))
     err = tracker.curve()

@@ -1,0 +1,90 @@
+"""``nashnet run --attach``: the coordinator of players, a jammer and a recorder started
+elsewhere. Here they are started by hand, each its own process on 127.0.0.1 the way a
+container or another host would start it, and the coordinator comes last; every process
+finds the others through the coordinator's endpoint (gossip scouting meshes the rest)."""
+import os
+import secrets
+import subprocess
+
+from nashnet.core.keys import player_role
+from nashnet.runtime.zconf import free_ports, loopback_endpoint
+
+from deploy_util import NASHNET, Procs, check_attach_run, short_energy
+
+
+def peers_of_player(sc, i: int, record: bool = True) -> str:
+    """Whom player i waits for before step 0 (what ``nashnet run`` passes its own players):
+    the jammer, the recorder and every in- and out-neighbour."""
+    nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
+    return ",".join(["jammer"] + (["recorder"] if record else []) + [player_role(j + 1) for j in nb])
+
+
+def start_participants(procs: Procs, sc, scen, run_id: str, seed: int, mcap=None) -> None:
+    """The recorder (if ``mcap``), the jammer and every player, each dialling the seed."""
+    N = sc.N
+    rec_port, jam_port, *player_ports = free_ports(2 + N)
+
+    def zflags(port):
+        return ["-l", loopback_endpoint(port), "-e", loopback_endpoint(seed), "--no-multicast-scouting"]
+
+    common = ["--scenario", str(scen), "--run", run_id, "--json", "--start-timeout", "30"]
+    players = [player_role(i) for i in range(1, N + 1)]
+    if mcap is not None:
+        procs.start("recorder", [*NASHNET, "recorder", *common, "--out", str(mcap), "--players", str(N),
+                                 "--expect", "jammer", "--timeout", "60", *zflags(rec_port)])
+    procs.start("jammer", [*NASHNET, "jammer", *common, "--peers",
+                           ",".join(players + (["recorder"] if mcap is not None else [])), *zflags(jam_port)])
+    for i, port in zip(range(1, N + 1), player_ports):
+        procs.start(player_role(i), [*NASHNET, "player", *common, "--id", str(i),
+                                     "--peers", peers_of_player(sc, i, mcap is not None), *zflags(port)])
+
+
+def coordinator(scen, run_id: str, seed: int, out_dir, *extra: str) -> list[str]:
+    return [*NASHNET, "run", str(scen), "--attach", "--run", run_id, "--json", "--timeout", "60",
+            "--out", str(out_dir), "-l", loopback_endpoint(seed), "--no-multicast-scouting", *extra]
+
+
+def test_attach_coordinates_processes_started_by_hand(tmp_path):
+    sc, scen = short_energy(tmp_path, duration=4.0)
+    run_id = f"attach-{os.getpid()}-{secrets.token_hex(3)}"
+    (seed,) = free_ports(1)
+    mcap = tmp_path / "attach.mcap"
+    procs = Procs(tmp_path)
+    try:
+        start_participants(procs, sc, scen, run_id, seed, mcap)
+        # last, as after `docker compose up` of everything else: the seed every process dials
+        procs.start("coordinator", coordinator(scen, run_id, seed, tmp_path / "runs"))
+        codes = procs.wait(list(procs.procs), timeout=60)
+    finally:
+        procs.stop_all()
+    assert codes == {name: 0 for name in procs.procs}, procs.logs()
+    # no process left behind
+    assert all(p.poll() is not None for p in procs.procs.values())
+    left = subprocess.run(["pgrep", "-f", f"--run {run_id}"], check=False, capture_output=True, text=True).stdout.split()
+    assert left == []
+
+    out = {name: procs.json(name) for name in procs.procs}
+    assert out["recorder"]["path"] == str(mcap)
+    check_attach_run(sc, out, run_id)
+
+
+def test_attach_says_so_when_the_participants_run_another_scenario(tmp_path):
+    """The coordinator loads its own copy of the scenario: one with another horizon than the
+    participants' is a failed run (exit 1, naming the difference), not a wrong summary."""
+    sc, scen = short_energy(tmp_path, duration=1.0)
+    (tmp_path / "coord").mkdir()
+    _, other = short_energy(tmp_path / "coord", duration=1.5)
+    run_id = f"mismatch-{os.getpid()}-{secrets.token_hex(3)}"
+    (seed,) = free_ports(1)
+    procs = Procs(tmp_path)
+    try:
+        start_participants(procs, sc, scen, run_id, seed)
+        procs.start("coordinator", coordinator(other, run_id, seed, tmp_path / "runs", "--no-record"))
+        codes = procs.wait(list(procs.procs), timeout=60)
+    finally:
+        procs.stop_all()
+    assert codes == {**{name: 0 for name in procs.procs}, "coordinator": 1}, procs.logs()
+    d = procs.json("coordinator")
+    assert not d["ok"]
+    assert f"player/1 took {sc.steps} steps, the scenario has 150: not the scenario the participants run?" \
+        in d["problems"]
