@@ -4,7 +4,9 @@ container or another host would start it, and the coordinator comes last; every 
 finds the others through the coordinator's endpoint (gossip scouting meshes the rest)."""
 import os
 import secrets
+import signal
 import subprocess
+import time
 
 from nashnet.core.keys import player_role
 from nashnet.runtime.zconf import free_ports, loopback_endpoint
@@ -69,22 +71,55 @@ def test_attach_coordinates_processes_started_by_hand(tmp_path):
 
 
 def test_attach_says_so_when_the_participants_run_another_scenario(tmp_path):
-    """The coordinator loads its own copy of the scenario: one with another horizon than the
-    participants' is a failed run (exit 1, naming the difference), not a wrong summary."""
+    """The coordinator loads its own copy of the scenario; the start carries its digest, so
+    participants started from another file refuse to step, say why, and the run fails at once
+    (exit 1, naming the difference), instead of a wrong summary or a wait for the timeout."""
     sc, scen = short_energy(tmp_path, duration=1.0)
     (tmp_path / "coord").mkdir()
-    _, other = short_energy(tmp_path / "coord", duration=1.5)
+    other_sc, other = short_energy(tmp_path / "coord", duration=1.5)
+    assert other_sc.digest() != sc.digest()
     run_id = f"mismatch-{os.getpid()}-{secrets.token_hex(3)}"
     (seed,) = free_ports(1)
     procs = Procs(tmp_path)
     try:
         start_participants(procs, sc, scen, run_id, seed)
         procs.start("coordinator", coordinator(other, run_id, seed, tmp_path / "runs", "--no-record"))
-        codes = procs.wait(list(procs.procs), timeout=60)
+        codes = procs.wait(list(procs.procs), timeout=40)
     finally:
         procs.stop_all()
-    assert codes == {**{name: 0 for name in procs.procs}, "coordinator": 1}, procs.logs()
-    d = procs.json("coordinator")
-    assert not d["ok"]
-    assert f"player/1 took {sc.steps} steps, the scenario has 150: not the scenario the participants run?" \
-        in d["problems"]
+    assert codes == {name: 1 for name in procs.procs}, procs.logs()
+    mine, theirs = sc.digest(), other_sc.digest()
+    for name in procs.procs:
+        if name != "coordinator":
+            assert f"digest {mine}) is not the coordinator's (digest {theirs})" in procs.stderr(name), name
+    err = procs.stderr("coordinator")
+    assert "gave up" in err and "start every participant with the same scenario file" in err, err
+
+
+def test_attach_notices_a_participant_that_dies(tmp_path):
+    """A player killed mid-run (SIGKILL: no report, no goodbye) drops its liveliness token
+    with its session; the coordinator fails the run within seconds, naming it, instead of
+    waiting out --timeout."""
+    sc, scen = short_energy(tmp_path, duration=200.0)  # far longer than the test waits
+    run_id = f"crash-{os.getpid()}-{secrets.token_hex(3)}"
+    (seed,) = free_ports(1)
+    procs = Procs(tmp_path)
+    try:
+        start_participants(procs, sc, scen, run_id, seed)
+        procs.start("coordinator", coordinator(scen, run_id, seed, tmp_path / "runs", "--no-record"))
+        # once the run is under way (the jammer has relayed), kill player 3 outright
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30 and procs.procs["coordinator"].poll() is None:
+            if "steps" in procs.stderr("coordinator") or time.monotonic() - t0 > 6:
+                break
+            time.sleep(0.2)
+        os.kill(procs.procs["player/3"].pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        codes = procs.wait(["coordinator"], timeout=30)
+        waited = time.monotonic() - t_kill
+    finally:
+        procs.stop_all()
+    assert codes == {"coordinator": 1}, procs.logs()
+    err = procs.stderr("coordinator")
+    assert "player/3 went away (its liveliness token was dropped) before it reported" in err, err
+    assert waited < 15, waited  # not the 60 s --timeout

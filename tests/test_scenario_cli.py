@@ -98,3 +98,24 @@ def test_core_is_free_of_io_libraries():
             "print(bad); sys.exit(1 if bad else 0)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_scenario_digest_is_its_content_not_its_file(tmp_path):
+    """What `nashnet run --attach` compares: the same scenario as TOML or as the launcher's
+    JSON copy has one digest; any change of content (here the attack seed) another."""
+    toml_sc = scn.load(scn.bundled("energy"))
+    (tmp_path / "copy.json").write_text(toml_sc.to_json())
+    assert scn.load(tmp_path / "copy.json").digest() == toml_sc.digest()
+    raw = json.loads(toml_sc.to_json())
+    raw["attack"]["seed"] = raw["attack"]["seed"] + 1
+    assert scn.from_dict(raw).digest() != toml_sc.digest()
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--attach"], "--attach needs --run RUN"),
+    (["--attach", "--run", "r", "--port", "7447"], "--port does nothing with --attach: listen with -l/--listen"),
+    (["--attach", "--run", "r", "--baseline"], "--baseline does nothing with --attach"),
+])
+def test_run_attach_flags_that_cannot_work_are_errors(argv, says, capsys):
+    assert main(["run", "energy", *argv]) == 2
+    assert says in capsys.readouterr().err

@@ -316,7 +316,7 @@ async def _amain(args) -> int:
         else:
             nb = sorted(set(player.senders) | set(player.receivers))
             peers = (["jammer"] if jammer else []) + [player_role(j) for j in nb]
-        start = await node.wait_start(peers, args.start_timeout)
+        start = await node.wait_start(peers, args.start_timeout, scenario=sc)
         t0 = time.perf_counter()
         if rt.mode == "lockstep":
             await player.run_lockstep()

@@ -125,7 +125,7 @@ async def _amain(args) -> int:
         node.announce()
         peers = [p for p in args.peers.split(",") if p] if args.peers else \
             [player_role(j) for j in range(1, sc.N + 1)]
-        await node.wait_start(peers, args.start_timeout)
+        await node.wait_start(peers, args.start_timeout, scenario=sc)
         jam.open_gate()
         t0 = time.perf_counter()
         # relay until every player's last step went through (or the players' reports say

@@ -4,6 +4,7 @@ game, graph, law, initial values, attack schedule and runtime settings.
 Every error names the file, the field and what is allowed."""
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import tomllib
@@ -160,6 +161,12 @@ class Scenario:
 
     def to_json(self) -> str:
         return json.dumps(self.raw, indent=1, sort_keys=True)
+
+    def digest(self) -> str:
+        """A short fingerprint of the scenario's content (not its file name or formatting):
+        participants started elsewhere check it against the coordinator's."""
+        canon = json.dumps(self.raw, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canon.encode()).hexdigest()[:16]
 
 
 def _build_game(g: dict) -> Game:

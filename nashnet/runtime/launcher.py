@@ -205,6 +205,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     jam_denied = {"now": 0}
     loop = asyncio.get_running_loop()
     all_in = asyncio.Event()
+    failures: dict[str, str] = {}  # role -> the error it reported
+    gone: dict[str, float] = {}  # role -> when its liveliness token went away
     subs = []
     try:
         def on_out(sample):
@@ -217,8 +219,17 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
             if isinstance(rec, wire.Report):
                 reports[rec.role] = rec.data
+                if rec.data.get("error"):
+                    failures.setdefault(rec.role, str(rec.data["error"]))
                 if all(r in reports for r in all_roles):
                     all_in.set()
+
+        def on_alive(sample):
+            # a participant that goes away before its report has died (or was stopped)
+            if sample.kind == zenoh.SampleKind.DELETE:
+                role = str(sample.key_expr)[len(keys.prefix) + len("/alive/"):]
+                if role in all_roles:
+                    loop.call_soon_threadsafe(gone.setdefault, role, time.monotonic())
 
         def on_attack(key, payload):
             rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
@@ -236,6 +247,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         subs.append(session.declare_subscriber(keys.out_any(), zenoh.handlers.Callback(on_out, indirect=False)))
         subs.append(session.declare_subscriber(keys.report_any(), threadsafe(on_report)))
         subs.append(session.declare_subscriber(f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
+        subs.append(session.liveliness().declare_subscriber(f"{keys.prefix}/alive/**",
+                                                            zenoh.handlers.Callback(on_alive, indirect=False)))
 
         zargs = lambda port: ["-m", "peer", "-l", zconf.loopback_endpoint(port), "-e", seed,  # noqa: E731
                               "--no-multicast-scouting"]
@@ -271,8 +284,9 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
         barrier.result()
         epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
+        start_data = {"steps": steps, "scenario": sc.digest()}
         start_pub = session.declare_publisher(keys.start(), congestion_control=zenoh.CongestionControl.BLOCK)
-        start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data={"steps": steps}).encode())
+        start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
         start_count = 1
         t_go = time.perf_counter()
 
@@ -284,6 +298,13 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             await asyncio.sleep(0.1)
             k, err = tracker.latest()
             _progress_line(label, k, steps, err, max(jam_denied["now"], 0), show)
+            if failures:
+                r, e = next(iter(failures.items()))
+                raise RuntimeError(f"{r} gave up: {e}")
+            vanished = [r for r, t in gone.items() if r not in reports and time.monotonic() - t > 2.0]
+            if vanished:  # 2 s of grace: its report may still be in flight
+                raise RuntimeError(f"{vanished[0]} went away (its liveliness token was dropped) before it "
+                                   f"reported: it crashed or was stopped; see its own output")
             status = children.poll()
             failed = {r: c for r, c in status.items() if c not in (None, 0)}
             if failed:
@@ -294,7 +315,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 break
             if k is None and time.monotonic() - resent > 1.0 and time.perf_counter() - t_go > 1.0:
                 # a child that joined the barrier late missed the start: say it again
-                start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data={"steps": steps}).encode())
+                start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
                 start_count += 1
                 resent = time.monotonic()
             if time.monotonic() > deadline:
@@ -512,10 +533,6 @@ def _apply_overrides(sc: Scenario, args) -> Scenario:
     return from_dict(raw, source=sc.path)
 
 
-def _rerun_target(arg: str, run_dir_hint: Path) -> str:
-    return arg
-
-
 def run_main(args) -> int:
     from ..cli import _scenario, emit_json
 
@@ -525,6 +542,12 @@ def run_main(args) -> int:
         if not args.run_id:
             print("nashnet run: error: --attach needs --run RUN (the run id the participants use)", file=sys.stderr)
             return 2
+        for flag, given, fix in (("--port", args.port, "listen with -l/--listen ENDPOINT"),
+                                 ("--baseline", args.baseline, "attach a second time to participants started "
+                                                               "with the baseline scenario")):
+            if given:
+                print(f"nashnet run: error: {flag} does nothing with --attach: {fix}", file=sys.stderr)
+                return 2
         try:
             zc = zconf.config_from_args(args)
         except ValueError as exc:

@@ -101,15 +101,25 @@ class Node:
         if isinstance(rec, wire.Start) and not self._start.done():
             self._start.set_result(rec)
 
-    async def wait_start(self, peers: list[str], timeout: float) -> "wire.Start":
+    async def wait_start(self, peers: list[str], timeout: float, scenario=None) -> "wire.Start":
         """Wait for the launcher's start signal, then for the liveliness tokens of the
-        peers this node exchanges data with (so their subscriptions have reached us)."""
+        peers this node exchanges data with (so their subscriptions have reached us).
+        With ``scenario``, the start must name the same scenario digest (a coordinator and
+        participants started from different files would otherwise compute nonsense)."""
         from .barrier import wait_for_roles
 
         try:
             start = await asyncio.wait_for(asyncio.shield(self._start), timeout)
         except asyncio.TimeoutError:
             raise TimeoutError(f"{self.role}: no start signal on {self.keys.start()} within {timeout:g} s") from None
+        theirs = start.data.get("scenario")
+        if scenario is not None and theirs is not None and theirs != scenario.digest():
+            msg = (f"{self.role}: my scenario ({scenario.path or scenario.name}, digest {scenario.digest()}) "
+                   f"is not the coordinator's (digest {theirs}): start every participant with the same "
+                   f"scenario file as `nashnet run`")
+            self.fail(msg)
+            await asyncio.sleep(0.2)  # closing the session at once could drop the report
+            raise RuntimeError(msg)
         if peers:
             await wait_for_roles(self.session, self.keys, peers, timeout)
         return start
@@ -117,6 +127,10 @@ class Node:
     def report(self, data: dict) -> None:
         data = {**data, "published": self.published()}
         self.put(self.keys.report(self.role), wire.Report(run=self.keys.run, role=self.role, data=data).encode())
+
+    def fail(self, error: str) -> None:
+        """Tell the coordinator this participant gives up, and why (it stops waiting for us)."""
+        self.report({"error": error})
 
     def status(self, k: int, t: float, data: dict) -> None:
         self.put(self.keys.status(self.role),
