@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -257,6 +258,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("nashnet: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `nashnet ... | head`: the reader left; not an error of ours
+        sys.stderr.close()  # and no second complaint when Python flushes stdout at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

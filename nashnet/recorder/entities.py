@@ -188,6 +188,7 @@ class RunStats:
     final: dict[int, list[float]] = field(default_factory=dict)  # player -> last estimate
     error_steps: int = 0
     final_error: float | None = None
+    final_error_step: int | None = None  # the last step with every estimate (the run's x(K) is never sent)
     attacks_on: int = 0
     attacks_off: int = 0
     reports: list[str] = field(default_factory=list)
@@ -205,6 +206,7 @@ class RunStats:
             "final_estimates": {str(j): x for j, x in sorted(self.final.items())},
             "error_steps": self.error_steps,
             "relative_error": self.final_error,
+            "relative_error_step": self.final_error_step,
             "attacks_on": self.attacks_on,
             "attacks_off": self.attacks_off,
             "reports": list(self.reports),
@@ -538,7 +540,7 @@ class RunEntities:
         last = int(np.argmax(ks))
         if self._last_err_k is None or ks[last] >= self._last_err_k:
             self._last_err_k = ks[last]
-            st.final_error = float(err[last])
+            st.final_error, st.final_error_step = float(err[last]), int(ks[last])
         return len(ks)
 
     def _flush_psi(self) -> int:

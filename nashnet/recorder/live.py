@@ -16,6 +16,8 @@ Targets (``--rerun``): ``none``; ``spawn`` (start a viewer; needs a screen); ``s
 
 from __future__ import annotations
 
+import os
+
 import collections
 import threading
 import time
@@ -60,9 +62,12 @@ def open_recording(mode: str, target: str | None, blueprint: Any, *, application
     """A RecordingStream sending to ``mode``/``target`` with ``blueprint`` as the default layout."""
     import rerun as rr
 
-    if mode == "none":
-        return rr.RecordingStream(application_id, recording_id=recording_id, default_enabled=False)
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    if mode == "none":
+        # decode and summarise only: a disabled stream would warn on every kind of call, and
+        # one with no sink would buffer everything in memory
+        rec.save(os.devnull)
+        return rec
     if mode == "save":
         if not target:
             raise ValueError("rerun save needs a file name")

@@ -219,7 +219,8 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
     if steps:
         lines.append("  steps logged per player: " + ", ".join(f"{j}: {n}" for j, n in steps.items()))
     err = st.get("relative_error")
-    lines.append(f"  final relative error: {err:.3e} ({st.get('error_steps', 0)} steps with all estimates)"
+    lines.append(f"  relative error at step {st.get('relative_error_step')}, the last one sent: {err:.3e} "
+                 f"({st.get('error_steps', 0)} steps with all estimates)"
                  if err is not None else "  relative error: not computed (no NE in metadata or no complete step)")
     rej = st.get("rejected", {})
     lines.append(f"  attacks on/off: {st.get('attacks_on', 0)}/{st.get('attacks_off', 0)}; "
