@@ -414,7 +414,8 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
         lost += e["lost"]
         late += e["late"]
         edges.append(e)
-    messages = {"sent": sent_total, "delivered": delivered, "dropped": dropped, "jam_notices": notices,
+    messages = {"sent": sent_total, "edge_sent": sum(e["sent"] or 0 for e in edges),
+                "delivered": delivered, "dropped": dropped, "jam_notices": notices,
                 "lost": lost, "late": late,
                 "rejected": sum(r["rejected"].get("total", 0) for r in reports.values()
                                 if isinstance(r.get("rejected"), dict))}
@@ -504,9 +505,12 @@ def _print_summary(res: RunResult) -> None:
     if res.baseline is not None:
         rows.append([res.baseline.algorithm, res.baseline.relative_error, res.baseline.time_to_tol])
     print(table(rows, ["algorithm", "final relative error", f"time to {res.tol:g}"]))
-    print(f"messages: sent {m['sent']}, delivered {m['delivered']}, dropped by the jammer {m['dropped']}, "
+    # one estimate a player and step goes out once and travels every out-edge of its sender
+    eq = "=" if m["edge_sent"] == m["delivered"] + m["dropped"] else "!="  # != shows up in the problems too
+    print(f"messages: {m['sent']} estimates published; on the {len(res.edges)} edges {m['edge_sent']} {eq} "
+          f"{m['delivered']} delivered + {m['dropped']} dropped by the jammer; "
           f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
-          + (f", recorded {m.get('recorded')}" if "recorded" in m else ""))
+          + (f"; {m.get('recorded')} messages of every kind recorded" if "recorded" in m else ""))
     rt = res.to_dict().get("realtime")
     if rt:
         jit = max(r["tick_jitter_ms"]["p99"] for r in rt.values())
