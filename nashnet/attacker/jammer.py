@@ -63,16 +63,25 @@ class Jammer:
                 # not every receiver's subscription may have reached us yet: hold, never drop
                 self.backlog.append((rec, payload))
                 return
-            self.relay(rec, payload)
+            out = self.relay(rec, payload)
+        # Put outside the lock: a put releases the GIL, and other senders' Zenoh threads would
+        # otherwise queue on the lock and hand the GIL back and forth. Order per edge holds:
+        # edge [i, j] carries only sender j's messages, which arrive on one link, in order.
+        for pub, data in out:
+            pub.put(data)
 
     def open_gate(self):
-        """Called once every player's liveliness token is seen: relay what waited."""
+        """Called once every player's liveliness token is seen: relay what waited (under the
+        lock, so that nothing newer overtakes the backlog)."""
         with self.lock:
             backlog, self.backlog = self.backlog, None
             for rec, payload in backlog:
-                self.relay(rec, payload)
+                for pub, data in self.relay(rec, payload):
+                    pub.put(data)
 
-    def relay(self, rec, payload):
+    def relay(self, rec, payload) -> list:
+        """Count and decide one estimate; returns the (publisher, bytes) puts to make."""
+        out = []
         self.messages += 1
         j, k = rec.src, rec.k
         if k > self.max_k[j]:
@@ -85,18 +94,19 @@ class Jammer:
             if on != self.state[e]:
                 self.state[e] = on
                 self.attacks[e] += on
-                self.jam_pub[e].put(wire.AttackEvent(
-                    run=self.keys.run, edge=e, on=on, k=k, t=rec.t).encode())
+                out.append((self.jam_pub[e], wire.AttackEvent(
+                    run=self.keys.run, edge=e, on=on, k=k, t=rec.t).encode()))
             if on:
                 self.dropped[e] += 1
                 if self.carrier:
-                    self.in_pub[e].put(wire.JamNotice(
-                        run=self.keys.run, src=j, dst=i, k=k, t=rec.t).encode())
+                    out.append((self.in_pub[e], wire.JamNotice(
+                        run=self.keys.run, src=j, dst=i, k=k, t=rec.t).encode()))
             else:
                 self.forwarded[e] += 1
-                self.in_pub[e].put(payload)
+                out.append((self.in_pub[e], payload))
         if k >= self.expected_steps - 1 and all(m >= self.expected_steps - 1 for m in self.max_k.values()):
             self.node.loop.call_soon_threadsafe(self.done.set)
+        return out
 
     def report_data(self, wall_s):
         ed = lambda d: {f"{i},{j}": v for (i, j), v in d.items()}  # noqa: E731
