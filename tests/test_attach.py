@@ -6,10 +6,13 @@ import os
 import secrets
 import signal
 import subprocess
+import threading
 import time
 
-from nashnet.core.keys import player_role
-from nashnet.runtime.zconf import free_ports, loopback_endpoint
+import zenoh
+
+from nashnet.core.keys import Keys, player_role
+from nashnet.runtime.zconf import free_ports, loopback_config, loopback_endpoint
 
 from deploy_util import NASHNET, Procs, check_attach_run, short_energy
 
@@ -107,12 +110,15 @@ def test_attach_notices_a_participant_that_dies(tmp_path):
     try:
         start_participants(procs, sc, scen, run_id, seed)
         procs.start("coordinator", coordinator(scen, run_id, seed, tmp_path / "runs", "--no-record"))
-        # once the run is under way (the jammer has relayed), kill player 3 outright
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 30 and procs.procs["coordinator"].poll() is None:
-            if "steps" in procs.stderr("coordinator") or time.monotonic() - t0 > 6:
-                break
-            time.sleep(0.2)
+        # once the run is under way (player 3 published its status of step 0), kill it outright
+        (watch_port,) = free_ports(1)
+        watcher = zenoh.open(loopback_config(watch_port, [seed]))
+        try:
+            stepping = threading.Event()
+            watcher.declare_subscriber(Keys(run_id).status("player/3"), lambda _s: stepping.set())
+            assert stepping.wait(30), "player 3 never started stepping: " + procs.logs()
+        finally:
+            watcher.close()
         os.kill(procs.procs["player/3"].pid, signal.SIGKILL)
         t_kill = time.monotonic()
         codes = procs.wait(["coordinator"], timeout=30)

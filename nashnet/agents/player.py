@@ -24,7 +24,6 @@ import argparse
 import asyncio
 import os
 import statistics
-import sys
 import threading
 import time
 
@@ -33,10 +32,9 @@ import numpy as np
 from ..core import wire
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
-from ..core.keys import player_role
-from ..core.keys import Keys
+from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
-from ..runtime.node import Node, add_common_args, open_session, print_report
+from ..runtime.node import Node, add_common_args, open_session, process_main
 
 MAX_LOST_LISTED = 100_000  # per neighbour, in the report
 STALL_TIMEOUT_S = float(os.environ.get("NASHNET_STALL_TIMEOUT", 30.0))  # lockstep+carrier never hangs
@@ -72,8 +70,8 @@ class Player:
         self.psi_out = np.zeros(self.N, np.int8)
         z = lambda: {j: 0 for j in self.senders}  # noqa: E731
         self.c_received, self.c_notices, self.c_lost, self.c_late = z(), z(), z(), z()
-        self.lost_steps = {j: [] for j in self.senders}
-        self.last_k = np.full(m, -1)  # newest step heard from each neighbour (data or notice)  # timeout: which steps were taken as lost
+        self.lost_steps = {j: [] for j in self.senders}  # timeout: which steps were taken as lost
+        self.last_k = np.full(m, -1)  # newest step heard from each neighbour (data or notice)
         self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
         self.jitter: list[float] = []
         self.ages: list[float] = []
@@ -326,20 +324,11 @@ async def _amain(args) -> int:
         await player.drain(max(0.5, 3 * rt.deadline_ms / 1e3) if rt.detection == "timeout" else 2.0)
         with player.lock:
             data = player.report_data(wall)
-        node.report(data)
-        await asyncio.sleep(0.2)  # let the report and the last flags leave before closing
-        print_report(role, data, args.json)
-        node.close()
+        await node.finish(data, args.json)  # the report and the last flags leave before closing
         return 0
     finally:
         session.close()
 
 
 def player_main(args) -> int:
-    if not args.scenario:
-        raise ScenarioError("--scenario", "required (or set NASHNET_SCENARIO)")
-    try:
-        return asyncio.run(_amain(args))
-    except (RuntimeError, TimeoutError) as exc:
-        print(f"nashnet player: error: {exc}", file=sys.stderr)
-        return 1
+    return process_main("player", _amain, args)

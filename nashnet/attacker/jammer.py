@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import sys
 import threading
 import time
 
 from ..core import wire
-from ..core.errors import ScenarioError
 from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
 from ..core.schedule import denied_at
-from ..runtime.node import Node, add_common_args, open_session, print_report
+from ..runtime.node import Node, add_common_args, open_session, process_main
 
 
 class Jammer:
@@ -160,20 +158,11 @@ async def _amain(args) -> int:
             pass
         with jam.lock:
             data = jam.report_data(wall)
-        node.report(data)
-        await asyncio.sleep(0.2)
-        print_report("jammer", data, args.json)
-        node.close()
+        await node.finish(data, args.json)
         return 0
     finally:
         session.close()
 
 
 def jammer_main(args) -> int:
-    if not args.scenario:
-        raise ScenarioError("--scenario", "required (or set NASHNET_SCENARIO)")
-    try:
-        return asyncio.run(_amain(args))
-    except (RuntimeError, TimeoutError) as exc:
-        print(f"nashnet jammer: error: {exc}", file=sys.stderr)
-        return 1
+    return process_main("jammer", _amain, args)

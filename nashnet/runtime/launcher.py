@@ -205,8 +205,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     jam_denied = {"now": 0}
     loop = asyncio.get_running_loop()
     all_in = asyncio.Event()
-    failures: dict[str, str] = {}  # role -> the error it reported
     gone: dict[str, float] = {}  # role -> when its liveliness token went away
+    alive_key = {keys.alive(r): r for r in all_roles}
     subs = []
     try:
         def on_out(sample):
@@ -219,17 +219,14 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
             if isinstance(rec, wire.Report):
                 reports[rec.role] = rec.data
-                if rec.data.get("error"):
-                    failures.setdefault(rec.role, str(rec.data["error"]))
                 if all(r in reports for r in all_roles):
                     all_in.set()
 
         def on_alive(sample):
             # a participant that goes away before its report has died (or was stopped)
-            if sample.kind == zenoh.SampleKind.DELETE:
-                role = str(sample.key_expr)[len(keys.prefix) + len("/alive/"):]
-                if role in all_roles:
-                    loop.call_soon_threadsafe(gone.setdefault, role, time.monotonic())
+            role = alive_key.get(str(sample.key_expr))
+            if role is not None and sample.kind == zenoh.SampleKind.DELETE:
+                loop.call_soon_threadsafe(gone.setdefault, role, time.monotonic())
 
         def on_attack(key, payload):
             rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
@@ -247,7 +244,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         subs.append(session.declare_subscriber(keys.out_any(), zenoh.handlers.Callback(on_out, indirect=False)))
         subs.append(session.declare_subscriber(keys.report_any(), threadsafe(on_report)))
         subs.append(session.declare_subscriber(f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
-        subs.append(session.liveliness().declare_subscriber(f"{keys.prefix}/alive/**",
+        subs.append(session.liveliness().declare_subscriber(keys.alive_any(),
                                                             zenoh.handlers.Callback(on_alive, indirect=False)))
 
         zargs = lambda port: ["-m", "peer", "-l", zconf.loopback_endpoint(port), "-e", seed,  # noqa: E731
@@ -298,9 +295,9 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             await asyncio.sleep(0.1)
             k, err = tracker.latest()
             _progress_line(label, k, steps, err, max(jam_denied["now"], 0), show)
-            if failures:
-                r, e = next(iter(failures.items()))
-                raise RuntimeError(f"{r} gave up: {e}")
+            gave_up = [(r, d["error"]) for r, d in reports.items() if d.get("error")]
+            if gave_up:
+                raise RuntimeError(f"{gave_up[0][0]} gave up: {gave_up[0][1]}")
             vanished = [r for r, t in gone.items() if r not in reports and time.monotonic() - t > 2.0]
             if vanished:  # 2 s of grace: its report may still be in flight
                 raise RuntimeError(f"{vanished[0]} went away (its liveliness token was dropped) before it "
@@ -375,9 +372,6 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
             problems.append(f"no report from {player_role(i)}")
             finals.append([math.nan] * sc.game.n)
             continue
-        if rep.get("steps") != steps:  # --attach: the participants may run another scenario file
-            problems.append(f"{player_role(i)} took {rep.get('steps')} steps, the scenario has {steps}: "
-                            f"not the scenario the participants run?")
         finals.append(rep["final"])
         tracker.add(steps, np.asarray(rep["final"], float))
     err = tracker.curve()

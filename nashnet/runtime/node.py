@@ -128,6 +128,13 @@ class Node:
         data = {**data, "published": self.published()}
         self.put(self.keys.report(self.role), wire.Report(run=self.keys.run, role=self.role, data=data).encode())
 
+    async def finish(self, data: dict, as_json: bool) -> None:
+        """The end of a participant: report, give the report time to leave, print it, close."""
+        self.report(data)
+        await asyncio.sleep(0.2)  # closing the session at once could drop the report
+        print_report(self.role, data, as_json)
+        self.close()
+
     def fail(self, error: str) -> None:
         """Tell the coordinator this participant gives up, and why (it stops waiting for us)."""
         self.report({"error": error})
@@ -163,6 +170,19 @@ class CountingPublisher:
 
     def undeclare(self) -> None:
         self.pub.undeclare()
+
+
+def process_main(command: str, amain, args) -> int:
+    """``nashnet player|jammer``: run ``amain(args)``; a failure is one line and exit 1."""
+    from ..core.errors import ScenarioError
+
+    if not args.scenario:
+        raise ScenarioError("--scenario", "required (or set NASHNET_SCENARIO)")
+    try:
+        return asyncio.run(amain(args))
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet {command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 def print_report(role: str, data: dict, as_json: bool) -> None:
