@@ -10,6 +10,9 @@ ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY nashnet ./nashnet
+COPY agents ./agents
+COPY attacker ./attacker
+COPY recorder ./recorder
 COPY scenarios ./scenarios
 RUN pip install . "eclipse-zenoh==${ZENOH_VERSION}"
 

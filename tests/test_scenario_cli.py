@@ -3,6 +3,7 @@ and the field, --json prints exactly one object with the documented keys."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -98,6 +99,28 @@ def test_core_is_free_of_io_libraries():
             "print(bad); sys.exit(1 if bad else 0)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_the_runtime_and_components_never_import_the_cli():
+    """The CLI prints; the launcher, players, jammer and recorder only return results, so no
+    import circle cli -> launcher -> cli can come back."""
+    code = ("import sys, nashnet.runtime.launcher, nashnet.agents.player, nashnet.attacker.jammer, "
+            "nashnet.recorder.process; bad = [m for m in sys.modules if m.startswith('nashnet.cli')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_the_components_sit_at_the_top_level_and_import_as_nashnet():
+    """The design card's layout: agents/, attacker/, recorder/ beside nashnet/ in the repository,
+    one import namespace once installed."""
+    import nashnet.agents.player, nashnet.attacker.jammer, nashnet.recorder.replay  # noqa: E401
+    root = Path(__file__).resolve().parents[1]
+    for mod, folder in ((nashnet.agents.player, "agents"), (nashnet.attacker.jammer, "attacker"),
+                        (nashnet.recorder.replay, "recorder")):
+        name = Path(mod.__file__).name
+        assert (root / folder / name).is_file() and not (root / "nashnet" / folder).exists()
+        assert Path(mod.__file__).parent.name == folder  # installed under the same folder name
 
 
 def test_scenario_digest_is_its_content_not_its_file(tmp_path):

@@ -3,91 +3,17 @@ or exactly one JSON object on stdout with --json. Scenario errors are one line, 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
-import time
-from pathlib import Path
 
-from .core.errors import ConvergenceError, ScenarioError
-
-
-def _scenario(arg: str):
-    """A path, or the name of a bundled scenario (energy, cournot, nonquadratic)."""
-    from .core import scenario as sc
-
-    p = Path(arg)
-    if not p.exists() and "/" not in arg and not arg.endswith((".toml", ".json")):
-        p = sc.bundled(arg)
-    return sc.load(p)
-
-
-def _jsonable(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    return v
-
-
-def emit_json(obj) -> None:
-    sys.stdout.write(json.dumps(_jsonable(obj)) + "\n")
-
-
-def _fmt(v, digits=6) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            return "inf" if v > 0 else "-inf"
-        return f"{v:.{digits}g}"
-    return str(v)
-
-
-def table(rows, headers=None) -> str:
-    """Plain aligned columns, for summaries."""
-    rows = [[_fmt(c) for c in r] for r in rows]
-    if headers:
-        rows = [list(headers)] + rows
-    widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
-    out = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows]
-    if headers:
-        out.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(out)
-
-
-class Progress:
-    """A one-line progress bar on stderr; silent unless stderr is a terminal."""
-
-    def __init__(self, label: str, enabled: bool):
-        self.label, self.enabled, self.last = label, enabled and sys.stderr.isatty(), 0.0
-
-    def __call__(self, k, total, err=None, extra=""):
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self.last < 0.1 and k < total:
-            return
-        self.last = now
-        frac = k / total if total else 1.0
-        bar = "#" * int(30 * frac)
-        e = f" err {err:.2e}" if err is not None else ""
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% step {k}/{total}{e}{extra}\x1b[K")
-        sys.stderr.flush()
-
-    def done(self):
-        if self.enabled:
-            sys.stderr.write("\r\x1b[K")
-            sys.stderr.flush()
+from ..core.errors import ConvergenceError, ScenarioError
+from .output import Progress, emit_json, scenario_arg as _scenario, table, _fmt
 
 
 # ------------------------------------------------------------------------- commands
 
 def cmd_simulate(args) -> int:
-    from . import api
+    from .. import api
 
     sc = _scenario(args.scenario)
     prog = Progress(f"simulate {sc.name}", not args.json)
@@ -107,7 +33,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_theory(args) -> int:
-    from . import api
+    from .. import api
 
     sc = _scenario(args.scenario)
     th = api.theory(sc, alpha=args.alpha, beta=args.beta, N0=args.n0, T0=args.t0, eta_star=args.eta_star)
@@ -125,7 +51,7 @@ def cmd_theory(args) -> int:
 
 
 def cmd_schedule(args) -> int:
-    from . import api
+    from .. import api
 
     sc = _scenario(args.scenario)
     d = api.schedule(sc, N0=args.n0, T0=args.t0)
@@ -147,37 +73,37 @@ def cmd_schedule(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .runtime import launcher
+    from .run import run_main
 
-    return launcher.run_main(args)
+    return run_main(args)
 
 
 def cmd_demo(args) -> int:
-    from .runtime import launcher
+    from .run import demo_main
 
-    return launcher.demo_main(args)
+    return demo_main(args)
 
 
 def cmd_replay(args) -> int:
-    from .recorder import replay
+    from ..recorder import replay
 
     return replay.replay_main(args)
 
 
 def cmd_player(args) -> int:
-    from .agents import player
+    from ..agents import player
 
     return player.player_main(args)
 
 
 def cmd_jammer(args) -> int:
-    from .attacker import jammer
+    from ..attacker import jammer
 
     return jammer.jammer_main(args)
 
 
 def cmd_recorder(args) -> int:
-    from .recorder import process
+    from ..recorder import process
 
     return process.recorder_main(args)
 
@@ -213,19 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--list", action="store_true", help="also list every interval")
     s.set_defaults(fn=cmd_schedule)
 
-    try:
-        from .runtime import launcher
-    except ImportError:  # pragma: no cover - only while the runtime is missing
-        launcher = None
+    from . import run as run_cli
     s = sub.add_parser("run", help="networked run: local players, jammer and recorder over Zenoh")
     scen(s)
-    if launcher:
-        launcher.add_run_args(s)
+    run_cli.add_run_args(s)
     s.set_defaults(fn=cmd_run)
     s = sub.add_parser("demo", help="the main job: energy game, 5 peers, jammer, recorder")
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    if launcher:
-        launcher.add_run_args(s, demo=True)
+    run_cli.add_run_args(s, demo=True)
     s.set_defaults(fn=cmd_demo)
 
     for name, mod, attr, helptext, fn in [

@@ -1,0 +1,148 @@
+"""``nashnet run`` and ``nashnet demo`` on the command line: their flags, the summary they print,
+and the exit code. The launcher (:mod:`nashnet.runtime.launcher`) does the work and never prints."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..core.scenario import Scenario
+from ..runtime import zconf
+from ..runtime.launcher import RunResult, run
+from .output import emit_json, scenario_arg as _scenario, table
+def add_run_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
+    p.add_argument("--out", default="runs", help="directory for the run's MCAP, logs and .rrd (default ./runs)")
+    p.add_argument("--tol", type=float, default=1e-6, help="tolerance for time_to_tol (default 1e-6)")
+    p.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds (default 300)")
+    p.add_argument("--rerun", default="save" if demo else "none",
+                   help="live Rerun: none | spawn | save (FILE.rrd beside the MCAP) | connect URL")
+    p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--port", type=int, help="the launcher's seed port on 127.0.0.1 (default: a free one)")
+    if demo:
+        p.add_argument("--no-baseline", action="store_true", help="skip the baseline run beside it")
+    else:
+        p.add_argument("--baseline", action="store_true", help="also run the baseline over the same network and schedule")
+        p.add_argument("--runtime-mode", dest="runtime_mode", choices=["lockstep", "realtime"],
+                       help="override runtime.mode (--mode is Zenoh's session mode)")
+        p.add_argument("--detection", choices=["carrier", "timeout"], help="override runtime.detection")
+        p.add_argument("--attach", action="store_true",
+                       help="start nothing: coordinate players/jammer/recorder started elsewhere "
+                            "(containers, other hosts) over the Zenoh flags below; needs --run")
+        p.add_argument("--run", dest="run_id", help="run id (default: a fresh one)")
+        zconf.add_zenoh_args(p)
+
+
+def _print_summary(res: RunResult) -> None:
+    m = res.messages
+    print(f"run {res.run}: {res.scenario}, {len(res.final_estimates)} players, {res.steps} steps, "
+          f"{res.mode}/{res.detection}, {res.wall_s:.2f} s wall ({res.steps_per_s:.0f} steps/s)")
+    print("NE x* = " + ", ".join(f"{v:.4f}" for v in res.ne))
+    rows = [[res.algorithm, res.relative_error, res.time_to_tol]]
+    if res.baseline is not None:
+        rows.append([res.baseline.algorithm, res.baseline.relative_error, res.baseline.time_to_tol])
+    print(table(rows, ["algorithm", "final relative error", f"time to {res.tol:g}"]))
+    # one estimate a player and step goes out once and travels every out-edge of its sender
+    eq = "=" if m["edge_sent"] == m["delivered"] + m["dropped"] else "!="  # != shows up in the problems too
+    print(f"messages: {m['sent']} estimates published; on the {len(res.edges)} edges {m['edge_sent']} {eq} "
+          f"{m['delivered']} delivered + {m['dropped']} dropped by the jammer; "
+          f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
+          + (f"; {m.get('recorded')} messages of every kind recorded" if "recorded" in m else ""))
+    rt = res.to_dict().get("realtime")
+    if rt:
+        jit = max(r["tick_jitter_ms"]["p99"] for r in rt.values())
+        ages = [r["data_age_ms"]["p50"] for r in rt.values() if r.get("data_age_ms")]
+        age = f", data age p50 {max(ages):.2f} ms (worst player)" if ages else ""
+        print(f"realtime: tick jitter p99 {jit:.2f} ms (worst player){age}")
+    if res.mcap:
+        print(f"MCAP: {res.mcap}")
+    if res.baseline is not None and res.baseline.mcap:
+        print(f"baseline MCAP: {res.baseline.mcap}")
+    for p in res.problems + (res.baseline.problems if res.baseline else []):
+        print(f"problem: {p}")
+
+
+def _apply_overrides(sc: Scenario, args) -> Scenario:
+    rt = {k: getattr(args, a) for k, a in (("mode", "runtime_mode"), ("detection", "detection"))
+          if getattr(args, a, None)}
+    if not rt:
+        return sc
+    from ..core.scenario import from_dict
+
+    raw = json.loads(json.dumps(sc.raw))
+    raw.setdefault("runtime", {}).update(rt)
+    return from_dict(raw, source=sc.path)
+
+
+def run_main(args) -> int:
+    sc = _apply_overrides(_scenario(args.scenario), args)
+    zc = None
+    if args.attach:
+        if not args.run_id:
+            print("nashnet run: error: --attach needs --run RUN (the run id the participants use)", file=sys.stderr)
+            return 2
+        for flag, given, fix in (("--port", args.port, "listen with -l/--listen ENDPOINT"),
+                                 ("--baseline", args.baseline, "attach a second time to participants started "
+                                                               "with the baseline scenario")):
+            if given:
+                print(f"nashnet run: error: {flag} does nothing with --attach: {fix}", file=sys.stderr)
+                return 2
+        try:
+            zc = zconf.config_from_args(args)
+        except ValueError as exc:
+            print(f"nashnet run: error: {exc}", file=sys.stderr)
+            return 2
+    try:
+        res = run(sc, out_dir=args.out, record=not args.no_record, rerun=args.rerun, tol=args.tol,
+                  timeout=args.timeout, progress=not args.json, compare_baseline=args.baseline and not args.attach,
+                  run_id=args.run_id, attach=args.attach, zenoh_config=zc, seed_port=args.port)
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet run: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        emit_json(res.to_dict())
+    else:
+        _print_summary(res)
+    ok = res.ok and (res.baseline is None or res.baseline.ok)
+    return 0 if ok else 1
+
+
+def demo_main(args) -> int:
+    """The main job on the embedded default: energy game, 5 peers, jammer, recorder."""
+    from ..core import scenario as scn
+
+    sc = scn.load(scn.bundled("energy"))
+    try:
+        res = run(sc, out_dir=args.out, record=not args.no_record, rerun="none", tol=args.tol,
+                  timeout=args.timeout, progress=not args.json, compare_baseline=not args.no_baseline)
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"nashnet demo: error: {exc}", file=sys.stderr)
+        return 1
+    rrd = None
+    if res.mcap and args.rerun != "none":
+        rrd = _replay_to_rrd(res, args)
+    if args.json:
+        d = res.to_dict()
+        d["rrd"] = rrd
+        emit_json(d)
+    else:
+        _print_summary(res)
+        if rrd:
+            print(f"Rerun recording: {rrd}   (open with: rerun {rrd})")
+    ok = res.ok and (res.baseline is None or res.baseline.ok)
+    return 0 if ok else 1
+
+
+def _replay_to_rrd(res: RunResult, args) -> str | None:
+    """The demo's .rrd: both runs' MCAP logs replayed into one recording."""
+    try:
+        from ..recorder.replay import replay
+    except ImportError:
+        return None
+    paths = [res.mcap] + ([res.baseline.mcap] if res.baseline is not None and res.baseline.mcap else [])
+    rrd = str(Path(res.mcap).with_suffix(".rrd"))
+    if args.rerun == "spawn":
+        replay(paths, spawn=True)
+        return None
+    replay(paths, save=rrd, spawn=False)
+    return rrd
