@@ -78,6 +78,7 @@ class Player:
         self.status_every = max(1, self.steps // 50)
         self.finished = None  # asyncio future, set when the last step is taken
         self.failure: str | None = None
+        self.started_ns = None
 
     # --- wiring ------------------------------------------------------------------------
     def declare(self):
@@ -209,6 +210,7 @@ class Player:
         self.finished = self.node.loop.create_future()
         with self.lock:
             self.running = True
+            self.started_ns = time.time_ns()  # step 0: the launcher measures start-up to here
             for c, x in self.ahead.pop(0, ()):
                 self._place(c, x)
             self.publish(0)
@@ -274,7 +276,7 @@ class Player:
                 "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
                 "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
                 "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,
-                "mode": self.mode, "detection": self.detection}
+                "mode": self.mode, "detection": self.detection, "started_ns": self.started_ns}
         for name, vals in (("tick_jitter_ms", self.jitter), ("data_age_ms", self.ages)):
             if vals:
                 v = sorted(vals)

@@ -54,6 +54,7 @@ class RunResult:
     steps_per_s: float
     mode: str
     detection: str
+    startup_s: float | None = None  # launch to step 0 (the last player's), lockstep only
     reports: dict = field(repr=False, default_factory=dict)
     error: np.ndarray = field(repr=False, default=None)  # NaN where a step was not seen whole
     baseline: "RunResult | None" = None
@@ -62,7 +63,7 @@ class RunResult:
         d = {k: getattr(self, k) for k in ("scenario", "algorithm", "run", "ne", "final_estimates",
                                            "relative_error", "time_to_tol", "steps", "tol", "messages",
                                            "mcap", "edges", "ok", "problems", "wall_s", "steps_per_s",
-                                           "mode", "detection")}
+                                           "mode", "detection", "startup_s")}
         for role, rep in self.reports.items():
             if role.startswith("player/") and "tick_jitter_ms" in rep:
                 d.setdefault("realtime", {})[role] = {k: rep.get(k) for k in ("tick_jitter_ms", "data_age_ms")}
@@ -184,6 +185,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                      attach: bool = False, zenoh_config=None, seed_port: int | None = None) -> RunResult:
     """Spawn and coordinate a run, or (``attach``) only coordinate processes started
     elsewhere -- containers, other hosts -- over the given Zenoh config."""
+    launch_ns = time.time_ns()
     N, steps = sc.N, sc.steps
     rt = sc.runtime
     keys = Keys(run_id, N)
@@ -336,7 +338,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         session.close()
     if attach and record:
         mcap_path = reports.get("recorder", {}).get("path")
-    return _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
+    res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
+    started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
+    if started and None not in started and not attach:
+        res.startup_s = (max(started) - launch_ns) / 1e9
+    return res
 
 
 def _check_recorded(recorded: dict, reports: dict, start_count: int) -> list[str]:

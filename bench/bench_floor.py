@@ -1,0 +1,88 @@
+"""nashnet lockstep against the bare Zenoh floor of the same topology, measured in one run.
+
+The floor is ``../shared/bench/zenoh_lockstep_floor.py`` (N player processes and one relay,
+peer mode on 127.0.0.1, one put per edge, the step taken in the Zenoh callback, no algorithm):
+what Zenoh and Python alone allow. Beside it, in interleaved rounds so that the machine's drift
+hits every variant alike: ``nashnet run`` in lockstep through the jammer, with and without
+attacks, and (``--record``) with the MCAP recorder. Rates are the slowest player's, measured
+the way the floor measures them (from its step 0 to its last step); start-up is launch to the
+last player's step 0.
+
+    python bench/bench_floor.py [--players 5,10] [--steps 3000] [--rounds 2] [--record] [--json]
+"""
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
+sys.path.insert(0, FLOOR_DIR)
+
+from bench_lockstep import scenario  # noqa: E402
+from nashnet.runtime.launcher import run  # noqa: E402
+
+
+def floor(N: int, steps: int, relay: str = "per-edge") -> float:
+    import zenoh_lockstep_floor as zf
+    return zf.measure(N, steps, "ring_chords", "callback", relay)["steps_per_s"]
+
+
+def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str) -> dict:
+    t0 = time.perf_counter()
+    res = run(scenario(N, steps, attack), out_dir=out, record=record, timeout=600)
+    total = time.perf_counter() - t0
+    if not res.ok:
+        raise SystemExit(f"N={N} attack={attack} record={record}: run failed: {res.problems}")
+    rates = [r["steps_per_s"] for role, r in res.reports.items() if role.startswith("player/")]
+    return {"steps_per_s": min(rates), "startup_s": res.startup_s, "total_s": total}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--players", default="5,10")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--record", action="store_true", help="also N with attacks and the MCAP recorder")
+    ap.add_argument("--per-receiver", action="store_true", help="also the floor with per-receiver bundling")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    out = tempfile.mkdtemp(prefix="nashnet-bench-")
+    rows: dict[tuple, list] = {}
+    for rnd in range(a.rounds):
+        for N in (int(x) for x in a.players.split(",")):
+            variants = [("floor per-edge", lambda: {"steps_per_s": floor(N, a.steps)})]
+            if a.per_receiver:
+                variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
+            variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),
+                         ("nashnet attacks", lambda: nashnet_rate(N, a.steps, True, False, out))]
+            if a.record:
+                variants.append(("nashnet attacks MCAP", lambda: nashnet_rate(N, a.steps, True, True, out)))
+            for name, fn in variants:
+                r = fn()
+                rows.setdefault((N, name), []).append(r)
+                extra = f"  start-up {r['startup_s']:.2f} s" if r.get("startup_s") is not None else ""
+                print(f"round {rnd + 1} N={N:<3} {name:<22} {r['steps_per_s']:>7.0f} steps/s{extra}", flush=True)
+    print(f"\nsteps/s (each round), ratio to the per-edge floor of the same round; {a.steps} steps")
+    summary = []
+    for (N, name), rs in rows.items():
+        fl = rows[(N, "floor per-edge")]
+        ratios = [r["steps_per_s"] / f["steps_per_s"] for r, f in zip(rs, fl)]
+        su = [r["startup_s"] for r in rs if r.get("startup_s") is not None]
+        s = {"N": N, "variant": name, "steps_per_s": [round(r["steps_per_s"]) for r in rs],
+             "vs_floor": [round(x, 2) for x in ratios],
+             "startup_s": [round(x, 2) for x in su] or None}
+        summary.append(s)
+        print(f"N={N:<3} {name:<22} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
+              f"x floor {' / '.join(f'{x:.2f}' for x in ratios)}"
+              + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
+    if a.json:
+        print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
