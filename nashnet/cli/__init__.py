@@ -84,6 +84,12 @@ def cmd_demo(args) -> int:
     return demo_main(args)
 
 
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce_main
+
+    return reproduce_main(args)
+
+
 def cmd_replay(args) -> int:
     from ..recorder import replay
 
@@ -148,6 +154,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     run_cli.add_run_args(s, demo=True)
     s.set_defaults(fn=cmd_demo)
+
+    from . import reproduce as reproduce_cli
+    s = sub.add_parser("reproduce", help="the paper's Section V experiments (and the loss map): figures, table")
+    reproduce_cli.add_reproduce_args(s)
+    s.set_defaults(fn=cmd_reproduce)
 
     for name, mod, attr, helptext, fn in [
         ("replay", "recorder.replay", "add_replay_args", "MCAP log to Rerun (viewer, or --save FILE.rrd)", cmd_replay),

@@ -1,0 +1,83 @@
+"""The simulator's Euler loop over many attack schedules at once (pure numpy, no I/O).
+
+Same semantics as nashnet.core.dynamics.simulate_arrays, with a leading batch axis: one
+(steps, E) denial mask per batch member, one game, graph and law for all. It exists for the
+loss map (hundreds of schedules); tests check it equals nashnet.simulate to 1e-12."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core import schedule as sched
+from ..core.dynamics import Law
+from ..core.games import CournotGame, EnergyGame, Game, LinearGame
+from ..core.graph import Graph
+
+
+def batched_partials(game: Game):
+    """X (B, N, n) -> (B, n): game.partials for every batch member, same arithmetic."""
+    if isinstance(game, EnergyGame):
+        def f(X):
+            own = np.diagonal(X, axis1=1, axis2=2)
+            return 2 * game.a * (own - game.b) + game.c * X.sum(axis=2) + game.d + game.c * own
+    elif isinstance(game, CournotGame):
+        def f(X):
+            own = np.diagonal(X, axis1=1, axis2=2)
+            return game.b + 2 * game.d * own - game.f0 + game.f1 * X.sum(axis=2) + game.f1 * own
+    elif isinstance(game, LinearGame):
+        def f(X):
+            return np.einsum("cn,bcn->bc", game.M, X[:, game.owner]) + game.r
+    else:
+        raise ValueError(f"batched simulation supports energy, cournot and linear games, not {game.kind}")
+    return f
+
+
+def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray,
+                   x_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``denied.shape[1]`` steps for every batch member. ``denied`` is (B, steps, E) bool
+    (a broadcast view is fine). Returns (final estimates (B, N, n), final relative error (B,))."""
+    B, steps, E = denied.shape
+    if E != len(graph.edges):
+        raise ValueError("denied must have one column per graph edge")
+    partials = batched_partials(game)
+    rcv, snd = graph.edges[:, 0], graph.edges[:, 1]
+    starts = np.flatnonzero(np.r_[True, rcv[1:] != rcv[:-1]])
+    kw = law.kappa * graph.A[rcv, snd]
+    kwsum = np.add.reduceat(kw, starts)
+    owner, cols = game.owner, np.arange(game.n)
+    X = np.repeat(np.asarray(X0, float)[None], B, axis=0)
+    held = X[:, rcv].copy()  # the baseline's stand-in: own x^i(0) until the first delivery
+    resilient, zero_loss = law.kind == "resilient", law.on_loss == "zero"
+    C = np.broadcast_to(kw, (B, E))
+    Csum = np.broadcast_to(kwsum, (B, len(starts)))
+    for k in range(steps):
+        d = denied[:, k]  # (B, E)
+        Xs = X[:, snd]
+        c, csum = C, Csum
+        if resilient:
+            if d.any():
+                under = np.logical_or.reduceat(d, starts, axis=1)  # (B, N): receiver hit
+                c = np.where(under[:, rcv], law.attack_gain * ~d, kw)
+                Xs = np.where(d[:, :, None], 0.0, Xs)
+                csum = np.add.reduceat(c, starts, axis=1)
+        elif zero_loss:
+            Xs = np.where(d[:, :, None], 0.0, Xs)
+        else:
+            held = np.where(d[:, :, None], held, Xs)
+            Xs = held
+        e = np.add.reduceat(c[:, :, None] * Xs, starts, axis=1) - csum[:, :, None] * X
+        e[:, owner, cols] -= partials(X)
+        X = X + law.h * e
+    denom = np.sqrt(game.N) * np.linalg.norm(x_star)
+    err = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / (denom if denom > 0 else 1.0)
+    return X, err
+
+
+def periodic_masks(edges, periods, duties, h: float, steps: int, horizon: float) -> np.ndarray:
+    """(B, steps) bool: every edge denied together on [m P, m P + duty P), through the core's
+    own schedule and denied_steps, so the mask is exactly what nashnet.simulate would use."""
+    edges = [tuple(e) for e in edges]
+    out = np.empty((len(periods), steps), bool)
+    for b, (P, duty) in enumerate(zip(periods, duties)):
+        s = sched.periodic(edges, float(P), float(duty), 0.0, horizon, attacked=[edges[0]])
+        out[b] = sched.denied_steps(s, h, steps, edges)[:, 0]
+    return out

@@ -1,0 +1,275 @@
+"""The experiments of the paper's Section V (and the loss map beyond it) as data: which
+scenarios run, with which variants, and what the runs gave. Pure computation with the
+reference simulator; networked runs, figures and files live in ``runner`` and ``figures``.
+
+Every experiment starts from a bundled scenario file (nashnet/scenarios/*.toml, whose
+comments state the settings the paper leaves open) and derives its variants in code."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import api
+from ..core import schedule as sched
+from ..core.scenario import Scenario, from_dict
+from ..core.theory import theory as core_theory
+from . import batch, metrics
+
+TOL = 1e-6
+
+
+@dataclass
+class Run:
+    """One simulated run of an experiment (a curve in its figure, a row in its table)."""
+
+    label: str
+    scenario: Scenario
+    sim: api.SimulationResult
+    theory: object  # nashnet.core.theory.Theory
+    network: object = None  # nashnet.runtime.launcher.RunResult, with --network
+    net_sim: api.SimulationResult | None = None  # the simulator on the networked run's scenario
+    net_diff: float | None = None
+    rrd: str | None = None
+
+    @property
+    def decay_rate(self) -> float | None:
+        return metrics.decay_rate(self.sim.t, self.sim.error)
+
+    def row(self, experiment: str) -> dict:
+        th = self.theory
+        return {"experiment": experiment, "run": self.label, "ne": [round(v, 4) for v in self.sim.ne],
+                "relative_error": self.sim.relative_error, "time_to_1e-6": self.sim.time_to_tol,
+                "decay_rate": self.decay_rate, "eta": _finite(th.eta), "kappa_ok": th.kappa_ok,
+                "frequency_ok": th.frequency_ok, "duration_ok": th.duration_ok,
+                "conditions_hold": th.conditions_hold, "Tf": _finite(th.Tf), "Ta": _finite(th.Ta),
+                "N0": th.N0, "T0": th.T0, "network_max_rel_diff": self.net_diff}
+
+
+@dataclass
+class Experiment:
+    name: str
+    title: str
+    figure: str  # the paper's figure it stands for
+    runs: list[Run]
+    findings: list[str] = field(default_factory=list)  # plain sentences for the summary
+    data: dict = field(default_factory=dict)  # extra arrays (the loss map's grid)
+
+    def rows(self) -> list[dict]:
+        return [r.row(self.name) for r in self.runs] + self.data.get("rows", [])
+
+    def run(self, label: str) -> Run:
+        return next(r for r in self.runs if r.label == label)
+
+
+def _finite(v):
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
+# ------------------------------------------------------------------------- helpers
+
+def variant(sc: Scenario, name: str | None = None, **tables) -> Scenario:
+    """A copy of the scenario with some tables' fields replaced (``attack`` replaced whole)."""
+    raw = json.loads(json.dumps(sc.raw))
+    for tbl, changes in tables.items():
+        if tbl == "attack" or tbl == "graph":
+            raw[tbl] = dict(changes)
+        else:
+            raw.setdefault(tbl, {}).update(changes)
+    if name:
+        raw["name"] = name
+    return from_dict(raw, source=sc.path)
+
+
+def simulate_run(label: str, sc: Scenario) -> Run:
+    """Simulate ``sc`` and evaluate the theorem for its game, graph, kappa and schedule (for a
+    baseline too: the conditions then say what the resilient law would be promised)."""
+    return Run(label, sc, api.simulate(sc, tol=TOL), api.theory(sc))
+
+
+def _bundled(name: str) -> Scenario:
+    return api.bundled_scenario(name)
+
+
+def _baselines(sc: Scenario):
+    return [("baseline, on_loss = hold", variant(sc, algorithm={"kind": "baseline", "on_loss": "hold"})),
+            ("baseline, on_loss = zero", variant(sc, algorithm={"kind": "baseline", "on_loss": "zero"}))]
+
+
+def _conv(run: Run) -> str:
+    t = run.sim.time_to_tol
+    return (f"converges (1e-6 at t = {t:.1f} s)" if t is not None
+            else f"does not reach 1e-6 (relative error {run.sim.relative_error:.2g} at the horizon)")
+
+
+# --------------------------------------------------------------------- experiments
+
+def motivating(quick: bool = False) -> Experiment:
+    sc = _bundled("motivating")
+    runs = [simulate_run("baseline, no attacks",
+                         variant(sc, algorithm={"kind": "baseline"}, attack={"kind": "none"}))]
+    runs += [simulate_run(lbl, b) for lbl, b in _baselines(sc)]
+    runs.append(simulate_run("resilient, attacks", sc))
+    f = [f"{r.label}: {_conv(r)}" for r in runs]
+    return Experiment("motivating", "Nash-Cournot game: baseline vs resilient under DoS", "Figs. 3-4", runs, f)
+
+
+def energy(quick: bool = False) -> Experiment:
+    sc = _bundled("energy")
+    r = simulate_run("resilient, attacks", sc)
+    th = r.theory
+    f = [f"resilient: {_conv(r)}",
+         f"the theorem: kappa = {th.kappa:g} {'>' if th.kappa_ok else '<='} kappa_min = {th.kappa_min:.4g}; "
+         f"its conditions {'hold' if th.conditions_hold else 'do not hold'} for this schedule "
+         f"(measured Tf = {th.Tf:.3g}, Ta = {th.Ta:.3g} with N0 = {th.N0:g}, T0 = {th.T0:g})"]
+    return Experiment("energy", "Energy game under DoS (Section V-A)", "Fig. 5", [r], f)
+
+
+def comparison(quick: bool = False) -> Experiment:
+    sc = _bundled("energy")
+    runs = [simulate_run(lbl, b) for lbl, b in _baselines(sc)] + [simulate_run("resilient", sc)]
+    f = [f"{r.label}: {_conv(r)}" for r in runs]
+    return Experiment("comparison", "Resilient vs baseline under the same DoS (Section V-B)", "Fig. 6", runs, f)
+
+
+def gain(quick: bool = False) -> Experiment:
+    sc = _bundled("energy")
+    kmin = api.theory(sc).kappa_min
+    runs = [simulate_run(lbl, variant(sc, algorithm={"kappa": float(k)}))
+            for lbl, k in (("kappa = 1", 1), ("kappa = 5", 5), ("kappa = 10", 10),
+                           (f"kappa = kappa_min = {kmin:.1f}", kmin))]
+    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)}" for r in runs]
+    return Experiment("gain", "Controller gain kappa (Section V-C 1)", "Fig. 7", runs, f)
+
+
+def players_scenario(base: Scenario, N: int) -> Scenario:
+    """The players experiment's scenario for N players (see players.toml)."""
+    return variant(base, name=f"players-{N}", game={"b": [5 * i + 5 for i in range(1, N + 1)]},
+                   algorithm={"init_own": [-2 * i for i in range(1, N + 1)],
+                              "init_others": [5 * (N - 2 - m) for m in range(N - 1)]})
+
+
+def players(quick: bool = False) -> Experiment:
+    base = _bundled("players")
+    runs = [simulate_run(f"N = {N}", players_scenario(base, N)) for N in (3, 5, 10)]
+    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)}" for r in runs]
+    return Experiment("players", "Number of players on a directed cycle (Section V-C 2)", "Fig. 8", runs, f)
+
+
+TOPOLOGIES = (("cycle", {"kind": "cycle"}),
+              ("paper's digraph", {"edges": [[2, 1], [3, 2], [4, 3], [5, 4], [1, 5], [1, 2]]}),
+              ("ring with chords", {"kind": "ring_chords"}),
+              ("complete", {"kind": "complete"}))
+
+
+def topology(quick: bool = False) -> Experiment:
+    sc = _bundled("energy")
+    runs = []
+    for lbl, g in TOPOLOGIES:
+        v = variant(sc, graph=g)
+        r = simulate_run(lbl, v)
+        r.label = f"{lbl}: {len(v.graph.edges)} links, lambda2 = {v.graph.lambda2:.4f}"
+        runs.append(r)
+    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)}" for r in runs]
+    return Experiment("topology", "Network topology (Section V-C 3)", "Fig. 9", runs, f)
+
+
+def attacks(quick: bool = False) -> Experiment:
+    runs = [simulate_run("inside the conditions", _bundled("attacks-inside")),
+            simulate_run("outside the conditions", _bundled("attacks-outside"))]
+    f = [f"{r.label} (Ta = {r.theory.Ta:.3g}, Ta_min = {r.theory.Ta_min:.3g}, conditions "
+         f"{'hold' if r.theory.conditions_hold else 'fail'}): {_conv(r)}" for r in runs]
+    f.append(f"kappa = {runs[0].theory.kappa:g} (the paper's kappa = 10 is below kappa_min = "
+             f"{runs[0].theory.kappa_min:.4g}, where no schedule meets the conditions)")
+    return Experiment("attacks", "Attack frequency and duration (Section V-C 4)", "Fig. 10", runs, f)
+
+
+def nonquadratic(quick: bool = False) -> Experiment:
+    sc = _bundled("nonquadratic")
+    # the file's 200 s end near 1e-5: this game is slow (epsilon < 0 somewhere, see theory)
+    sc = variant(sc, algorithm={"duration": 200.0 if quick else 400.0})
+    r = simulate_run("resilient, attacks", sc)
+    f = ["NE from the printed costs: (" + ", ".join(f"{v:.4f}" for v in r.sim.ne) + ")",
+         f"resilient: {_conv(r)}"]
+    return Experiment("nonquadratic", "Non-quadratic game, Example 2", "Fig. 11", [r], f)
+
+
+LAWS = (("resilient", {"kind": "resilient"}),
+        ("baseline, on_loss = hold", {"kind": "baseline", "on_loss": "hold"}),
+        ("baseline, on_loss = zero", {"kind": "baseline", "on_loss": "zero"}))
+
+
+def lossmap_grid(quick: bool):
+    """Periods (s, log-spaced) and duties of the sweep, and the horizon."""
+    if quick:
+        return np.geomspace(0.2, 20.0, 7), np.linspace(0.05, 0.95, 7), 40.0
+    return np.geomspace(0.1, 20.0, 20), np.linspace(0.05, 0.95, 19), 80.0
+
+
+def theorem_cell(sc: Scenario, period: float, duty: float):
+    """Theorem 1 for one cell of the map. The attack is [m P, m P + duty P) on every channel,
+    so N0 = 1 gives Tf = P and T0 = duty (1 - duty) P gives Ta = 1/duty exactly for every
+    window, however long the run (both are free constants of Definitions 1-2). A few periods
+    of schedule are enough to measure that."""
+    s = sched.periodic([tuple(e) for e in sc.edge_index()], period, duty, 0.0, 4 * period)
+    return core_theory(sc.game, sc.graph, s, kappa=sc.law.kappa, attack_gain=sc.law.attack_gain,
+                       N0=1.0, T0=duty * (1 - duty) * period, x_star=sc.x_star)
+
+
+def lossmap(quick: bool = False) -> Experiment:
+    sc = _bundled("lossmap")
+    periods, duties, horizon = lossmap_grid(quick)
+    sc = variant(sc, algorithm={"duration": horizon})
+    PP, DD = np.meshgrid(periods, duties)  # rows: duty, columns: period
+    masks = batch.periodic_masks(sc.edge_index(), PP.ravel(), DD.ravel(), sc.law.h, sc.steps, sc.duration)
+    denied = np.broadcast_to(masks[:, :, None], masks.shape + (len(sc.graph.edges),))
+    errors = {}
+    with np.errstate(over="ignore", invalid="ignore"):
+        for label, alg in LAWS:
+            law = variant(sc, algorithm=alg).law
+            _, err = batch.simulate_batch(sc.game, sc.graph, law, denied, sc.X0, sc.x_star)
+            errors[label] = np.where(np.isfinite(err), err, np.inf).reshape(PP.shape)
+    ths = [theorem_cell(sc, p, d) for p, d in zip(PP.ravel(), DD.ravel())]
+    holds = np.array([t.conditions_hold for t in ths]).reshape(PP.shape)
+    th = ths[0]
+    duty_max = th.lambda_a / (th.lambda_a + th.lambda_b) if th.lambda_a > 0 else 0.0
+    rows, f = [], []
+    for label, _ in LAWS:
+        conv = errors[label] < TOL
+        rows.append({"experiment": "lossmap", "run": label, "ne": [round(v, 4) for v in sc.x_star],
+                     "relative_error": float(np.max(errors[label][holds])) if holds.any() else None,
+                     "time_to_1e-6": None, "decay_rate": None, "eta": None, "kappa_ok": th.kappa_ok,
+                     "frequency_ok": None, "duration_ok": None, "conditions_hold": None,
+                     "Tf": None, "Ta": None, "N0": 1.0, "T0": None, "network_max_rel_diff": None,
+                     "cells": int(conv.size), "converged_cells": int(conv.sum()),
+                     "theorem_cells": int(holds.sum()),
+                     "theorem_cells_converged": int((conv & holds).sum())})
+        f.append(f"{label}: reaches 1e-6 by t = {horizon:g} s on {int(conv.sum())} of {conv.size} cells "
+                 f"({int((conv & holds).sum())} of the {int(holds.sum())} the theorem covers)")
+    f.append(f"the theorem covers duty < lambda_a/(lambda_a + lambda_b) = {duty_max:.3f} "
+             f"(kappa = {sc.law.kappa:g}; the frequency condition is void with mu = 1)")
+    return Experiment("lossmap", "Convergence-loss map: periodic all-channel DoS", "beyond the paper", [], f,
+                      data={"periods": periods, "duties": duties, "horizon": horizon, "errors": errors,
+                            "theorem": holds, "duty_max": duty_max, "kappa": sc.law.kappa, "rows": rows})
+
+
+def _fmt_rate(r):
+    return "n/a" if r is None else f"{r:.3f} 1/s"
+
+
+EXPERIMENTS = {
+    "motivating": motivating, "energy": energy, "comparison": comparison, "gain": gain,
+    "players": players, "topology": topology, "attacks": attacks, "nonquadratic": nonquadratic,
+    "lossmap": lossmap,
+}
+
+
+def lossmap_csv_rows(exp: Experiment):
+    """(period, duty, law, final relative error, converged, theorem holds) per cell and law."""
+    d = exp.data
+    for label, err in d["errors"].items():
+        for a, duty in enumerate(d["duties"]):
+            for b, period in enumerate(d["periods"]):
+                e = float(err[a, b])
+                yield (float(period), float(duty), label, e, bool(e < TOL), bool(d["theorem"][a, b]))

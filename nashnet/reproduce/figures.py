@@ -1,0 +1,268 @@
+"""Figures laid out like the paper's, with matplotlib (the optional ``plot`` extra, imported
+only here and only when a figure is drawn). Each ``fig_<name>`` takes an Experiment and
+returns a matplotlib Figure; the runner saves it."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.schedule import network_intervals
+
+ERR_LABEL = r"relative error $\|\mathbf{x}-\mathbf{1}\otimes x^*\| / \|\mathbf{1}\otimes x^*\|$"
+
+
+class MissingPlotExtra(RuntimeError):
+    """matplotlib is not installed."""
+
+
+def pyplot():
+    try:
+        import matplotlib
+    except ImportError:
+        raise MissingPlotExtra("figures need matplotlib: pip install -e '.[plot]' "
+                               "(or pip install 'matplotlib>=3.8')") from None
+    matplotlib.use("Agg")  # files only, never a window
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _times(run):
+    t, X = run.sim.trajectory
+    return t, X
+
+
+def _owner_cols(sc):
+    return [int(sc.game.offsets[i]) for i in range(sc.N)]
+
+
+def _colors(n):
+    import matplotlib
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(k % cmap.N) for k in range(n)]
+
+
+def actions(ax, run, title=None):
+    """Each player's own action x^i_i(t) against the NE x*_i (dashed)."""
+    t, X = _times(run)
+    sc = run.scenario
+    for i, (c, col) in enumerate(zip(_owner_cols(sc), _colors(sc.N))):
+        ax.plot(t, X[:, i, c], color=col, lw=1.4, label=f"$x_{{{i + 1}}}$")
+        ax.axhline(run.sim.ne[c], color=col, ls="--", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(r"action $x_i^i(t)$")
+    ax.set_title(title or run.label, fontsize=10)
+    ax.grid(alpha=0.3)
+
+
+def estimates(ax, run, title=None):
+    """All estimates x^i_j(t), coloured by the estimated player j; the NE dashed."""
+    t, X = _times(run)
+    sc = run.scenario
+    cols = _colors(sc.game.n)
+    for j in range(sc.game.n):
+        for i in range(sc.N):
+            ax.plot(t, X[:, i, j], color=cols[j], lw=0.8, alpha=0.75,
+                    label=f"$x^i_{{{j + 1}}}$, i = 1..{sc.N}" if i == 0 else None)
+        ax.axhline(run.sim.ne[j], color="k", ls="--", lw=0.6)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(r"estimates $x^i_j(t)$")
+    ax.set_title(title or "all estimates $x^i_j(t)$ (dashed: $x^*_j$)", fontsize=10)
+    ax.legend(fontsize=7, ncol=min(sc.game.n, 5), loc="best")
+    ax.grid(alpha=0.3)
+
+
+def errors(ax, runs, labels=None, title=None, tol=1e-6):
+    for k, run in enumerate(runs):
+        ax.semilogy(run.sim.t, np.maximum(run.sim.error, 1e-17), lw=1.3,
+                    label=(labels[k] if labels else run.label))
+    ax.axhline(tol, color="grey", ls=":", lw=1, label=f"{tol:g}")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ERR_LABEL, fontsize=8)
+    ax.set_title(title or "relative error (log scale)", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+
+
+def timeline(ax, run, title=None):
+    """Denial intervals per channel (one row an edge [i, j]: i receives from j)."""
+    sc = run.scenario
+    edges = sc.edge_index()
+    for row, e in enumerate(edges):
+        spans = [(iv.start, iv.duration) for iv in sc.schedule.on_edge(e)]
+        ax.broken_barh(spans, (row - 0.4, 0.8), color="tab:red")
+    ax.set_yticks(range(len(edges)), [f"[{i}, {j}]" for i, j in edges], fontsize=7)
+    ax.set_ylim(-0.7, len(edges) - 0.3)
+    ax.set_xlim(0, sc.duration)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("channel [i, j]")
+    net = network_intervals(sc.schedule)
+    share = sum(d for _, d in net) / sc.duration
+    ax.set_title(title or f"DoS attacks per channel (red: denied; {len(net)} attacks, "
+                 f"{100 * share:.0f} % of the time)", fontsize=10)
+
+
+def digraph(ax, graph, title=None):
+    """The digraph on a circle; an arrow j -> i for each edge [i, j] (i receives from j)."""
+    N = graph.N
+    ang = np.pi / 2 - 2 * np.pi * np.arange(N) / N
+    P = np.c_[np.cos(ang), np.sin(ang)]
+    for i, j in graph.edges:
+        ax.annotate("", xy=P[i], xytext=P[j],
+                    arrowprops=dict(arrowstyle="-|>", lw=0.9, color="0.3", shrinkA=9, shrinkB=9,
+                                    connectionstyle="arc3,rad=0.12"))
+    ax.scatter(P[:, 0], P[:, 1], s=260, color="white", edgecolor="k", zorder=3)
+    for k in range(N):
+        ax.text(*P[k], str(k + 1), ha="center", va="center", fontsize=8, zorder=4)
+    ax.set_xlim(-1.35, 1.35)
+    ax.set_ylim(-1.35, 1.35)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+# -------------------------------------------------------------------- per experiment
+
+def _fig(plt, w, h, title):
+    fig = plt.figure(figsize=(w, h), layout="constrained")
+    fig.suptitle(title, fontsize=12)
+    return fig
+
+
+def fig_motivating(exp, plt):
+    fig = _fig(plt, 11, 9.5, "Motivating example: Nash-Cournot game, 6 firms (Figs. 3-4)")
+    gs = fig.add_gridspec(3, 3)
+    digraph(fig.add_subplot(gs[0, 0]), exp.runs[0].scenario.graph, "undirected ring (each link both ways)")
+    for k, pos in enumerate([gs[0, 1], gs[0, 2], gs[1, 0], gs[1, 1]]):
+        actions(fig.add_subplot(pos), exp.runs[k], f"({'abcd'[k]}) {exp.runs[k].label}")
+    timeline(fig.add_subplot(gs[1, 2]), exp.runs[-1], "DoS attacks per channel (red: denied)")
+    errors(fig.add_subplot(gs[2, :]), exp.runs)
+    return fig
+
+
+def _fig5(exp, plt, title):
+    run = exp.runs[0]
+    fig = _fig(plt, 10, 10, title)
+    gs = fig.add_gridspec(3, 1, height_ratios=[1, 1.4, 1])
+    timeline(fig.add_subplot(gs[0]), run)
+    estimates(fig.add_subplot(gs[1]), run)
+    errors(fig.add_subplot(gs[2]), [run], title="(c) relative error of all players' estimates (log scale)")
+    return fig
+
+
+def fig_energy(exp, plt):
+    return _fig5(exp, plt, "Energy game under DoS, kappa = 10 (Fig. 5): (a) attacks, (b) estimates, (c) error")
+
+
+def fig_nonquadratic(exp, plt):
+    return _fig5(exp, plt, "Non-quadratic game, Example 2 (Fig. 11): (a) attacks, (b) estimates, (c) error")
+
+
+def fig_comparison(exp, plt):
+    fig = _fig(plt, 12, 7.5, "Resilient law vs the baseline under the same DoS (Fig. 6)")
+    gs = fig.add_gridspec(2, 3)
+    for k, run in enumerate(exp.runs):
+        actions(fig.add_subplot(gs[0, k]), run, f"({'abc'[k]}) {run.label}")
+    errors(fig.add_subplot(gs[1, :]), exp.runs)
+    return fig
+
+
+def fig_gain(exp, plt):
+    fig = _fig(plt, 12, 8, "Controller gain kappa, energy game under DoS (Fig. 7)")
+    n = len(exp.runs)
+    gs = fig.add_gridspec(2, n)
+    for k, run in enumerate(exp.runs):
+        actions(fig.add_subplot(gs[0, k]), run)
+    errors(fig.add_subplot(gs[1, :]), exp.runs)
+    return fig
+
+
+def fig_players(exp, plt):
+    fig = _fig(plt, 12, 8, "Number of players on a directed cycle, b_i = 5 i + 5 (Fig. 8)")
+    gs = fig.add_gridspec(2, 3, height_ratios=[1, 1.5])
+    for k, run in enumerate(exp.runs):
+        digraph(fig.add_subplot(gs[0, k]), run.scenario.graph, f"(a) cycle digraph, {run.label}")
+    ax = fig.add_subplot(gs[1, :2])
+    for run in exp.runs:
+        ax.plot(run.sim.t, run.sim.error, lw=1.3, label=run.label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ERR_LABEL, fontsize=8)
+    ax.set_title("(b) relative error", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    errors(fig.add_subplot(gs[1, 2]), exp.runs, [r.label for r in exp.runs], "(c) its logarithmic curve")
+    return fig
+
+
+def fig_topology(exp, plt):
+    fig = _fig(plt, 12, 7, "Network topology, energy game under DoS (Fig. 9)")
+    n = len(exp.runs)
+    gs = fig.add_gridspec(2, n, height_ratios=[1.6, 1])
+    errors(fig.add_subplot(gs[0, :]), exp.runs, title="(a) relative error (log scale); legend: lambda2 of each digraph")
+    for k, run in enumerate(exp.runs):
+        digraph(fig.add_subplot(gs[1, k]), run.scenario.graph, run.label.split(":")[0] +
+                f"\n{len(run.scenario.graph.edges)} links, $\\lambda_2$ = {run.scenario.graph.lambda2:.4f}")
+    return fig
+
+
+def fig_attacks(exp, plt):
+    fig = _fig(plt, 12, 9, f"Attack frequency and duration, kappa = {exp.runs[0].theory.kappa:g} (Fig. 10)")
+    gs = fig.add_gridspec(3, 2, height_ratios=[0.8, 1.2, 1])
+    for k, run in enumerate(exp.runs):
+        th = run.theory
+        ax = fig.add_subplot(gs[0, k])
+        net = network_intervals(run.scenario.schedule)
+        ax.broken_barh(net, (0, 1), color="tab:red")
+        ax.set_yticks([])
+        ax.set_xlim(0, run.scenario.duration)
+        ax.set_xlabel("t (s)")
+        ax.set_title(f"({'ab'[k]}) {run.label}: Ta = {th.Ta:.3g} {'>' if th.duration_ok else '<='} "
+                     f"Ta_min = {th.Ta_min:.3g}\nattacked time (red, any channel): "
+                     f"{100 * sum(d for _, d in net) / run.scenario.duration:.0f} %", fontsize=9)
+        actions(fig.add_subplot(gs[1, k]), run, f"players' actions, {run.label}")
+    errors(fig.add_subplot(gs[2, :]), exp.runs)
+    return fig
+
+
+def fig_lossmap(exp, plt):
+    import matplotlib.colors as mcolors
+
+    d = exp.data
+    P, D = d["periods"], d["duties"]
+    fig = _fig(plt, 15, 5.2, f"Convergence-loss map: energy game, kappa = {d['kappa']:g}, every channel denied "
+               f"on [mP, mP + duty P); relative error at t = {d['horizon']:g} s")
+    axes = fig.subplots(1, len(d["errors"]), sharey=True)
+    norm = mcolors.Normalize(vmin=-16, vmax=1)
+    im = None
+    for ax, (label, err) in zip(axes, d["errors"].items()):
+        L = np.log10(np.clip(np.where(np.isfinite(err), err, 10.0), 1e-16, 10.0))
+        im = ax.pcolormesh(P, D, L, norm=norm, cmap="viridis_r", shading="nearest")
+        if (L < -6).any() and (L >= -6).any():
+            cs = ax.contour(P, D, L, levels=[-6], colors="white", linewidths=1.6)
+            ax.clabel(cs, fmt={-6: "1e-6"}, fontsize=7)
+        ax.axhline(d["duty_max"], color="red", ls="--", lw=1.5)
+        ax.fill_between(P, D[0] - 0.5 * (D[1] - D[0]), d["duty_max"], color="red", alpha=0.18, lw=0)
+        ax.set_xscale("log")
+        ax.set_xlabel("attack period P (s)")
+        ax.set_title(label, fontsize=10)
+    axes[0].set_ylabel("duty (fraction of time denied)")
+    axes[0].plot([], [], color="white", lw=1.6, label="1e-6 contour: converged below")
+    axes[0].fill_between([], [], color="red", alpha=0.3, label=f"Theorem 1: duty < {d['duty_max']:.3f}")
+    axes[0].legend(fontsize=7, loc="upper left", facecolor="0.85")
+    cb = fig.colorbar(im, ax=axes, shrink=0.9)
+    cb.set_label("log10 relative error at the horizon")
+    return fig
+
+
+FIGURES = {"motivating": fig_motivating, "energy": fig_energy, "comparison": fig_comparison, "gain": fig_gain,
+           "players": fig_players, "topology": fig_topology, "attacks": fig_attacks,
+           "nonquadratic": fig_nonquadratic, "lossmap": fig_lossmap}
+
+
+def save_figure(exp, path) -> str:
+    plt = pyplot()
+    fig = FIGURES[exp.name](exp, plt)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return str(path)
