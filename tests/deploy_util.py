@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import nashnet
 from nashnet.core import scenario as scn
@@ -217,10 +218,10 @@ PLACEMENT = {"router": "a", "jammer": "a", "recorder": "a", "coordinator": "a",
              "player1": "b", "player2": "b", "player3": "b", "player4": "c", "player5": "c"}
 
 
-def load_compose() -> dict:
-    """docker-compose.yml is JSON (which is YAML, and which compose reads): parsed exactly
-    with the standard library, no YAML parser needed."""
-    return json.loads(COMPOSE_FILE.read_text())
+def load_compose(path: Path = COMPOSE_FILE) -> dict:
+    """docker-compose.yml as compose reads it (YAML; the ``x-nashnet`` anchor merged into the services)."""
+    yaml = pytest.importorskip("yaml", reason="needs PyYAML (the test extra: pip install -e '.[test]')")
+    return yaml.safe_load(Path(path).read_text())
 
 
 def start_order(compose: dict) -> list[str]:
@@ -250,6 +251,7 @@ def depends_on(svc: dict) -> list[str]:
 
 
 def is_nashnet(svc: dict) -> bool:
+    """Built from docker/Dockerfile: its command is a ``nashnet`` command line."""
     return "build" in svc
 
 
@@ -269,9 +271,8 @@ def netns_commands(compose: dict, address: dict[str, str], scenario: str, runs: 
     ``tcp/<service>:<port>`` -> ``tcp/<address[service]>:<port>``; the scenario in the image
     (NASHNET_SCENARIO, and ``energy`` as ``nashnet run``'s argument) -> ``scenario`` (a shorter
     one); ``/runs`` -> ``runs``; the ``nashnet`` entrypoint -> this Python's ``-m nashnet``;
-    ``--json`` appended, so the test can read each result. The router (the eclipse/zenoh image,
-    i.e. zenohd, which is not installed here) becomes a zenoh-python session in router mode
-    built from the same flags (zenohd's -l/-e/--no-multicast-scouting/--cfg are zenoh-python's)."""
+    ``--json`` appended (but not to ``nashnet router``, which prints no result), so the test
+    can read each result."""
     def sub(s: str) -> str:
         m = ENDPOINT.match(s)
         if m and m.group(2) in compose["services"]:
@@ -284,26 +285,9 @@ def netns_commands(compose: dict, address: dict[str, str], scenario: str, runs: 
 
     cmds = {}
     for name, svc in compose["services"].items():
+        assert is_nashnet(svc), f"{name}: not the nashnet image ({svc.get('image')}); nothing here runs it"
         env = base_env()
         env.update({k: sub(str(v)) for k, v in svc.get("environment", {}).items()})
         args = [sub(a) for a in svc["command"]]
-        if is_nashnet(svc):
-            argv = [*NASHNET, *args, "--json"]
-        else:
-            argv = [sys.executable, "-c", ROUTER_STANDIN, *args]
-        cmds[name] = (argv, env)
+        cmds[name] = ([*NASHNET, *args] + ([] if args[0] == "router" else ["--json"]), env)
     return cmds
-
-
-ROUTER_STANDIN = """
-import argparse, signal, sys, zenoh
-from nashnet.runtime import zconf
-p = zconf.add_zenoh_args(argparse.ArgumentParser(prog="zenohd stand-in", allow_abbrev=False))
-args = p.parse_args(sys.argv[1:])
-if args.mode is None:
-    args.mode = "router"  # zenohd's default mode
-signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGTERM, signal.SIGINT])  # zenoh's threads too
-session = zenoh.open(zconf.config_from_args(args))
-signal.sigwait([signal.SIGTERM, signal.SIGINT])
-session.close()
-"""

@@ -1,32 +1,43 @@
-"""docker-compose.yml and docker/Dockerfile, checked without Docker (there is no engine
-here): every service's command line parses with nashnet's own argparse under the service's
-environment and builds a valid Zenoh config; the players are 1..N of the scenario, each
-waiting for exactly the peers ``nashnet run`` would have it wait for; one run id; every
-endpoint dialled is one a defined service listens on; the image holds the scenario the
-coordinator uses and the Zenoh version the router runs. The commands themselves run for
-real, across network namespaces, in test_multihost.py."""
-import argparse
+"""docker-compose.yml, docker/Dockerfile and ``nashnet compose`` / ``nashnet router``, checked
+without Docker: the file is exactly what the generator writes; every service's command line
+parses with nashnet's own argparse under the service's environment and builds a valid Zenoh
+config; the players are 1..N of the scenario, each waiting for exactly the peers ``nashnet run``
+would have it wait for; one run id; every endpoint dialled is one a defined service listens on;
+the image holds the scenario the coordinator uses. The commands run for real across network
+namespaces in test_multihost.py, and in containers in test_docker.py."""
 import fnmatch
 import importlib.metadata
+import json
 import os
 import shlex
+import signal
+import subprocess
+import time
 
 import pytest
+import zenoh
 
 from nashnet.cli import build_parser
+from nashnet.cli import compose as cc
 from nashnet.core import scenario as scn
 from nashnet.core.keys import player_role
 from nashnet.runtime import zconf
 
-from deploy_util import (DOCKERFILE, ENDPOINT, NASHNET, PLACEMENT, REPO, RUNS_IN_IMAGE, SCENARIO_IN_IMAGE,
-                         depends_on, endpoints, is_nashnet, load_compose, netns_commands, start_order)
+from deploy_util import (COMPOSE_FILE, DOCKERFILE, ENDPOINT, NASHNET, PLACEMENT, REPO, RUNS_IN_IMAGE,
+                         SCENARIO_IN_IMAGE, base_env, depends_on, endpoints, is_nashnet, load_compose,
+                         netns_commands, start_order)
 
 RUN_ID = "demo"
+yaml = pytest.importorskip("yaml", reason="needs PyYAML (the test extra: pip install -e '.[test]')")
 
 
 @pytest.fixture(scope="module")
 def compose():
     return load_compose()
+
+
+def nashnet_cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([*NASHNET, *args], capture_output=True, text=True, timeout=60, cwd=cwd, env=base_env())
 
 
 def dockerfile() -> list[tuple[str, str]]:
@@ -60,97 +71,109 @@ def parse(svc: dict, monkeypatch):
             pytest.fail(f"does not parse: nashnet {shlex.join(svc['command'])}")
 
 
-def router_args(svc: dict):
-    """zenohd's flags -l/-e/-c/--cfg/--no-multicast-scouting are zenoh-python's (add_zenoh_args)."""
-    p = zconf.add_zenoh_args(argparse.ArgumentParser(prog="zenohd", allow_abbrev=False))  # clap: no abbreviations
-    try:
-        args = p.parse_args(svc["command"])
-    except SystemExit:
-        pytest.fail(f"router flags outside what test_multihost's stand-in understands: {svc['command']}")
-    args.mode = args.mode or "router"
-    return args
-
-
 def energy():
     return scn.load(scn.bundled("energy"))
 
 
+def test_the_file_is_what_nashnet_compose_writes():
+    r = nashnet_cli("compose", "energy")
+    assert r.returncode == 0, r.stderr
+    assert COMPOSE_FILE.read_text() == r.stdout, "docker-compose.yml is stale: nashnet compose energy > docker-compose.yml"
+    loaded = yaml.safe_load(r.stdout)
+    assert loaded.pop("x-nashnet") == cc.common()
+    assert loaded == cc.compose_dict(energy(), "energy")  # the YAML says what the dict says
+
+
 def test_compose_file_shape(compose):
-    assert set(compose) <= {"name", "services", "volumes", "networks"} | {k for k in compose if k.startswith("x-")}
+    assert set(compose) == {"services", "x-nashnet"}  # no top-level name: docker-compose 1.x rejects it
     services = compose["services"]
     assert set(services) == set(PLACEMENT)  # test_multihost places every service on a host
     images = set()
     for name, svc in services.items():
         assert isinstance(svc["command"], list) and all(isinstance(a, str) for a in svc["command"]), name
         assert all(isinstance(k, str) and isinstance(v, str) for k, v in svc.get("environment", {}).items()), name
-        assert "entrypoint" not in svc, name  # the image's entrypoint (nashnet / zenohd) is what runs
-        if is_nashnet(svc):
-            assert svc["build"] == {"context": ".", "dockerfile": "docker/Dockerfile"}, name
-            images.add(svc["image"])
-        else:
-            assert name == "router" and svc["image"].startswith("eclipse/zenoh:")
+        assert "entrypoint" not in svc, name  # the image's entrypoint (nashnet) is what runs
+        assert svc["init"] is True, name  # an init as PID 1 forwards SIGTERM: `down` does not wait 10 s
+        assert is_nashnet(svc), name
+        assert svc["build"] == {"context": ".", "dockerfile": "docker/Dockerfile",
+                                "args": {"BASE": "${NASHNET_BASE:-python:3.11-slim-bookworm}"}}, name
+        images.add(svc["image"])
         for vol in svc.get("volumes", []):
             host, container = vol.split(":")[:2]
             assert host.startswith("./") and container.startswith("/"), vol
-    assert len(images) == 1  # built once, one image for every nashnet service
+    assert images == {"nashnet:0.1.0"}  # built once, one image for every service
     order = start_order(compose)  # no cycle, no undefined name
     assert order[0] == "router" and order[-1] == "coordinator"
     assert set(depends_on(services["coordinator"])) == set(services) - {"coordinator"}
+    assert services["router"]["command"][0] == "router" and "healthcheck" in services["router"]
     for name, svc in services.items():
-        if name not in ("router", "coordinator"):
-            assert depends_on(svc) == ["router"], name
-
-
-def test_dockerfile_builds_the_image_the_services_use(compose):
-    ins = dockerfile()
-    assert ins[0] == ("FROM", "python:3.11-slim")
-    assert ("ENTRYPOINT", '["nashnet"]') in ins
-    runs = [a for i, a in ins if i == "RUN"]
-    assert any(shlex.split(r)[:3] == ["pip", "install", "."] for r in runs), runs
-    workdir = [a for i, a in ins if i == "WORKDIR"][-1]
-    ignore = [ln.strip() for ln in (DOCKERFILE.parent / "Dockerfile.dockerignore").read_text().splitlines()
-              if ln.strip() and not ln.startswith("#")]
-    in_image = {}  # path in the image -> file in the repository
-    for i, a in ins:
-        if i != "COPY":
+        if name == "router":
             continue
-        *srcs, dst = shlex.split(a)
-        dst = os.path.normpath(os.path.join(workdir, dst))
+        want = "service_healthy"  # everyone waits until the router accepts connections
+        assert svc["depends_on"]["router"] == {"condition": want}, name
+        if name != "coordinator":
+            assert list(svc["depends_on"]) == ["router"], name
+    # the health check dials the router's own endpoint
+    test = services["router"]["healthcheck"]["test"]
+    host, port = ENDPOINT.match(endpoints(services["router"]["command"])[0][0]).group(2, 3)
+    assert test[0] == "CMD" and f"('{host}', {port})" in test[-1], test
+
+
+def test_dockerfile_builds_the_image_the_services_use():
+    ins = dockerfile()
+    assert ins[0] == ("ARG", "BASE=python:3.11-slim-bookworm")  # users pull the official image
+    froms = [a for i, a in ins if i == "FROM"]
+    assert froms and all(f.split()[0] == "${BASE}" for f in froms), froms  # CI passes a local one
+    assert ins[-2:] == [("ENTRYPOINT", '["nashnet"]'), ("CMD", '["--help"]')]
+    runs = " ".join(a for i, a in ins if i == "RUN")
+    assert "--no-index" in runs and "/wheelhouse" in runs  # OFFLINE=1: only the wheelhouse
+    assert f"{os.path.dirname(SCENARIO_IN_IMAGE)}" in runs  # the bundled scenarios at /app/scenarios
+    # what the COPYs read from the build context is there and the .dockerignore keeps it
+    ignore = [ln.strip() for ln in (REPO / ".dockerignore").read_text().splitlines()
+              if ln.strip() and not ln.startswith("#")]
+
+    def kept(rel: str) -> bool:
+        keep = True
+        for pat in ignore:  # later lines win, `!` re-includes (Docker's rules)
+            neg = pat.startswith("!")
+            pat = pat.lstrip("!")
+            if fnmatch.fnmatch(rel, pat) or fnmatch.fnmatch(rel, pat.removeprefix("**/")) or \
+                    rel.startswith(pat.rstrip("/") + "/") or any(fnmatch.fnmatch(part, pat.removeprefix("**/"))
+                                                                 for part in rel.split("/")):
+                keep = neg
+        return keep
+
+    for i, a in ins:
+        if i != "COPY" or a.startswith("--from="):
+            continue
+        *srcs, _dst = shlex.split(a)
         for src in srcs:
             p = REPO / src
             assert p.exists(), f"COPY {src}: not in the build context"
-            if p.is_file():
-                files = {(os.path.join(dst, p.name) if len(srcs) > 1 or a.rstrip().endswith("/") else dst): p}
-            else:
-                files = {os.path.join(dst, f.relative_to(p).as_posix()): f for f in p.rglob("*")
-                         if f.is_file() and "__pycache__" not in f.parts}
-            for f in files.values():
+            files = [p] if p.is_file() else [f for f in p.rglob("*") if f.is_file() and "__pycache__" not in f.parts
+                                             and not f.name.endswith(".whl")]
+            for f in files:
                 rel = f.relative_to(REPO).as_posix()
-                hit = [pat for pat in ignore if fnmatch.fnmatch(rel, pat) or fnmatch.fnmatch(rel, pat.removeprefix("**/"))]
-                assert not hit, f"{rel} is copied but the .dockerignore drops it ({hit})"
-            in_image.update(files)
-    # the participants' scenario is in the image, and it is the coordinator's `energy`, byte for byte
-    assert SCENARIO_IN_IMAGE in in_image, sorted(in_image)
-    assert in_image[SCENARIO_IN_IMAGE].read_bytes() == scn.bundled("energy").read_bytes()
-    # one Zenoh version: the router image's tag, the image's pin, and the one tested here
-    arg = dict(a.split("=", 1) for i, a in ins if i == "ARG" and "=" in a)
-    assert any("eclipse-zenoh==${ZENOH_VERSION}" in r for r in runs)
-    tag = compose["services"]["router"]["image"].split(":", 1)[1]
-    assert tag == arg["ZENOH_VERSION"] == importlib.metadata.version("eclipse-zenoh")
+                assert kept(rel), f"{rel} is copied but the .dockerignore drops it"
+    for junk in (".venv/bin/python", "runs/demo.mcap", ".git/HEAD", "tests/test_compose.py"):
+        assert not kept(junk), f"{junk} would be sent to the builder"
+    # the participants' scenario is the bundled one the coordinator's `energy` names, byte for byte
+    assert scn.bundled("energy").parent.name == "scenarios" and SCENARIO_IN_IMAGE.endswith("/energy.toml")
+    assert (REPO / "nashnet" / "scenarios" / "energy.toml").read_bytes() == scn.bundled("energy").read_bytes()
 
 
 def test_every_service_command_parses_and_they_fit_together(compose, monkeypatch):
     sc = energy()
     services = compose["services"]
-    parsed = {name: parse(svc, monkeypatch) for name, svc in services.items() if is_nashnet(svc)}
+    parsed = {name: parse(svc, monkeypatch) for name, svc in services.items()}
     commands = {name: a.command for name, a in parsed.items()}
-    assert sorted(commands.values()) == sorted(["run", "jammer", "recorder"] + ["player"] * sc.N), commands
+    assert sorted(commands.values()) == sorted(["router", "run", "jammer", "recorder"] + ["player"] * sc.N), commands
 
     listens = {name: endpoints(svc["command"])[0] for name, svc in services.items()}
     for name, svc in services.items():
-        args = parsed.get(name) or router_args(svc)
+        args = parsed[name]
         zconf.config_from_args(args)  # zenoh itself accepts the mode and every endpoint
-        assert args.mode in (None, "peer") or name == "router", name
+        assert args.mode is None, name  # peers (zenoh's default); `nashnet router` is a router
         assert args.no_multicast_scouting, f"{name}: multicast scouting must be off (containers)"
         assert listens[name], f"{name} listens nowhere the others could dial"
         for ep in listens[name]:
@@ -167,6 +190,7 @@ def test_every_service_command_parses_and_they_fit_together(compose, monkeypatch
     assert len(placed) == len(set(placed)), placed
 
     # one run, one scenario
+    parsed.pop("router")
     run_ids = {name: (a.run_id if a.command == "run" else a.run) for name, a in parsed.items()}
     assert set(run_ids.values()) == {RUN_ID}, run_ids
     coord = parsed["coordinator"]
@@ -203,9 +227,10 @@ def test_multihost_runs_these_commands_with_only_the_documented_changes(compose)
     cmds = netns_commands(compose, address, "/tmp/short.json", "/tmp/runs")
     for name, svc in compose["services"].items():
         argv, env = cmds[name]
-        args = argv[len(NASHNET):-1] if is_nashnet(svc) else argv[3:]
-        if is_nashnet(svc):
-            assert argv[:len(NASHNET)] == NASHNET and argv[-1] == "--json", name
+        assert argv[:len(NASHNET)] == NASHNET, name
+        json_flag = name != "router"
+        assert (argv[-1] == "--json") == json_flag, name
+        args = argv[len(NASHNET):len(argv) - json_flag]
         assert len(args) == len(svc["command"]), name
         for new, old in zip(args, svc["command"]):
             m = ENDPOINT.match(old)
@@ -219,3 +244,107 @@ def test_multihost_runs_these_commands_with_only_the_documented_changes(compose)
                 assert new == old, (name, old)
         for k, v in svc.get("environment", {}).items():
             assert env[k] == ("/tmp/short.json" if v == SCENARIO_IN_IMAGE else v), (name, k)
+
+
+# ------------------------------------------------------------------ the generator
+
+def test_generator_follows_the_scenario_graph_and_mounts_a_scenario_file(tmp_path):
+    """Another N and graph (Cournot, 6 players), from a file: the file is mounted read-only in
+    every container that reads it, each player waits for its own neighbours, and the ports of
+    the multi-host placement never clash."""
+    src = scn.bundled("cournot")
+    (tmp_path / "my game.toml").write_bytes(src.read_bytes())
+    r = nashnet_cli("compose", "my game.toml", "--run", "c6", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    d = yaml.safe_load(r.stdout)
+    sc = scn.load(src)
+    svcs = d["services"]
+    assert set(svcs) == {"router", "jammer", "recorder", "coordinator"} | {f"player{i}" for i in range(1, sc.N + 1)}
+    mount = "./my game.toml:/app/scenario/my game.toml:ro"
+    for name, svc in svcs.items():
+        if name != "router":
+            assert mount in svc["volumes"], name
+            assert svc.get("environment", {}).get("NASHNET_SCENARIO", "/app/scenario/my game.toml") \
+                == "/app/scenario/my game.toml", name
+    assert svcs["coordinator"]["command"][:2] == ["run", "/app/scenario/my game.toml"]
+    for i in range(1, sc.N + 1):
+        nb = set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist())
+        env = svcs[f"player{i}"]["environment"]
+        assert env["NASHNET_ID"] == str(i) and env["NASHNET_RUN"] == "c6"
+        assert set(env["NASHNET_PEERS"].split(",")) == {"jammer", "recorder"} | {player_role(j + 1) for j in nb}
+    ports = [ENDPOINT.match(endpoints(s["command"])[0][0]).group(3) for s in svcs.values()]
+    assert len(set(ports)) == len(ports)
+    assert "/runs/c6.mcap" in svcs["recorder"]["command"]
+
+
+def test_generator_without_a_jammer_and_with_zenohd(tmp_path):
+    raw = json.loads(json.dumps(energy().raw))
+    raw.setdefault("runtime", {})["jammer"] = False
+    (tmp_path / "nojam.json").write_text(json.dumps(raw))
+    r = nashnet_cli("compose", "nojam.json", "--router", "zenohd", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    svcs = yaml.safe_load(r.stdout)["services"]
+    assert "jammer" not in svcs
+    assert "--expect" not in svcs["recorder"]["command"]
+    assert all("jammer" not in s.get("environment", {}).get("NASHNET_PEERS", "") for s in svcs.values())
+    router = svcs["router"]
+    # the zenohd of the zenoh installed here (the image installs the same wheels)
+    assert router["image"] == f"eclipse/zenoh:{importlib.metadata.version('eclipse-zenoh')}" and "build" not in router
+    assert router["command"] == ["-l", "tcp/router:7447", "--no-multicast-scouting"]  # zenohd's flags
+    assert svcs["player1"]["depends_on"]["router"] == {"condition": "service_started"}  # no health check there
+
+
+@pytest.mark.parametrize("args, field", [(["nosuch"], "scenario"), (["energy", "--run", "a/b"], "--run")])
+def test_generator_bad_input_is_one_line_and_exit_2(args, field):
+    r = nashnet_cli("compose", *args)
+    assert r.returncode == 2 and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+# ------------------------------------------------------------------------ the router
+
+def test_router_routes_between_clients_and_stops_on_sigterm():
+    """`nashnet router`: two client sessions (which talk only through a router) exchange a put
+    through it; SIGTERM closes it at once with exit 0."""
+    port = zconf.free_ports(1)[0]
+    ep = zconf.loopback_endpoint(port)
+    p = subprocess.Popen([*NASHNET, "router", "-l", ep, "--no-multicast-scouting"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=base_env(), start_new_session=True)
+    try:
+        zconf.wait_port(port, timeout=30)
+
+        def client():
+            c = zenoh.Config()
+            c.insert_json5("mode", '"client"')
+            c.insert_json5("connect/endpoints", json.dumps([ep]))
+            c.insert_json5("scouting/multicast/enabled", "false")
+            return zenoh.open(c)
+
+        a, b = client(), client()
+        try:
+            sub = b.declare_subscriber("nashnet/test/router", zenoh.handlers.FifoChannel(16))
+            got = None
+            for _ in range(100):  # until the subscription has reached the router
+                a.put("nashnet/test/router", b"hello")
+                got = sub.try_recv()
+                if got is not None:
+                    break
+                time.sleep(0.1)
+            assert got is not None and got.payload.to_bytes() == b"hello"
+        finally:
+            a.close()
+            b.close()
+        os.killpg(p.pid, signal.SIGTERM)
+        out, err = p.communicate(timeout=20)
+        assert p.returncode == 0, err
+        assert f"listening on {ep}" in out and "SIGTERM, closed" in out, out
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(10)
+
+
+def test_router_refuses_another_mode():
+    r = nashnet_cli("router", "-m", "peer")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--mode" in r.stderr, r.stderr

@@ -1,7 +1,7 @@
 """docker-compose.yml across "hosts": three Linux network namespaces on a private bridge,
 running the compose services' own command lines (tests/deploy_util.py, ``netns_commands``:
 service names become the namespaces' addresses, the scenario a shorter one, /runs a
-temporary directory). Host A holds the router, the jammer, the recorder and the
+temporary directory; the router is `nashnet router`, as in the containers). Host A holds the router, the jammer, the recorder and the
 coordinator (``nashnet run --attach``); the players are spread over hosts B and C and dial
 only host A's router, so whatever they exchange crosses namespaces.
 
@@ -17,7 +17,7 @@ import subprocess
 
 import pytest
 
-from deploy_util import (PLACEMENT, Procs, check_attach_run, endpoints, is_nashnet, load_compose,
+from deploy_util import (PLACEMENT, Procs, check_attach_run, endpoints, load_compose,
                          netns_commands, short_energy, start_order)
 
 SUBNET = "10.213.7"
@@ -99,7 +99,7 @@ def test_compose_deployment_across_network_namespaces(tmp_path, hosts):
         listen, connect = endpoints(cmds[svc][0])
         assert connect == [router_ep] and listen == [f"tcp/{address[svc]}:{7450 + int(svc[6:])}"], svc
 
-    nashnet_svcs = [s for s in start_order(compose) if is_nashnet(services[s])]
+    nashnet_svcs = [s for s in start_order(compose) if s != "router"]  # the run's; the router stays up
     procs = Procs(tmp_path)
     seen = collections.defaultdict(set)  # host -> addresses it held TCP connections to
 

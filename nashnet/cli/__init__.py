@@ -173,6 +173,14 @@ def build_parser() -> argparse.ArgumentParser:
         except (ImportError, AttributeError):  # pragma: no cover
             pass
         s.set_defaults(fn=fn)
+
+    from . import compose as compose_cli  # the container deployment: a compose file, a router
+    s = sub.add_parser("compose", help="the docker-compose file of a scenario's run, on stdout")
+    compose_cli.add_compose_args(s)
+    s.set_defaults(fn=compose_cli.compose_main)
+    s = sub.add_parser("router", help="a Zenoh router (zenoh-python, router mode), for containers")
+    compose_cli.add_router_args(s)
+    s.set_defaults(fn=compose_cli.router_main)
     return p
 
 
