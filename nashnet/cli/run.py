@@ -33,15 +33,19 @@ def add_run_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
         zconf.add_zenoh_args(p)
 
 
-def _print_summary(res: RunResult) -> None:
+def _print_summary(res: RunResult, laws: list | None = None) -> None:
+    """``laws`` (the demo): the resilient run beside both baseline readings, in place of the table."""
     m = res.messages
     print(f"run {res.run}: {res.scenario}, {len(res.final_estimates)} players, {res.steps} steps, "
           f"{res.mode}/{res.detection}, {res.wall_s:.2f} s wall ({res.steps_per_s:.0f} steps/s)")
     print("NE x* = " + ", ".join(f"{v:.4f}" for v in res.ne))
-    rows = [[res.algorithm, res.relative_error, res.time_to_tol]]
-    if res.baseline is not None:
-        rows.append([res.baseline.algorithm, res.baseline.relative_error, res.baseline.time_to_tol])
-    print(table(rows, ["algorithm", "final relative error", f"time to {res.tol:g}"]))
+    if laws is not None:
+        _print_laws(laws, res.steps)
+    else:
+        rows = [[res.algorithm, res.relative_error, res.time_to_tol]]
+        if res.baseline is not None:
+            rows.append([res.baseline.algorithm, res.baseline.relative_error, res.baseline.time_to_tol])
+        print(table(rows, ["algorithm", "final relative error", f"time to {res.tol:g}"]))
     # one estimate a player and step goes out once and travels every out-edge of its sender
     eq = "=" if m["edge_sent"] == m["delivered"] + m["dropped"] else "!="  # != shows up in the problems too
     print(f"messages: {m['sent']} estimates published; on the {len(res.edges)} edges {m['edge_sent']} {eq} "
@@ -124,13 +128,43 @@ def demo_main(args) -> int:
     if args.json:
         d = res.to_dict()
         d["rrd"] = rrd
+        d["laws"] = _demo_laws(sc, res, args.tol)
         emit_json(d)
     else:
-        _print_summary(res)
+        _print_summary(res, laws=_demo_laws(sc, res, args.tol))
         if rrd:
             print(f"Rerun recording: {rrd}   (open with: rerun {rrd})")
     ok = res.ok and (res.baseline is None or res.baseline.ok)
     return 0 if ok else 1
+
+
+def _demo_laws(sc: Scenario, res: RunResult, tol: float) -> list[dict]:
+    """The resilient run beside both baseline readings under the same schedule. What did not
+    run over the network (the `zero` reading; `hold` too with --no-baseline) comes from the
+    in-process simulator, which lockstep runs equal to round-off."""
+    from .. import api
+
+    laws = [(res.algorithm, res, "network")]
+    if res.baseline is not None:
+        laws.append((res.baseline.algorithm, res.baseline, "network"))
+    for on_loss in ("hold", "zero"):
+        name = f"baseline/{on_loss}"
+        if all(a != name for a, _, _ in laws):
+            laws.append((name, api.simulate(sc.with_changes(kind="baseline", on_loss=on_loss), tol=tol), "simulator"))
+    return [{"algorithm": a, "where": where, "relative_error": r.relative_error, "time_to_tol": r.time_to_tol,
+             "converged": bool(r.relative_error < tol)} for a, r, where in laws]
+
+
+def _print_laws(laws: list[dict], steps: int) -> None:
+    print(f"the same attack schedule, {steps} steps, three laws:")
+    for law in laws:
+        t = law["time_to_tol"]
+        verdict = (f"converged (final relative error {law['relative_error']:.2g}; below the tolerance from "
+                   f"t = {t:.1f} s)" if law["converged"] else
+                   f"did NOT converge (final relative error {law['relative_error']:.2g})")
+        print(f"  {law['algorithm']:14s} [{law['where']:9s}] {verdict}")
+    print("  [network]: lockstep over Zenoh through the jammer; [simulator]: in-process, same scenario and "
+          "schedule (the two agree to round-off)")
 
 
 def _replay_to_rrd(res: RunResult, args) -> str | None:

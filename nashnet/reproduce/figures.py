@@ -50,8 +50,9 @@ def actions(ax, run, title=None):
         ax.plot(t, X[:, i, c], color=col, lw=1.4, label=f"$x_{{{i + 1}}}$")
         ax.axhline(run.sim.ne[c], color=col, ls="--", lw=0.8)
     ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"action $x_i^i(t)$")
+    ax.set_ylabel(r"action $x_i^i(t)$ (dashed: $x^*_i$)")
     ax.set_title(title or run.label, fontsize=10)
+    ax.legend(fontsize=7, ncol=2 if sc.N > 5 else 1, loc="best")
     ax.grid(alpha=0.3)
 
 
@@ -81,7 +82,7 @@ def errors(ax, runs, labels=None, title=None, tol=1e-6):
     ax.set_ylabel(ERR_LABEL, fontsize=8)
     ax.set_title(title or "relative error (log scale)", fontsize=10)
     ax.legend(fontsize=7)
-    ax.grid(alpha=0.3, which="both")
+    ax.grid(alpha=0.3)
 
 
 def timeline(ax, run, title=None):
@@ -208,18 +209,14 @@ def fig_topology(exp, plt):
 
 def fig_attacks(exp, plt):
     fig = _fig(plt, 12, 9, f"Attack frequency and duration, kappa = {exp.runs[0].theory.kappa:g} (Fig. 10)")
-    gs = fig.add_gridspec(3, 2, height_ratios=[0.8, 1.2, 1])
+    gs = fig.add_gridspec(3, 2, height_ratios=[1, 1.2, 1])
     for k, run in enumerate(exp.runs):
         th = run.theory
-        ax = fig.add_subplot(gs[0, k])
         net = network_intervals(run.scenario.schedule)
-        ax.broken_barh(net, (0, 1), color="tab:red")
-        ax.set_yticks([])
-        ax.set_xlim(0, run.scenario.duration)
-        ax.set_xlabel("t (s)")
-        ax.set_title(f"({'ab'[k]}) {run.label}: Ta = {th.Ta:.3g} {'>' if th.duration_ok else '<='} "
-                     f"Ta_min = {th.Ta_min:.3g}\nattacked time (red, any channel): "
-                     f"{100 * sum(d for _, d in net) / run.scenario.duration:.0f} %", fontsize=9)
+        timeline(fig.add_subplot(gs[0, k]), run,
+                 f"({'ab'[k]}) {run.label}: Ta = {th.Ta:.3g} {'>' if th.duration_ok else '<='} "
+                 f"Ta_min = {th.Ta_min:.3g}\n{len(net)} attacks; some channel denied "
+                 f"{100 * sum(d for _, d in net) / run.scenario.duration:.0f} % of the time")
         actions(fig.add_subplot(gs[1, k]), run, f"players' actions, {run.label}")
     errors(fig.add_subplot(gs[2, :]), exp.runs)
     return fig
@@ -233,23 +230,28 @@ def fig_lossmap(exp, plt):
     fig = _fig(plt, 15, 5.2, f"Convergence-loss map: energy game, kappa = {d['kappa']:g}, every channel denied "
                f"on [mP, mP + duty P); relative error at t = {d['horizon']:g} s")
     axes = fig.subplots(1, len(d["errors"]), sharey=True)
-    norm = mcolors.Normalize(vmin=-16, vmax=1)
+    # blue below the tolerance 1e-6 (converged), red above: the centre of the scale is the tolerance
+    norm = mcolors.TwoSlopeNorm(vmin=-16, vcenter=-6, vmax=1)
     im = None
+    lo = D[0] - 0.5 * (D[1] - D[0])
     for ax, (label, err) in zip(axes, d["errors"].items()):
         L = np.log10(np.clip(np.where(np.isfinite(err), err, 10.0), 1e-16, 10.0))
-        im = ax.pcolormesh(P, D, L, norm=norm, cmap="viridis_r", shading="nearest")
+        im = ax.pcolormesh(P, D, L, norm=norm, cmap="RdBu_r", shading="nearest")
         if (L < -6).any() and (L >= -6).any():
-            cs = ax.contour(P, D, L, levels=[-6], colors="white", linewidths=1.6)
-            ax.clabel(cs, fmt={-6: "1e-6"}, fontsize=7)
-        ax.axhline(d["duty_max"], color="red", ls="--", lw=1.5)
-        ax.fill_between(P, D[0] - 0.5 * (D[1] - D[0]), d["duty_max"], color="red", alpha=0.18, lw=0)
+            cs = ax.contour(P, D, L, levels=[-6], colors="k", linewidths=1.8, linestyles="solid")
+            ax.clabel(cs, fmt={-6: "1e-6"}, fontsize=8)
+        ax.axhspan(lo, d["duty_max"], facecolor="none", edgecolor="k", hatch="///", lw=0)
+        ax.axhline(d["duty_max"], color="k", ls="--", lw=1.5)
         ax.set_xscale("log")
+        ax.set_ylim(lo, D[-1] + 0.5 * (D[1] - D[0]))
         ax.set_xlabel("attack period P (s)")
-        ax.set_title(label, fontsize=10)
-    axes[0].set_ylabel("duty (fraction of time denied)")
-    axes[0].plot([], [], color="white", lw=1.6, label="1e-6 contour: converged below")
-    axes[0].fill_between([], [], color="red", alpha=0.3, label=f"Theorem 1: duty < {d['duty_max']:.3f}")
-    axes[0].legend(fontsize=7, loc="upper left", facecolor="0.85")
+        conv = int((err < 1e-6).sum())
+        ax.set_title(f"{label}: 1e-6 reached on {conv}/{err.size} cells", fontsize=10)
+    axes[0].set_ylabel("duty (fraction of time every channel is denied)")
+    axes[0].plot([], [], color="k", lw=1.8, label="1e-6 contour (converged: blue side)")
+    axes[0].fill_between([], [], facecolor="none", edgecolor="k", hatch="///",
+                         label=f"Theorem 1's region: duty < {d['duty_max']:.3f}")
+    axes[0].legend(fontsize=8, loc="upper left", framealpha=0.9)
     cb = fig.colorbar(im, ax=axes, shrink=0.9)
     cb.set_label("log10 relative error at the horizon")
     return fig
