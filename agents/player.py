@@ -76,6 +76,10 @@ class Player:
         self.jitter: list[float] = []
         self.ages: list[float] = []
         self.status_every = max(1, self.steps // 50)
+        # every published estimate, for the report: the launcher's error curve comes from here,
+        # not from a second subscriber on out/* (which doubled every put's destinations)
+        self.traj = np.zeros((self.steps, self.n))
+        self.n_published = 0
         self.finished = None  # asyncio future, set when the last step is taken
         self.failure: str | None = None
         self.started_ns = None
@@ -146,6 +150,8 @@ class Player:
         self.out_pub.put(wire.Estimate(run=self.keys.run, src=self.i, k=k, t=k * self.h, x=self.x,
                                        psi_in=self.psi_in, psi_out=self.psi_out).encode())
         self.c_sent += 1
+        self.traj[k] = self.x
+        self.n_published = k + 1
 
     def handshake(self, k, up):
         for c, j in enumerate(self.senders):
@@ -159,9 +165,9 @@ class Player:
         if not up.all():
             self.attack_steps += 1
         self.handshake(k, up)
-        self.x = self.rule.step(self.x, self.nbr, up)
-        if k % self.status_every == 0:
-            self.node.status(k, k * self.h, {"attack_steps": self.attack_steps})
+        xk, self.x = self.x, self.rule.step(self.x, self.nbr, up)
+        if k % self.status_every == 0:  # x(k): the launcher's progress line shows its error
+            self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": xk.tolist()})
 
     # lockstep ------------------------------------------------------------------------
     def _finish_step(self):  # under the lock; loops while inputs for the next step are in
@@ -273,6 +279,7 @@ class Player:
                 "received": s(self.c_received), "jam_notices": s(self.c_notices),
                 "lost": s(self.c_lost), "late": s(self.c_late), "receivers": self.receivers,
                 "lost_steps": s(self.lost_steps),
+                "trajectory": self.traj[:self.n_published].tobytes(),  # x(0..), n float64 a step
                 "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
                 "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
                 "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,

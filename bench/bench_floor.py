@@ -32,9 +32,41 @@ def floor(N: int, steps: int, relay: str = "per-edge") -> float:
     return zf.measure(N, steps, "ring_chords", "callback", relay)["steps_per_s"]
 
 
-def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str) -> dict:
+class OutMonitor:
+    """A/B for the launcher's old out/* subscription: a second session in this (the
+    launcher's) process that decodes every estimate and accumulates its error, as it did."""
+
+    def __init__(self, sc, seed_port: int):
+        import zenoh
+
+        from nashnet.core import wire
+        from nashnet.runtime import zconf
+        from nashnet.runtime.launcher import ErrorTracker
+        tracker, rej = ErrorTracker(sc.x_star, sc.N, sc.steps), wire.RejectCounter()
+
+        def on(sample):
+            rec = wire.safe_decode(sample.payload.to_bytes(), rej, key=str(sample.key_expr), n=sc.game.n, players=sc.N)
+            if rec is not None:
+                tracker.add(rec.k, rec.x)
+        self.s = zenoh.open(zconf.loopback_config(None, [seed_port]))
+        self.sub = self.s.declare_subscriber("nashnet/*/out/*", zenoh.handlers.Callback(on, indirect=False))
+
+    def close(self):
+        self.sub.undeclare()
+        self.s.close()
+
+
+def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monitor: bool = False) -> dict:
+    from nashnet.runtime import zconf
+    sc = scenario(N, steps, attack)
+    seed = zconf.free_ports(1)[0]
+    mon = OutMonitor(sc, seed) if monitor else None
     t0 = time.perf_counter()
-    res = run(scenario(N, steps, attack), out_dir=out, record=record, timeout=600)
+    try:
+        res = run(sc, out_dir=out, record=record, timeout=600, seed_port=seed)
+    finally:
+        if mon:
+            mon.close()
     total = time.perf_counter() - t0
     if not res.ok:
         raise SystemExit(f"N={N} attack={attack} record={record}: run failed: {res.problems}")
@@ -49,6 +81,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--record", action="store_true", help="also N with attacks and the MCAP recorder")
     ap.add_argument("--per-receiver", action="store_true", help="also the floor with per-receiver bundling")
+    ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     out = tempfile.mkdtemp(prefix="nashnet-bench-")
@@ -58,6 +91,8 @@ def main():
             variants = [("floor per-edge", lambda: {"steps_per_s": floor(N, a.steps)})]
             if a.per_receiver:
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
+            if a.ab_monitor:
+                variants.append(("nashnet + out monitor", lambda: nashnet_rate(N, a.steps, False, False, out, True)))
             variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),
                          ("nashnet attacks", lambda: nashnet_rate(N, a.steps, True, False, out))]
             if a.record:

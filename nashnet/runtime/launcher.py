@@ -5,9 +5,10 @@ Every child runs in its own process group (``start_new_session``) and is stopped
 and all, whatever happens: normal end, error, Ctrl-C or SIGTERM to the launcher. Ports are
 free ones chosen at start, so two runs on one machine never collide.
 
-The launcher's own session (the seed every child connects to) also listens to ``out/*``:
-it accumulates the relative error of each step on the Zenoh thread (a few numpy operations
-per message) so the run's error curve and ``time_to_tol`` need no second pass."""
+The launcher does not listen to ``out/*`` (a second destination for every put cost the
+players ~15 %): the run's error curve and ``time_to_tol`` come from the trajectory each player
+reports at the end, and the progress line from the players' status messages (x(k) every
+steps/50 steps)."""
 from __future__ import annotations
 
 import asyncio
@@ -73,7 +74,7 @@ class RunResult:
 
 
 class ErrorTracker:
-    """Per-step ||x - 1 (x) x*||^2 accumulated from every estimate seen on out/*."""
+    """Per-step ||x - 1 (x) x*||^2 accumulated over the players' estimates."""
 
     def __init__(self, x_star: np.ndarray, N: int, steps: int):
         self.x_star, self.N, self.steps = x_star, N, steps
@@ -91,6 +92,14 @@ class ErrorTracker:
                 self.count[k] += 1
                 if self.count[k] == self.N and k > self.last_complete:
                     self.last_complete = k
+
+    def add_trajectory(self, traj: np.ndarray) -> None:
+        """One player's x(0), x(1), ... (rows)."""
+        m = min(len(traj), self.steps + 1)
+        d = traj[:m] - self.x_star
+        with self.lock:
+            self.sq[:m] += np.einsum("ij,ij->i", d, d)
+            self.count[:m] += 1
 
     def curve(self) -> np.ndarray:
         err = np.sqrt(self.sq) / self.denom
@@ -200,6 +209,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
     tracker = ErrorTracker(sc.x_star, N, steps)
+    progress_tracker = ErrorTracker(sc.x_star, N, steps)
     reports: dict[str, dict] = {}
     rejected = wire.RejectCounter()
     jam_denied = {"now": 0}
@@ -209,11 +219,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     alive_key = {keys.alive(r): r for r in all_roles}
     subs = []
     try:
-        def on_out(sample):
-            rec = wire.safe_decode(sample.payload.to_bytes(), rejected, run=run_id,
-                                   key=str(sample.key_expr), n=sc.game.n, players=N)
-            if isinstance(rec, wire.Estimate):
-                tracker.add(rec.k, rec.x)
+        def on_status(key, payload):  # progress only: x(k) of each player every steps/50
+            rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
+            x = rec.data.get("x") if isinstance(rec, wire.Status) and rec.role.startswith("player/") else None
+            if type(x) is list and len(x) == sc.game.n and all(type(v) is float for v in x):
+                progress_tracker.add(rec.k, np.asarray(x))
 
         def on_report(key, payload):
             rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
@@ -241,8 +251,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                     pass
             return zenoh.handlers.Callback(cb, indirect=False)
 
-        subs.append(session.declare_subscriber(keys.out_any(), zenoh.handlers.Callback(on_out, indirect=False)))
         subs.append(session.declare_subscriber(keys.report_any(), threadsafe(on_report)))
+        subs.append(session.declare_subscriber(keys.status_any(), threadsafe(on_status)))
         subs.append(session.declare_subscriber(f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
         subs.append(session.liveliness().declare_subscriber(keys.alive_any(),
                                                             zenoh.handlers.Callback(on_alive, indirect=False)))
@@ -293,7 +303,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         resent = 0.0
         while not all_in.is_set():
             await asyncio.sleep(0.1)
-            k, err = tracker.latest()
+            k, err = progress_tracker.latest()
             _progress_line(label, k, steps, err, max(jam_denied["now"], 0), show)
             gave_up = [(r, d["error"]) for r, d in reports.items() if d.get("error")]
             if gave_up:
@@ -377,6 +387,12 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
             finals.append([math.nan] * sc.game.n)
             continue
         finals.append(rep["final"])
+        traj = rep.get("trajectory")
+        n = sc.game.n
+        if type(traj) is bytes and len(traj) % (8 * n) == 0 and len(traj) <= 8 * n * steps:
+            tracker.add_trajectory(np.frombuffer(traj, np.float64).reshape(-1, n))
+        else:
+            problems.append(f"{player_role(i)}: its report has no usable trajectory")
         tracker.add(steps, np.asarray(rep["final"], float))
     err = tracker.curve()
     final_err = float(err[steps]) if not math.isnan(err[steps]) else math.nan

@@ -186,7 +186,8 @@ def process_main(command: str, amain, args) -> int:
 
 
 def print_report(role: str, data: dict, as_json: bool) -> None:
-    if as_json:
+    if as_json:  # bulk bytes (the trajectory) stay in the report on the wire, not on stdout
+        data = {k: f"<{len(v)} bytes>" if type(v) is bytes else v for k, v in data.items()}
         sys.stdout.write(json.dumps({"role": role, **data}, default=str) + "\n")
     else:
         print(f"{role}: " + ", ".join(f"{k}={v}" for k, v in data.items() if not isinstance(v, (list, dict))))
