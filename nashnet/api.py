@@ -9,6 +9,7 @@ import numpy as np
 from .core import scenario as _scenario
 from .core import schedule as _sched
 from .core.dynamics import SimResult, simulate_arrays
+from .core.errors import ScenarioError
 from .core.scenario import Scenario
 
 
@@ -40,6 +41,7 @@ class SimulationResult:
     tol: float
     denied_pairs: int
     sim: SimResult = field(repr=False)
+    diverged_at: int | None = None  # first step whose estimates are not finite
     baseline: dict = field(default_factory=dict)  # on_loss -> SimulationResult
 
     # arrays, for notebooks
@@ -60,7 +62,7 @@ class SimulationResult:
         d = {"scenario": self.scenario, "algorithm": self.algorithm, "ne": self.ne,
              "final_estimates": self.final_estimates, "relative_error": self.relative_error,
              "time_to_tol": self.time_to_tol, "tol": self.tol, "steps": self.steps,
-             "denied_pairs": self.denied_pairs}
+             "denied_pairs": self.denied_pairs, "diverged_at": self.diverged_at}
         if self.baseline:
             d["baseline"] = {k: v.to_dict() for k, v in self.baseline.items()}
         return d
@@ -73,24 +75,41 @@ def simulate(scenario: Scenario, tol: float = 1e-6, max_samples: int = 2000, pro
     x_star = scenario.x_star
     steps = scenario.steps if steps is None else steps
     denied = scenario.denied(steps)
-    sim = simulate_arrays(scenario.game, scenario.graph, scenario.law, denied, scenario.X0, x_star,
-                          tol=tol, max_samples=max_samples, progress=progress)
+    sim = _simulate(scenario, scenario.law, denied, x_star, tol=tol, max_samples=max_samples, progress=progress)
     res = _wrap(scenario, scenario.law.kind if scenario.law.kind == "resilient"
                 else f"baseline/{scenario.law.on_loss}", sim)
     if compare_baseline and scenario.law.kind == "resilient":
         for on_loss in ("hold", "zero"):
             b = scenario.with_changes(kind="baseline", on_loss=on_loss)
-            bsim = simulate_arrays(b.game, b.graph, b.law, denied, b.X0, x_star, tol=tol,
-                                   max_samples=max_samples)
+            bsim = _simulate(b, b.law, denied, x_star, tol=tol, max_samples=max_samples)
             res.baseline[on_loss] = _wrap(b, f"baseline/{on_loss}", bsim)
     return res
+
+
+def _simulate(sc: Scenario, law, denied, x_star, **kw) -> SimResult:
+    """simulate_arrays, with a user gradient that raises turned into one ScenarioError line and
+    numpy's overflow warnings silenced: divergence is reported once, as ``diverged_at``."""
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            return simulate_arrays(sc.game, sc.graph, law, denied, sc.X0, x_star, **kw)
+    except Exception as exc:  # noqa: BLE001 - only user code (a python gradient) raises here
+        if sc.game.kind != "python":
+            raise
+        raise ScenarioError("game.gradient", f"{sc.raw['game'].get('gradient')} raised during the "
+                                             f"simulation: {exc!r}") from None
+
+
+def diverged_at(error: np.ndarray) -> int | None:
+    """First step whose relative error is not finite (an estimate overflowed or became NaN)."""
+    bad = np.flatnonzero(~np.isfinite(np.asarray(error, float)))
+    return int(bad[0]) if len(bad) else None
 
 
 def _wrap(scenario, algorithm, sim: SimResult) -> SimulationResult:
     return SimulationResult(scenario=scenario.name, algorithm=algorithm, ne=sim.x_star.tolist(),
                             final_estimates=sim.final.tolist(), relative_error=float(sim.error[-1]),
                             time_to_tol=sim.time_to_tol, steps=sim.steps, tol=sim.tol,
-                            denied_pairs=sim.denied_pairs, sim=sim)
+                            denied_pairs=sim.denied_pairs, sim=sim, diverged_at=diverged_at(sim.error))
 
 
 def theory(scenario: Scenario, **overrides):

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import nashnet
@@ -142,3 +143,122 @@ def test_scenario_digest_is_its_content_not_its_file(tmp_path):
 def test_run_attach_flags_that_cannot_work_are_errors(argv, says, capsys):
     assert main(["run", "energy", *argv]) == 2
     assert says in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ every bad input: one line, exit 2
+
+def _cli_error(capsys, *argv):
+    """Run the CLI in-process; return (exit code, the one stderr line)."""
+    rc = main(list(argv))
+    cap = capsys.readouterr()
+    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    assert "Traceback" not in cap.err
+    return rc, lines, cap.out
+
+
+def _write(tmp_path, d, name="bad.json"):
+    p = tmp_path / name
+    p.write_text(json.dumps(d))
+    return p
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda d: d["algorithm"].update(init_others=["15", 10, 5, 0]), "algorithm.init_others"),
+    (lambda d: d["algorithm"].update(init_own=[-2, "x", -6, -8, -10]), "algorithm.init_own"),
+    (lambda d: d["algorithm"].update(init=[[1] * 5] * 4 + [["a"] * 5]), "algorithm.init"),
+    (lambda d: d["graph"].update(weights=["1"] * 6), "graph.weights"),
+    (lambda d: d.update(graph={"kind": "random_strong", "seed": "seven"}), "graph.seed"),
+    (lambda d: d["attack"].update(seed="one"), "attack.seed"),
+    (lambda d: d["algorithm"].update(kappa=10 ** 400), "algorithm.kappa"),
+    (lambda d: d["game"].update(b=list(range(1, scn.MAX_PLAYERS + 2))), "game.b"),
+    (lambda d: d.update(attack={"kind": "periodic", "period": 1e-9, "duty": 0.5}), "attack.period"),
+    (lambda d: d.update(attack={"kind": "periodic", "period": 1e-5, "duty": 0.5}), "attack.period"),
+    (lambda d: d["attack"].update(Tf=1e-9), "attack.Tf"),
+    (lambda d: d["algorithm"].update(duration=0.001), "algorithm.duration"),
+    (lambda d: d["algorithm"].update(duration=1e9), "algorithm.duration"),
+    (lambda d: d["game"].update(kind=["energy"]), "game.kind"),
+    (lambda d: d.update(game={"kind": "linear", "M": [[1, "2"], [3, 4]], "r": [0, 0]}), "game.M"),
+])
+def test_every_bad_field_is_one_line_and_exit_2(tmp_path, capsys, mutate, field):
+    d = energy_dict()
+    mutate(d)
+    p = _write(tmp_path, d)
+    rc, lines, out = _cli_error(capsys, "simulate", str(p))
+    assert rc == 2 and out == "" and len(lines) == 1, lines
+    assert str(p) in lines[0] and field in lines[0], lines[0]
+
+
+def test_nan_and_inf_in_init_are_refused(tmp_path, capsys):
+    toml = scn.bundled("energy").read_text().replace("init_own = [-2,", "init_own = [nan,")
+    assert "nan" in toml
+    p = tmp_path / "nan.toml"
+    p.write_text(toml)
+    rc, lines, _ = _cli_error(capsys, "simulate", str(p))
+    assert rc == 2 and len(lines) == 1 and "algorithm.init_own" in lines[0] and "finite" in lines[0]
+    p.write_text(toml.replace("nan,", "inf,"))
+    rc, lines, _ = _cli_error(capsys, "theory", str(p))
+    assert rc == 2 and "algorithm.init_own" in lines[0]
+
+
+@pytest.mark.parametrize("content, says", [
+    (b"\xff\xfe[game]\nkind = 'energy'\n", "not UTF-8"),
+    (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+    (b'{"game": {"kind": "energy", "b": [' + b"9" * 5000 + b"]}}", "not valid JSON"),
+    (b" " * (scn.MAX_FILE_BYTES + 1), "larger than"),
+])
+def test_files_that_are_not_scenarios(tmp_path, capsys, content, says):
+    p = tmp_path / "bad.json"
+    p.write_bytes(content)
+    rc, lines, _ = _cli_error(capsys, "schedule", str(p))
+    assert rc == 2 and len(lines) == 1 and str(p) in lines[0] and says in lines[0], lines
+
+
+def test_deep_toml_is_one_line(tmp_path, capsys):
+    p = tmp_path / "deep.toml"
+    p.write_text("x = " + "[" * 50_000 + "]" * 50_000 + "\n")
+    rc, lines, _ = _cli_error(capsys, "theory", str(p))
+    assert rc == 2 and len(lines) == 1 and str(p) in lines[0]
+
+
+GRADIENTS = '''
+import math
+CALLS = {"n": 0}
+
+def later_raises(i, x):
+    CALLS["n"] += 1
+    if CALLS["n"] > 50:
+        raise ZeroDivisionError("player %d's cost is undefined here" % i)
+    return 2 * x[i - 1] - 1.0
+
+def blows_up(i, x):
+    return -10.0 * x[i - 1] - 1.0   # a concave "cost": the estimates run off to infinity
+'''
+
+
+def test_a_python_gradient_that_raises_later_is_one_line(tmp_path, capsys, monkeypatch):
+    (tmp_path / "usergrad.py").write_text(GRADIENTS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    d = energy_dict(duration=2.0, attack=False)
+    d["game"] = {"kind": "python", "gradient": "usergrad:later_raises", "players": 5, "x0": [0.5] * 5}
+    p = _write(tmp_path, d)
+    rc, lines, _ = _cli_error(capsys, "simulate", str(p), "--no-baseline")
+    assert rc == 2 and len(lines) == 1 and "game.gradient" in lines[0] and "ZeroDivisionError" in lines[0]
+
+
+def test_a_diverging_simulation_says_so_and_fails(tmp_path, capsys, monkeypatch):
+    """Not a scenario error -- the run is valid and diverges: 'diverged at step k', exit 3."""
+    (tmp_path / "usergrad.py").write_text(GRADIENTS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    d = energy_dict(duration=200.0, attack=False)
+    d["game"] = {"kind": "python", "gradient": "usergrad:blows_up", "players": 5, "x0": [-0.1] * 5}
+    sc = nashnet.scenario_from_dict(d)
+    res = nashnet.simulate(sc)
+    k = res.diverged_at
+    assert k is not None and 0 < k <= sc.steps
+    assert np.all(np.isfinite(res.error[:k])) and not np.isfinite(res.error[k])
+    p = _write(tmp_path, d)
+    rc = main(["simulate", str(p), "--no-baseline"])
+    out = capsys.readouterr().out
+    assert rc == 3 and f"diverged at step {k}" in out
+    rc = main(["simulate", str(p), "--no-baseline", "--json"])
+    assert rc == 3 and json.loads(capsys.readouterr().out)["diverged_at"] == k

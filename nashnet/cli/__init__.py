@@ -19,9 +19,10 @@ def cmd_simulate(args) -> int:
     prog = Progress(f"simulate {sc.name}", not args.json)
     res = api.simulate(sc, tol=args.tol, progress=prog, compare_baseline=not args.no_baseline)
     prog.done()
+    code = 0 if res.diverged_at is None else 3  # did not converge: the exit code says so
     if args.json:
         emit_json(res.to_dict())
-        return 0
+        return code
     print(f"scenario {sc.name}: {sc.game.kind} game, N = {sc.N}, {len(sc.graph.edges)} edges, "
           f"{res.steps} steps of h = {sc.law.h}, {res.denied_pairs} denied (edge, step) pairs")
     print("NE x* = " + ", ".join(f"{v:.4f}" for v in res.ne))
@@ -29,7 +30,11 @@ def cmd_simulate(args) -> int:
     for k, b in res.baseline.items():
         rows.append([b.algorithm, b.relative_error, b.time_to_tol])
     print(table(rows, ["algorithm", "final relative error", f"time to {args.tol:g}"]))
-    return 0
+    for r in [res, *res.baseline.values()]:
+        if r.diverged_at is not None:
+            print(f"{r.algorithm}: diverged at step {r.diverged_at} (t = {r.diverged_at * sc.law.h:g}): "
+                  f"estimates are no longer finite")
+    return code
 
 
 def cmd_theory(args) -> int:

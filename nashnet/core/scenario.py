@@ -40,6 +40,15 @@ ATTACK_KINDS = ("none", "intervals", "periodic", "random")
 MODES = ("lockstep", "realtime")
 DETECTIONS = ("carrier", "timeout")
 
+# Size limits: far above every bundled scenario and benchmark, far below what exhausts memory
+# or hangs (a scenario is input, and input can be hostile).
+MAX_FILE_BYTES = 4 << 20  # a scenario file
+MAX_PLAYERS = 1000  # one process each over the network; the simulator's X is N x n
+MAX_DIM = 10_000  # n, the whole action profile
+MAX_STEPS = 50_000_000
+MAX_CELLS = 500_000_000  # steps * N * n: the simulator keeps every step's estimates
+MAX_INTERVALS_PER_EDGE = 1_000_000  # attack intervals an edge may have over the run
+
 
 # ----------------------------------------------------------------------- field helpers
 
@@ -63,8 +72,8 @@ def _num(tbl, key, where, default=None, positive=False, nonneg=False, integer=Fa
             raise ScenarioError(fld, "missing (required)")
         return default
     v = tbl[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ScenarioError(fld, f"expected a number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
+        raise ScenarioError(fld, f"expected a finite number, got {_short(v)}")
     if integer and int(v) != v:
         raise ScenarioError(fld, f"expected an integer, got {v!r}")
     if positive and v <= 0:
@@ -84,7 +93,9 @@ def _vec(tbl, key, where, length=None, default=None, scalar_ok=False):
     if scalar_ok and isinstance(v, (int, float)) and not isinstance(v, bool):
         v = [v] * (length if length is not None else 1)
     if not isinstance(v, list) or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v):
-        raise ScenarioError(fld, f"expected a list of numbers{' or a number' if scalar_ok else ''}")
+        raise ScenarioError(fld, f"expected a list of numbers{' or a number' if scalar_ok else ''}, got {_short(v)}")
+    if not all(_finite(a) for a in v):
+        raise ScenarioError(fld, "values must be finite numbers (no nan, inf or integers beyond a float)")
     arr = np.asarray(v, float)
     if length is not None and len(arr) != length:
         raise ScenarioError(fld, f"expected {length} numbers (one per player), got {len(arr)}")
@@ -93,10 +104,39 @@ def _vec(tbl, key, where, length=None, default=None, scalar_ok=False):
     return arr
 
 
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
+def _short(v) -> str:
+    """A value for an error line: never a megabyte of it."""
+    r = repr(v) if not isinstance(v, int) or v.bit_length() < 200 else f"an integer of {v.bit_length()} bits"
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def _clip(text: str, n: int = 160) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
+def _numbers(v, fld, what):
+    """A (possibly nested) list of finite numbers, else one ScenarioError line."""
+    stack = [v]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, list):
+            stack.extend(x)
+        elif isinstance(x, bool) or not isinstance(x, (int, float)) or not _finite(x):
+            raise ScenarioError(fld, f"expected {what} of finite numbers, got {_short(x)}")
+
+
 def _choice(tbl, key, where, allowed, default):
     v = tbl.get(key, default)
-    if v not in allowed:
-        raise ScenarioError(f"{where}.{key}", f"unknown {v!r}; allowed: {', '.join(allowed)}")
+    if not isinstance(v, str) or v not in allowed:
+        raise ScenarioError(f"{where}.{key}", f"unknown {_short(v)}; allowed: {', '.join(allowed)}")
     return v
 
 
@@ -174,7 +214,7 @@ def _build_game(g: dict) -> Game:
     _check_keys(g, f"game.{kind}", "game.")
     if kind == "energy":
         b = _vec(g, "b", "game")
-        N = len(b)
+        N = _players(len(b), "game.b")
         if N < 2:
             raise ScenarioError("game.b", "need at least 2 players")
         a = _vec(g, "a", "game", length=N, scalar_ok=True, default=np.ones(N))
@@ -184,7 +224,7 @@ def _build_game(g: dict) -> Game:
         return EnergyGame(a, b, c, _num(g, "d", "game"))
     if kind == "cournot":
         b = _vec(g, "b", "game")
-        N = len(b)
+        N = _players(len(b), "game.b")
         vec = lambda k: _vec(g, k, "game", length=N, scalar_ok=True, default=np.zeros(N))  # noqa: E731
         d = vec("d")
         f1 = _num(g, "f1", "game", positive=True)
@@ -192,6 +232,9 @@ def _build_game(g: dict) -> Game:
             raise ScenarioError("game.d", "need 2 d_i + 2 f1 > 0 for strict convexity")
         return CournotGame(vec("a"), b, vec("c"), d, _num(g, "f0", "game"), f1)
     if kind == "linear":
+        _numbers(g.get("M"), "game.M", "a square matrix")
+        if isinstance(g.get("M"), list) and len(g["M"]) > MAX_DIM:
+            raise ScenarioError("game.M", f"{len(g['M'])} rows: at most {MAX_DIM} (the whole action profile)")
         try:
             M = np.asarray(g.get("M"), float)
         except (TypeError, ValueError):
@@ -210,6 +253,7 @@ def _build_game(g: dict) -> Game:
     players = _num(g, "players", "game", integer=True)
     if players < 2:
         raise ScenarioError("game.players", "need at least 2 players")
+    _players(players, "game.players")
     dims = g.get("dims")
     if dims is not None:
         dims = _vec(g, "dims", "game", length=players).astype(int)
@@ -223,8 +267,24 @@ def _build_game(g: dict) -> Game:
     return game
 
 
+def _players(N: int, fld: str) -> int:
+    if N > MAX_PLAYERS:
+        raise ScenarioError(fld, f"{N} players: at most {MAX_PLAYERS} (one process each over the network)")
+    return N
+
+
 def _build_graph(g: dict, N: int) -> Graph:
     _check_keys(g, "graph", "graph.")
+    if "edges" in g:
+        _numbers(g["edges"], "graph.edges", "a list of [i, j] pairs")
+    if "weights" in g:
+        _numbers(g["weights"], "graph.weights", "a list (one positive weight per edge)")
+    for key in ("seed", "chords", "n"):
+        v = g.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**63):
+            raise ScenarioError(f"graph.{key}", f"expected a non-negative integer, got {_short(v)}")
+    if not isinstance(g.get("kind", ""), str):
+        raise ScenarioError("graph.kind", f"expected a name, got {_short(g['kind'])}")
     if "edges" in g:
         if "kind" in g:
             raise ScenarioError("graph.kind", "give either edges or kind, not both")
@@ -256,7 +316,22 @@ def _attack_edges(a: dict, graph: Graph):
     return out
 
 
-def _build_schedule(a: dict, graph: Graph, horizon: float):
+def _interval_count(period, horizon, h, fld, extra=0.0):
+    """A period (scalar or per-edge table) shorter than a step, or one that gives an edge more
+    than MAX_INTERVALS_PER_EDGE intervals, is refused before anything is generated."""
+    values = list(period.values()) if isinstance(period, dict) else [period]
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v) or v <= 0:
+            raise ScenarioError(fld, f"expected a positive number, got {_short(v)}")
+        if v < h:
+            raise ScenarioError(fld, f"{v:g} is shorter than one step ({h:g}): nothing that short can be "
+                                     f"seen; use a period of at least algorithm.step")
+        if horizon / v + extra > MAX_INTERVALS_PER_EDGE:
+            raise ScenarioError(fld, f"{v:g} gives {horizon / v + extra:.3g} attack intervals per edge over "
+                                     f"{horizon:g} s: at most {MAX_INTERVALS_PER_EDGE}; lengthen it")
+
+
+def _build_schedule(a: dict, graph: Graph, horizon: float, h: float):
     kind = _choice(a, "kind", "attack", ATTACK_KINDS, "none")
     _check_keys(a, f"attack.{kind}", "attack.")
     all_edges = [tuple(e) for e in graph.edge_list()]
@@ -266,10 +341,18 @@ def _build_schedule(a: dict, graph: Graph, horizon: float):
         iv = a.get("intervals", [])
         if not isinstance(iv, list):
             raise ScenarioError("attack.intervals", "expected a list of {edge = [i, j], start, duration}")
+        if len(iv) > MAX_INTERVALS_PER_EDGE:
+            raise ScenarioError("attack.intervals", f"{len(iv)} intervals: at most {MAX_INTERVALS_PER_EDGE}")
         return sched.Schedule.from_intervals(iv, all_edges, horizon)
     edges = _attack_edges(a, graph)
     if kind == "periodic":
+        _interval_count(a.get("period"), horizon, h, "attack.period")
         return sched.periodic(edges, a.get("period"), a.get("duty"), a.get("phase", 0.0), horizon)
+    _interval_count(_num(a, "Tf", "attack", positive=True), horizon, h, "attack.Tf",
+                    extra=_num(a, "N0", "attack", positive=True))
+    seed = a.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise ScenarioError("attack.seed", f"expected a non-negative integer, got {_short(seed)}")
     return sched.random(edges, seed=a.get("seed", 0), N0=_num(a, "N0", "attack", positive=True),
                         Tf=_num(a, "Tf", "attack", positive=True), T0=_num(a, "T0", "attack", nonneg=True),
                         Ta=_num(a, "Ta", "attack"), horizon=horizon)
@@ -278,7 +361,14 @@ def _build_schedule(a: dict, graph: Graph, horizon: float):
 def from_dict(d: dict, source: str | None = None, text: str | None = None) -> Scenario:
     """Build a Scenario from the parsed file structure. ``source`` prefixes error messages."""
     try:
-        return _from_dict(d, source, text)
+        try:
+            return _from_dict(d, source, text)
+        except ScenarioError:
+            raise
+        except (TypeError, ValueError, OverflowError, KeyError, IndexError, AttributeError,
+                RecursionError, MemoryError) as exc:  # a case no check foresaw: still one line
+            raise ScenarioError("scenario", f"invalid value ({type(exc).__name__}: {_clip(str(exc))}); "
+                                            f"check the fields against the README's scenario file") from None
     except ScenarioError as exc:
         if source and not str(exc.field).startswith(str(source)):
             raise ScenarioError(f"{source}: {exc.field}", exc.message) from None
@@ -299,10 +389,24 @@ def _from_dict(d, source, text) -> Scenario:
               attack_gain=_num(alg, "attack_gain", "algorithm", 1.0, positive=True),
               on_loss=_choice(alg, "on_loss", "algorithm", ("hold", "zero"), "hold"))
     duration = _num(alg, "duration", "algorithm", 60.0, positive=True)
-    if duration / law.h > 5e7:
-        raise ScenarioError("algorithm.duration", f"{duration / law.h:.3g} steps is too many; raise step or shorten")
+    steps = int(round(duration / law.h))
+    if steps > MAX_STEPS:
+        raise ScenarioError("algorithm.duration", f"{duration / law.h:.3g} steps is too many (at most "
+                                                  f"{MAX_STEPS}); raise algorithm.step or shorten")
+    if steps < 1:
+        raise ScenarioError("algorithm.duration", f"{duration:g} s at step {law.h:g} is zero steps: "
+                                                  f"make it at least one step long")
+    if steps * game.N * game.n > MAX_CELLS:
+        raise ScenarioError("algorithm.duration", f"{steps} steps x {game.N} players x {game.n} is "
+                                                  f"{steps * game.N * game.n:.3g} estimates to keep (at most "
+                                                  f"{MAX_CELLS:.0e}); shorten, raise the step or use fewer players")
+    for key in ("init_own", "init_others", "init"):
+        if key in alg:
+            _numbers(alg[key], f"algorithm.{key}", "a list")
     X0 = initial_estimates(game, alg.get("init_own"), alg.get("init_others"), alg.get("init"))
-    schedule = _build_schedule(_table(d, "attack", ""), graph, duration)
+    if not np.all(np.isfinite(X0)):
+        raise ScenarioError("algorithm.init", "initial values must be finite")
+    schedule = _build_schedule(_table(d, "attack", ""), graph, duration, law.h)
     rt = _table(d, "runtime", "")
     _check_keys(rt, "runtime", "runtime.")
     # realtime: one Euler step per tick, so giving time_scale (algorithm s per wall s) fixes
@@ -335,16 +439,31 @@ def load(path) -> Scenario:
     """Load a scenario from a .toml (or .json) file."""
     p = Path(path)
     try:
-        text = p.read_text()
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise ScenarioError(str(p), "file not found") from None
     except OSError as exc:
         raise ScenarioError(str(p), f"cannot read: {exc.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(str(p), f"larger than {MAX_FILE_BYTES >> 20} MiB: not a scenario file")
     try:
-        d = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ScenarioError(str(p), f"not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") from None
-    return from_dict(d, source=str(p), text=text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(p), f"not UTF-8 text (byte {exc.start}): save it as UTF-8") from None
+    return loads(text, source=str(p), fmt="json" if p.suffix == ".json" else "toml")
+
+
+def loads(text: str, source: str = "scenario", fmt: str = "toml") -> Scenario:
+    """Parse scenario text (TOML or JSON); every failure is one ScenarioError line."""
+    p = Path(source)
+    try:
+        d = json.loads(text) if fmt == "json" else tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: also ints beyond 4300 digits
+        raise ScenarioError(str(p), f"not valid {fmt.upper()}: {_clip(str(exc))}") from None
+    except RecursionError:
+        raise ScenarioError(str(p), "nested too deeply to be a scenario: flatten it") from None
+    return from_dict(d, source=str(p) if source != "scenario" else None, text=text)
 
 
 def bundled(name: str = "energy") -> Path:
