@@ -74,6 +74,7 @@ class Player:
         self.last_k = np.full(m, -1)  # newest step heard from each neighbour (data or notice)
         self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
         self.jitter: list[float] = []
+        self.ticks_late = 0  # realtime: ticks that began more than a period late
         self.ages: list[float] = []
         self.status_every = max(1, self.steps // 50)
         # every published estimate, for the report: the launcher's error curve comes from here,
@@ -246,6 +247,8 @@ class Player:
             delay = (target - time.time_ns()) / 1e9
             if delay > 0:
                 await asyncio.sleep(delay)
+            elif -delay * 1e9 > period_ns:
+                self.ticks_late += 1  # started after the next tick was due: the rate was not kept
             with self.lock:
                 now = time.time_ns()
                 self.jitter.append((now - target) / 1e6)
@@ -283,7 +286,7 @@ class Player:
                 "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
                 "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
                 "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,
-                "mode": self.mode, "detection": self.detection, "started_ns": self.started_ns}
+                "mode": self.mode, "detection": self.detection, "ticks_late": self.ticks_late, "started_ns": self.started_ns}
         for name, vals in (("tick_jitter_ms", self.jitter), ("data_age_ms", self.ages)):
             if vals:
                 v = sorted(vals)

@@ -124,6 +124,7 @@ def test_realtime_converges_and_reports_jitter(tmp_path):
     assert set(rt) == {f"player/{i}" for i in range(1, 6)}
     for r in rt.values():
         assert r["tick_jitter_ms"]["p50"] >= 0 and r["data_age_ms"]["p50"] > 0
+        assert 0 <= r["ticks_late"] <= sc.steps  # a loaded machine is said to have missed its rate
 
 
 def test_baseline_runs_over_the_same_network(tmp_path):

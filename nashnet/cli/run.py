@@ -19,6 +19,9 @@ def add_run_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
                    help="live Rerun: none | spawn | save (FILE.rrd beside the MCAP) | connect URL")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     p.add_argument("--port", type=int, help="the launcher's seed port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--insecure", action="store_true",
+                   help="no per-run certificates and no access control: anyone who reaches the run's "
+                        "Zenoh network can speak on its keys (the summary says so)")
     if demo:
         p.add_argument("--no-baseline", action="store_true", help="skip the baseline run beside it")
     else:
@@ -58,6 +61,16 @@ def _print_summary(res: RunResult, laws: list | None = None) -> None:
         ages = [r["data_age_ms"]["p50"] for r in rt.values() if r.get("data_age_ms")]
         age = f", data age p50 {max(ages):.2f} ms (worst player)" if ages else ""
         print(f"realtime: tick jitter p99 {jit:.2f} ms (worst player){age}")
+        late = {r: v.get("ticks_late") or 0 for r, v in rt.items()}
+        if any(late.values()):  # the machine could not keep the rate: say so, never pass it off as normal
+            worst = max(late, key=late.get)
+            print(f"realtime: the rate was NOT kept: {sum(late.values())} ticks began more than a period "
+                  f"late ({worst}: {late[worst]} of {res.steps}); estimates were staler than the rate implies")
+    if res.security == "insecure":
+        print("security: OFF (--insecure or an attach run without --credentials): no authentication, no "
+              "access control; anyone on the run's Zenoh network could have spoken on its keys")
+    else:
+        print(f"security: {res.security} (a certificate per role, each role may put only on its own keys)")
     if res.mcap:
         print(f"MCAP: {res.mcap}")
     if res.baseline is not None and res.baseline.mcap:
@@ -99,7 +112,10 @@ def run_main(args) -> int:
     try:
         res = run(sc, out_dir=args.out, record=not args.no_record, rerun=args.rerun, tol=args.tol,
                   timeout=args.timeout, progress=not args.json, compare_baseline=args.baseline and not args.attach,
-                  run_id=args.run_id, attach=args.attach, zenoh_config=zc, seed_port=args.port)
+                  run_id=args.run_id, attach=args.attach, zenoh_config=zc, seed_port=args.port,
+                  insecure=args.insecure)
+        if args.attach:
+            res.security = "mtls+acl" if args.credentials else "insecure"
     except (RuntimeError, TimeoutError) as exc:
         print(f"nashnet run: error: {exc}", file=sys.stderr)
         return 1
@@ -118,7 +134,8 @@ def demo_main(args) -> int:
     sc = scn.load(scn.bundled("energy"))
     try:
         res = run(sc, out_dir=args.out, record=not args.no_record, rerun="none", tol=args.tol,
-                  timeout=args.timeout, progress=not args.json, compare_baseline=not args.no_baseline)
+                  timeout=args.timeout, progress=not args.json, compare_baseline=not args.no_baseline,
+                  insecure=args.insecure)
     except (RuntimeError, TimeoutError) as exc:
         print(f"nashnet demo: error: {exc}", file=sys.stderr)
         return 1

@@ -29,8 +29,10 @@ import zenoh
 from ..core import wire
 from ..core.keys import Keys, new_run_id, player_role
 from ..core.scenario import Scenario
-from . import zconf
+from . import credentials, zconf
 from .barrier import wait_for_roles
+
+REPORT_GRACE_S = 10.0  # after every child exited 0, how long its report may still take to arrive
 
 
 @dataclass
@@ -55,6 +57,7 @@ class RunResult:
     steps_per_s: float
     mode: str
     detection: str
+    security: str = "insecure"  # "mtls+acl": fresh per-run certificates and the run's access control
     startup_s: float | None = None  # launch to step 0 (the last player's), lockstep only
     reports: dict = field(repr=False, default_factory=dict)
     error: np.ndarray = field(repr=False, default=None)  # NaN where a step was not seen whole
@@ -64,10 +67,10 @@ class RunResult:
         d = {k: getattr(self, k) for k in ("scenario", "algorithm", "run", "ne", "final_estimates",
                                            "relative_error", "time_to_tol", "steps", "tol", "messages",
                                            "mcap", "edges", "ok", "problems", "wall_s", "steps_per_s",
-                                           "mode", "detection", "startup_s")}
+                                           "mode", "detection", "startup_s", "security")}
         for role, rep in self.reports.items():
             if role.startswith("player/") and "tick_jitter_ms" in rep:
-                d.setdefault("realtime", {})[role] = {k: rep.get(k) for k in ("tick_jitter_ms", "data_age_ms")}
+                d.setdefault("realtime", {})[role] = {k: rep.get(k) for k in ("tick_jitter_ms", "data_age_ms", "ticks_late")}
         if self.baseline is not None:
             d["baseline"] = self.baseline.to_dict()
         return d
@@ -116,12 +119,15 @@ class Children:
 
     def __init__(self, log_dir: Path, prefix: str = ""):
         self.procs: dict[str, subprocess.Popen] = {}
+        self.creds = None  # RunCredentials: each child gets its own role's file, and nobody else's
         self.logs: dict[str, Path] = {}
         self.log_dir, self.prefix = log_dir, prefix
 
     def spawn(self, role: str, argv: list[str], env=None) -> None:
         log = self.log_dir / (self.prefix + role.replace("/", "-") + ".log")
         self.logs[role] = log
+        if self.creds is not None:
+            env = {**(env or os.environ), credentials.ENV: str(self.creds.file_for(role))}
         with open(log, "wb") as fh:
             self.procs[role] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL,
                                                 start_new_session=True, env=env)
@@ -191,7 +197,8 @@ def _progress_line(label, k, steps, err, denied, enabled):
 
 async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, rerun: str,
                      tol: float, timeout: float, progress: bool, label: str, python: str,
-                     attach: bool = False, zenoh_config=None, seed_port: int | None = None) -> RunResult:
+                     attach: bool = False, zenoh_config=None, seed_port: int | None = None,
+                     insecure: bool = False) -> RunResult:
     """Spawn and coordinate a run, or (``attach``) only coordinate processes started
     elsewhere -- containers, other hosts -- over the given Zenoh config."""
     launch_ns = time.time_ns()
@@ -205,8 +212,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     if seed_port:
         ports[0] = seed_port
     seed = zconf.loopback_endpoint(ports[0])
-    session = zenoh.open(zenoh_config if attach else zconf.loopback_config(ports[0]))
+    creds = None if insecure or attach else credentials.generate(run_dir, N)
+    session = zenoh.open(zenoh_config if attach else
+                         zconf.loopback_config(ports[0], creds=creds and creds.role("launcher")))
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
+    children.creds = creds
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
     tracker = ErrorTracker(sc.x_star, N, steps)
     progress_tracker = ErrorTracker(sc.x_star, N, steps)
@@ -318,7 +328,12 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 r, c = next(iter(failed.items()))
                 raise RuntimeError(f"{r} exited with code {c}: {children.tail(r)}")
             if status and all(c == 0 for c in status.values()):
-                await asyncio.sleep(0.3)  # reports may still be in flight
+                # each child sent its report before it exited, but a loaded launcher may still
+                # have it queued behind thousands of estimates: wait for it, not a fixed time
+                try:
+                    await asyncio.wait_for(all_in.wait(), REPORT_GRACE_S)
+                except asyncio.TimeoutError:
+                    pass
                 break
             if k is None and time.monotonic() - resent > 1.0 and time.perf_counter() - t_go > 1.0:
                 # a child that joined the barrier late missed the start: say it again
@@ -349,6 +364,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     if attach and record:
         mcap_path = reports.get("recorder", {}).get("path")
     res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
+    res.security = "mtls+acl" if creds is not None else "insecure"
     started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
     if started and None not in started and not attach:
         res.startup_s = (max(started) - launch_ns) / 1e9
@@ -452,7 +468,8 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
 def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, record: bool = True,
         rerun: str = "none", tol: float = 1e-6, timeout: float = 120.0, progress: bool = False,
         compare_baseline: bool = False, run_id: str | None = None, python: str | None = None,
-        attach: bool = False, zenoh_config=None, seed_port: int | None = None) -> RunResult:
+        attach: bool = False, zenoh_config=None, seed_port: int | None = None,
+        insecure: bool = False) -> RunResult:
     """Run the scenario over Zenoh with local processes; see the module docstring."""
     run_id = run_id or new_run_id()
     root = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="nashnet-"))
@@ -461,13 +478,13 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, record:
     python = python or sys.executable
     res = _guarded(scenario, run_id=run_id, run_dir=run_dir, record=record, rerun=rerun, tol=tol,
                    timeout=timeout, progress=progress, label=f"run {scenario.name}", python=python,
-                   attach=attach, zenoh_config=zenoh_config, seed_port=seed_port)
+                   attach=attach, zenoh_config=zenoh_config, seed_port=seed_port, insecure=insecure)
     if compare_baseline and scenario.law.kind == "resilient":
         b = scenario.with_changes(kind="baseline", on_loss="hold")
         b.name = scenario.name
         res.baseline = _guarded(b, run_id=run_id + "-baseline", run_dir=run_dir, record=record, rerun="none",
                                 tol=tol, timeout=timeout, progress=progress, label=f"baseline {scenario.name}",
-                                python=python)
+                                python=python, insecure=insecure)
     return res
 
 

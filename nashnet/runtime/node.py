@@ -35,8 +35,9 @@ def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
 def open_session(args) -> zenoh.Session:
     try:
         conf = zconf.config_from_args(args)
-    except ValueError as exc:
-        raise SystemExit(f"nashnet: error: {exc}") from None
+    except ValueError as exc:  # a bad flag or credentials file: bad input, exit 2
+        print(f"nashnet: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     return zenoh.open(conf)
 
 

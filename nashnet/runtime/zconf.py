@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 from collections.abc import Iterable
 from typing import Any
 
 import zenoh
+
+from . import credentials
 
 __all__ = [
     "add_zenoh_args",
@@ -55,6 +58,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="A zenoh configuration file (JSON5).")
     g.add_argument("--no-multicast-scouting", dest="no_multicast_scouting", default=False,
                    action="store_true", help="Disable multicast scouting.")
+    g.add_argument("--credentials", dest="credentials", metavar="FILE", default=os.environ.get(credentials.ENV),
+                   help="this role's credentials file (credentials/<role>.json of the run): mutual TLS "
+                        "and the run's access control; tcp/ endpoints become tls/ [env NASHNET_CREDENTIALS]")
     g.add_argument("--cfg", dest="cfg", metavar="CFG", default=[], action="append", type=str,
                    help="Arbitrary configuration changes as colon-separated KEY:VALUE pairs, where KEY "
                         "is a config path and VALUE a JSON5 value, e.g. "
@@ -105,6 +111,36 @@ def config_from_args(args: argparse.Namespace, base: zenoh.Config | None = None)
         if not sep or not key:
             raise ValueError(f"--cfg: expected KEY:VALUE, got {item!r}")
         _insert(conf, key, value, f"--cfg {item!r}")
+    path = getattr(args, "credentials", None)
+    if path:
+        secure(conf, credentials.load(path, _role_of_args(args)))
+    return conf
+
+
+def _role_of_args(args) -> str | None:
+    """The role a command runs as, to check a credentials file against (None: not checked)."""
+    if getattr(args, "id", None):
+        return f"player/{args.id}"
+    name = getattr(getattr(args, "fn", None), "__name__", "")
+    return {"cmd_jammer": "jammer", "cmd_recorder": "recorder", "cmd_run": "launcher"}.get(name)
+
+
+def secure(conf: zenoh.Config, creds: "credentials.RoleCredentials") -> zenoh.Config:
+    """Log in as ``creds.role`` over mutual TLS and hold the run's ACL. Every ``tcp/`` endpoint
+    becomes ``tls/``: a plain TCP link would carry no identity, so the ACL would refuse it all."""
+    for key in ("listen/endpoints", "connect/endpoints"):
+        try:
+            eps = json.loads(conf.get_json(key))
+        except Exception:  # noqa: BLE001 - absent or per-mode: leave Zenoh's default
+            continue
+        tls = lambda es: [("tls/" + e[4:]) if isinstance(e, str) and e.startswith("tcp/") else e for e in es]  # noqa: E731
+        if isinstance(eps, dict):  # per mode, as in Zenoh's defaults
+            eps = {m: tls(v) if isinstance(v, list) else v for m, v in eps.items()}
+        elif isinstance(eps, list):
+            eps = tls(eps)
+        _insert(conf, key, json.dumps(eps), key)
+    for key, value in credentials.zenoh_entries(creds).items():
+        _insert(conf, key, json.dumps(value), "--credentials")
     return conf
 
 
@@ -116,7 +152,8 @@ def loopback_endpoint(port: int) -> str:
 def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), *,
                     mode: str = "peer", timestamping: bool = False,
                     scouting_delay_ms: int | None = None,
-                    extra: dict[str, Any] | None = None) -> zenoh.Config:
+                    extra: dict[str, Any] | None = None,
+                    creds: "credentials.RoleCredentials | None" = None) -> zenoh.Config:
     """Config of a local nashnet process: loopback TCP only, multicast off, gossip on.
 
     listen_port:    port to listen on at 127.0.0.1 (None: an ephemeral port, still on 127.0.0.1).
@@ -125,6 +162,7 @@ def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), 
     scouting_delay_ms: zenoh's ``scouting/delay`` (default 500 ms in peer mode: ``zenoh.open``
                     may wait that long for gossip-discovered peers; 0 makes open return at once).
     extra:          further ``{config_path: value}`` entries (values are JSON-encoded).
+    creds:          a role's credentials: mutual TLS (endpoints become ``tls/``) and the run's ACL.
     """
     conf = zenoh.Config()
     _insert(conf, "mode", json.dumps(mode), "mode")
@@ -138,7 +176,7 @@ def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), 
         _insert(conf, "scouting/delay", json.dumps(int(scouting_delay_ms)), "scouting/delay")
     for key, value in (extra or {}).items():
         _insert(conf, key, json.dumps(value), key)
-    return conf
+    return secure(conf, creds) if creds is not None else conf
 
 
 def free_ports(n: int) -> list[int]:
