@@ -238,7 +238,8 @@ def lossmap(quick: bool = False) -> Experiment:
     for label, _ in LAWS:
         conv = errors[label] < TOL
         rows.append({"experiment": "lossmap", "run": label, "ne": [round(v, 4) for v in sc.x_star],
-                     "relative_error": float(np.max(errors[label][holds])) if holds.any() else None,
+                     "relative_error": None,  # one per cell: see the CSV; the worst in the theorem's region:
+                     "worst_error_in_theorem_region": float(np.max(errors[label][holds])) if holds.any() else None,
                      "time_to_1e-6": None, "decay_rate": None, "eta": None, "kappa_ok": th.kappa_ok,
                      "frequency_ok": None, "duration_ok": None, "conditions_hold": None,
                      "Tf": None, "Ta": None, "N0": 1.0, "T0": None, "network_max_rel_diff": None,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,10 +69,14 @@ def network_runs(exp: Experiment, out: Path, quick: bool, log=print) -> tuple[li
                             f"{run.net_diff:.3g} (relative) > {NETWORK_TOL:g}")
         if res.mcap:
             files.append(res.mcap)
-            rrd = str(Path(res.mcap).with_suffix(".rrd"))
-            replay([res.mcap], save=rrd, spawn=False)
-            run.rrd = rrd
-            files.append(rrd)
+    mcaps = [r.network.mcap for r in exp.runs if r.network is not None and r.network.mcap]
+    if mcaps:  # one recording per experiment, its runs overlaid under their own names
+        rrd = str(out / "network" / f"{exp.name}.rrd")
+        names = [re.sub(r"[^A-Za-z0-9.]+", "-", r.label).strip("-") for r in exp.runs if r.network and r.network.mcap]
+        replay(mcaps, save=rrd, spawn=False, names=names)
+        for r in exp.runs:
+            r.rrd = rrd
+        files.append(rrd)
     return files, problems
 
 
@@ -83,6 +88,9 @@ def run_experiment(name: str, out: Path, network: bool = False, quick: bool = Fa
         files, problems = network_runs(exp, out, quick, log)
         oc.files += files
         oc.problems += problems
+    elif network:
+        exp.findings.append("not run over the network: a sweep of hundreds of schedules (the batched loop "
+                            "equals the simulator, which lockstep runs equal)")
     oc.files.append(figures.save_figure(exp, out / f"{name}.png"))
     rows = exp.rows()
     (out / f"{name}.md").write_text(table.markdown(rows))
