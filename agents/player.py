@@ -109,6 +109,11 @@ class Player:
         return handler
 
     def _deliver(self, c, k, x, stamp):  # under the lock
+        if k - self.k > self.N and self.mode == "lockstep":
+            # a neighbour is at most N - 1 steps ahead (its inputs come from us through at most
+            # N - 1 hops): anything further is forged or broken, dropped, not buffered without bound
+            self.node.rejected.add("too_far_ahead")
+            return
         j = self.senders[c]
         if k > self.last_k[c]:
             self.last_k[c] = k

@@ -145,7 +145,7 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
     run_id = "garbage-test"
     out = {}
     t = threading.Thread(target=lambda: out.setdefault("res", run(
-        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed)))
+        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
     t.start()
     keys = Keys(run_id)
     s = zenoh.open(zconf.loopback_config(None, [seed]))

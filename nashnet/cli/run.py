@@ -55,6 +55,8 @@ def _print_summary(res: RunResult, laws: list | None = None) -> None:
           f"{m['delivered']} delivered + {m['dropped']} dropped by the jammer; "
           f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
           + (f"; {m.get('recorded')} messages of every kind recorded" if "recorded" in m else ""))
+    for role, reasons in (m.get("rejected_by") or {}).items():
+        print(f"refused by {role}: " + ", ".join(f"{r} {n}" for r, n in sorted(reasons.items())))
     rt = res.to_dict().get("realtime")
     if rt:
         jit = max(r["tick_jitter_ms"]["p99"] for r in rt.values())

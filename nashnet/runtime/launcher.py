@@ -29,7 +29,7 @@ import zenoh
 from ..core import wire
 from ..core.keys import Keys, new_run_id, player_role
 from ..core.scenario import Scenario
-from . import credentials, zconf
+from . import checks, credentials, zconf
 from .barrier import wait_for_roles
 
 REPORT_GRACE_S = 10.0  # after every child exited 0, how long its report may still take to arrive
@@ -220,7 +220,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
     tracker = ErrorTracker(sc.x_star, N, steps)
     progress_tracker = ErrorTracker(sc.x_star, N, steps)
-    reports: dict[str, dict] = {}
+    first_reports = checks.Reports()
+    reports = first_reports.first  # role -> its first report; later ones are counted, not used
     rejected = wire.RejectCounter()
     jam_denied = {"now": 0}
     loop = asyncio.get_running_loop()
@@ -237,8 +238,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
 
         def on_report(key, payload):
             rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
-            if isinstance(rec, wire.Report):
-                reports[rec.role] = rec.data
+            if isinstance(rec, wire.Report) and first_reports.add(rec.role, rec.data):
                 if all(r in reports for r in all_roles):
                     all_in.set()
 
@@ -365,6 +365,9 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         mcap_path = reports.get("recorder", {}).get("path")
     res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
     res.security = "mtls+acl" if creds is not None else "insecure"
+    res.problems += first_reports.problems() + checks.jam_notice_problems(res.edges, rt.detection, rt.jammer)
+    res.ok = not res.problems
+    res.messages["rejected_by"] = checks.rejected_by(reports)
     started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
     if started and None not in started and not attach:
         res.startup_s = (max(started) - launch_ns) / 1e9

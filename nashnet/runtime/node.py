@@ -51,6 +51,7 @@ class Node:
         self._subs, self._pubs = [], {}
         self._token = None
         self._start = self.loop.create_future()
+        self._starts: list = []  # every start heard: a forged one must not decide for us
 
     # --- plumbing -----------------------------------------------------------------------
     def subscribe(self, key: str, handler) -> None:
@@ -99,8 +100,10 @@ class Node:
 
     def _on_start(self, key, payload):
         rec = wire.safe_decode(payload, self.rejected, run=self.keys.run, key=key)
-        if isinstance(rec, wire.Start) and not self._start.done():
-            self._start.set_result(rec)
+        if isinstance(rec, wire.Start):
+            self._starts.append(rec)
+            if not self._start.done():
+                self._start.set_result(rec)
 
     async def wait_start(self, peers: list[str], timeout: float, scenario=None) -> "wire.Start":
         """Wait for the launcher's start signal, then for the liveliness tokens of the
@@ -115,9 +118,15 @@ class Node:
             raise TimeoutError(f"{self.role}: no start signal on {self.keys.start()} within {timeout:g} s") from None
         theirs = start.data.get("scenario")
         if scenario is not None and theirs is not None and theirs != scenario.digest():
+            # the coordinator repeats its start while nobody steps: a start with another digest
+            # is rejected, and only if no start with ours follows is the scenario file to blame
+            from .checks import matching_start
+
+            start = await matching_start(self._starts, scenario.digest(), self.rejected)
+        if start is None:
             msg = (f"{self.role}: my scenario ({scenario.path or scenario.name}, digest {scenario.digest()}) "
                    f"is not the coordinator's (digest {theirs}): start every participant with the same "
-                   f"scenario file as `nashnet run`")
+                   f"scenario file as `nashnet run` (on an --insecure run, someone else may be publishing starts)")
             self.fail(msg)
             await asyncio.sleep(0.2)  # closing the session at once could drop the report
             raise RuntimeError(msg)

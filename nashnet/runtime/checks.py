@@ -1,0 +1,77 @@
+"""Defence in depth for the launcher: checks that catch a participant (or an outsider on an
+``--insecure`` run) speaking for someone else, whatever the transport let through.
+
+Pure functions over what the launcher collected; it calls them and adds their lines to the
+run's problems."""
+from __future__ import annotations
+
+from collections import Counter
+
+
+class Reports:
+    """The first report per role wins; any other is counted and named, never used (a forged
+    report published after the real one must not change the run's answer)."""
+
+    def __init__(self):
+        self.first: dict[str, dict] = {}
+        self.extra: Counter[str] = Counter()
+
+    def add(self, role: str, data: dict) -> bool:
+        """Keep ``data`` if it is ``role``'s first report; True if it was kept."""
+        if role in self.first:
+            self.extra[role] += 1
+            return False
+        self.first[role] = data
+        return True
+
+    def problems(self) -> list[str]:
+        return [f"{role}: {n} more report(s) after the first, ignored: someone else spoke for {role}"
+                for role, n in sorted(self.extra.items())]
+
+
+def jam_notice_problems(edges: list[dict], detection: str, jammer: bool) -> list[str]:
+    """With carrier detection every drop is announced to the receiver by exactly one notice:
+    notices counted by the receiver must equal the jammer's drops on that edge. More notices
+    than drops are forged (and were used in the computation); fewer, lost."""
+    if detection != "carrier" or not jammer:
+        return []
+    out = []
+    for e in edges:
+        dropped, notices = e.get("dropped"), e.get("jam_notices")
+        if dropped is not None and notices is not None and notices != dropped:
+            i, j = e["edge"]
+            out.append(f"edge [{i}, {j}]: player {i} counted {notices} jam notices but the jammer dropped "
+                       f"{dropped}: {'forged notices were used' if notices > dropped else 'notices were lost'}")
+    return out
+
+
+def rejected_by(reports: dict) -> dict[str, dict]:
+    """Per role, the messages it refused by reason (malformed, or a key naming another sender
+    than the body): a forger is named even when the run still adds up."""
+    out = {}
+    for role, rep in sorted(reports.items()):
+        rej = rep.get("rejected") if isinstance(rep, dict) else None
+        if isinstance(rej, dict) and rej.get("total"):
+            out[role] = dict(rej.get("reasons", {}))
+    return out
+
+
+START_GRACE_S = 5.0  # the launcher repeats its start every second while no step is seen
+
+
+async def matching_start(starts: list, digest: str, rejected, grace: float = START_GRACE_S):
+    """The first start in ``starts`` (appended to as they arrive) that names ``digest``, waiting
+    up to ``grace`` seconds; every start naming another digest is counted as ``wrong_digest``."""
+    import asyncio
+    import time
+
+    seen, end = 0, time.monotonic() + grace
+    while True:
+        for s in starts[seen:]:
+            if s.data.get("scenario") in (digest, None):
+                return s
+            rejected.add("wrong_digest")
+        seen = len(starts)
+        if time.monotonic() >= end:
+            return None
+        await asyncio.sleep(0.05)

@@ -1,0 +1,183 @@
+"""Security: an intruder on a run's Zenoh network, without credentials and with valid
+credentials for the wrong role, forges estimates, jam notices, reports, starts and flags.
+On an authenticated run (the default) nothing of it arrives: the run equals the simulator.
+On an --insecure run the same intruder is named in the run's problems."""
+import json
+import os
+import stat
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+import nashnet
+from nashnet.cli import main
+from nashnet.core import wire
+from nashnet.core.scenario import bundled
+from nashnet.core.keys import Keys
+from nashnet.runtime import credentials as cr
+from nashnet.runtime import zconf
+from nashnet.runtime.launcher import run
+
+from conftest import energy_dict
+
+
+def rel(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+def forgeries(run_id: str, sc, k: int, impersonate: bool = True) -> list[tuple[str, bytes]]:
+    """Well-formed messages that would change the run if anyone used them. ``impersonate``:
+    also player 1's estimate exactly as player 1 would send it (on an insecure run nothing in
+    the application can tell it from the real one: it stalls or bends the run)."""
+    keys, N, x = Keys(run_id, sc.N), sc.N, np.full(sc.game.n, 1e3)
+    psi = np.zeros(N, np.int8)
+    est = lambda src: wire.Estimate(run=run_id, src=src, k=k, t=k * sc.law.h, x=x, psi_in=psi,  # noqa: E731
+                                    psi_out=psi)
+    out = [(keys.out(1), est(1).encode())] if impersonate else []  # player 1's estimate, forged
+    out += [(keys.out(1), est(3).encode()),                          # key and body disagree
+           (f"{keys.prefix}/flag/1/2", wire.Flag(run=run_id, src=1, dst=2, k=k, psi=1).encode()),
+           (keys.report("player/1"), wire.Report(run=run_id, role="player/1",
+                                                 data={"final": x.tolist(), "sent": 1}).encode()),
+           (keys.start(), wire.Start(run=run_id, epoch_ns=time.time_ns(),
+                                     data={"steps": sc.steps, "scenario": "0" * 16}).encode())]
+    if hasattr(wire, "Bundle"):  # the jammer's relay: estimates and carrier notices for player 1
+        out.append((f"{keys.prefix}/in/1", wire.Bundle(run=run_id, dst=1, k=k, est=(est(2),), jam=(5,)).encode()))
+    return out
+
+
+def attack_run(tmp_path, sc, intruders, insecure=False):
+    """Run ``sc`` in a thread while ``intruders`` (callables returning Zenoh sessions, given the
+    run directory) publish forgeries for every step until the run ends."""
+    run_id = f"sec-{'insecure' if insecure else 'auth'}"
+    seed = zconf.free_ports(1)[0]
+    out = {}
+    def target():
+        try:
+            out["res"] = run(sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed,
+                             insecure=insecure)
+        except RuntimeError as exc:  # the run failed, and says why
+            out["res"] = exc
+
+    t = threading.Thread(target=target)
+    t.start()
+    run_dir = tmp_path / run_id
+    sessions, sent = [], 0
+    try:
+        deadline = time.monotonic() + 30
+        while not insecure and not (run_dir / cr.DIR_NAME / "player-2.json").exists():
+            assert time.monotonic() < deadline, "no credentials were written"
+            time.sleep(0.05)
+        sessions = [make(run_dir, seed) for make in intruders]
+        k = 0
+        while t.is_alive():
+            for s in sessions:
+                for key, payload in forgeries(run_id, sc, k % sc.steps, impersonate=not insecure):
+                    s.put(key, payload)
+                    sent += 1
+            k += 1
+            time.sleep(0.01)
+    finally:
+        t.join(150)
+        for s in sessions:
+            s.close()
+    assert sent > 100, "the intruder never got to speak"
+    return out["res"]
+
+
+def no_credentials(run_dir, seed):
+    return zenoh.open(zconf.loopback_config(None, [seed]))
+
+
+def wrong_role(run_dir, seed):
+    """Player 2's own, valid credentials, used to speak for player 1, the jammer, the launcher."""
+    creds = cr.load(run_dir / cr.DIR_NAME / "player-2.json", "player/2")
+    return zenoh.open(zconf.loopback_config(None, [seed], creds=creds))
+
+
+def test_intruders_change_nothing_on_an_authenticated_run(tmp_path):
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+    res = attack_run(tmp_path, sc, [no_credentials, wrong_role])
+    assert res.security == "mtls+acl"
+    sim = nashnet.simulate(sc)
+    assert res.ok, res.problems
+    assert rel(res.final_estimates, sim.final_estimates) < 1e-9
+    assert rel(res.error, sim.error) < 1e-9
+    # refused where it arrived, by Zenoh's access control: nothing reached any participant
+    assert res.messages["rejected"] == 0 and res.messages["rejected_by"] == {}
+    assert res.messages["jam_notices"] == res.messages["dropped"] == sim.denied_pairs
+
+
+def test_the_same_intruder_is_named_on_an_insecure_run(tmp_path):
+    """Nothing stops it, but it does not pass unseen: the run fails, naming what was forged
+    (or, if a forged start reached a player before the real one, the player gives up saying
+    that someone else may be publishing starts)."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+    res = attack_run(tmp_path, sc, [no_credentials], insecure=True)
+    if isinstance(res, RuntimeError):
+        assert "someone else may be publishing starts" in str(res)
+        return
+    assert res.security == "insecure"
+    assert not res.ok
+    text = " | ".join(res.problems)
+    assert "someone else spoke for player/1" in text  # a forged report, after (or before) the real one
+    # the forged estimate whose key names another sender than its body, refused and counted
+    assert any("sender_mismatch" in r for rs in res.messages["rejected_by"].values() for r in rs)
+
+
+# ---------------------------------------------------------------- the credentials themselves
+
+def test_credentials_are_fresh_private_and_one_role_each(tmp_path):
+    a = cr.generate(tmp_path / "a", 3)
+    b = cr.generate(tmp_path / "b", 3)
+    assert stat.S_IMODE(os.stat(a.dir).st_mode) == 0o700
+    roles = ["player/1", "player/2", "player/3", "jammer", "recorder", "launcher"]
+    assert sorted(p.name for p in a.dir.iterdir()) == sorted(cr.user_of(r) + ".json" for r in roles)
+    for r in roles:
+        f = a.file_for(r)
+        assert stat.S_IMODE(os.stat(f).st_mode) == 0o600
+        doc = json.loads(f.read_text())
+        assert doc["role"] == r and "PRIVATE KEY" in doc["key"]
+        assert a.role(r).key != b.role(r).key  # a fresh secret per run
+    assert a.role("player/1").ca != b.role("player/1").ca  # and a fresh CA
+    assert not any(p.name.startswith("ca") for p in a.dir.rglob("*"))  # the CA key is gone
+    with pytest.raises(cr.CredentialsError, match="these are player/1's credentials"):
+        cr.load(a.file_for("player/1"), "jammer")
+
+
+@pytest.mark.parametrize("spoil, says", [
+    (lambda p: p.chmod(0o644), "readable by others"),
+    (lambda p: p.write_bytes(b"\xff\xfe"), "not a nashnet credentials file"),
+    (lambda p: p.write_text(json.dumps({"version": 1, "role": "king", "ca": "x", "cert": "y", "key": "z",
+                                        "players": 3})), "role"),
+    (lambda p: p.unlink(), "cannot read"),
+])
+def test_bad_credentials_are_one_line_and_exit_2(tmp_path, capsys, spoil, says):
+    c = cr.generate(tmp_path, 5)
+    f = c.file_for("player/1")
+    spoil(f)
+    if f.exists():
+        f.chmod(0o600) if says != "readable by others" else None
+    try:
+        rc = main(["player", "--scenario", str(bundled("energy")), "--id", "1", "--credentials", str(f)])
+    except SystemExit as exc:  # the process entry exits before any session exists
+        rc = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and str(f) in err[0] and says in err[0], err
+
+
+def test_acl_allows_each_role_only_its_own_keys():
+    acl = cr.acl_config(3)
+    assert acl["default_permission"] == "deny"
+    by_id = {r["id"]: r for r in acl["rules"]}
+    assert by_id["put-player-2"]["key_exprs"] == ["nashnet/*/status/player/2", "nashnet/*/report/player/2",
+                                                  "nashnet/*/out/2", "nashnet/*/flag/2/*"]
+    assert set(by_id["put-jammer"]["key_exprs"]) >= {"nashnet/*/in/**", "nashnet/*/jam/**"}
+    assert "nashnet/*/ctl/**" in by_id["put-launcher"]["key_exprs"]
+    for r in acl["rules"]:
+        if r["permission"] == "allow" and "put" in r["messages"] and r["flows"] == ["ingress"]:
+            assert "**" not in r["key_exprs"]
