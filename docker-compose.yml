@@ -110,7 +110,7 @@ services:
 
   coordinator:
     <<: *nashnet
-    command: ["run", "energy", "--attach", "--run", "demo", "--out", "/runs", "-l", "tcp/coordinator:7450", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["run", "energy", "--attach", "--run", "demo", "--out", "/runs", "-l", "tcp/0.0.0.0:7450", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     volumes: ["./runs:/runs"]
     depends_on:
       router:

@@ -176,9 +176,10 @@ def test_every_service_command_parses_and_they_fit_together(compose, monkeypatch
         assert args.mode is None, name  # peers (zenoh's default); `nashnet router` is a router
         assert args.no_multicast_scouting, f"{name}: multicast scouting must be off (containers)"
         assert listens[name], f"{name} listens nowhere the others could dial"
-        for ep in listens[name]:
+        for ep in listens[name]:  # the coordinator may run as `compose run`'s one-off container
             m = ENDPOINT.match(ep)
-            assert m and m.group(2) == name, f"{name} listens on {ep}: expected its own name"
+            want = "0.0.0.0" if name == "coordinator" else name
+            assert m and m.group(2) == want, f"{name} listens on {ep}: expected {want}"
         connect = endpoints(svc["command"])[1]
         if name != "router":  # every nashnet process dials the router (gossip does the rest)
             assert connect == listens["router"], f"{name} dials {connect}"

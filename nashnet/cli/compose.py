@@ -139,8 +139,10 @@ def compose_dict(sc, scenario_arg: str, *, run: str = "demo", router: str = "nas
                                          volumes=mounts)
     # the coordinator only needs the others started: the start barrier (liveliness) waits for them
     deps = {"router": {"condition": router_ready}, **{s: {"condition": "service_started"} for s in services if s != "router"}}
+    # the coordinator listens on every interface, not on its name: `compose run coordinator`
+    # starts it in a one-off container that does not answer to the service name
     services["coordinator"] = nashnet(["run", _esc(coord_arg), "--attach", "--run", run, "--out", "/runs",
-                                       *zflags("coordinator", PORT["coordinator"])],
+                                       *zflags("0.0.0.0", PORT["coordinator"])],
                                       volumes=["./runs:/runs", *mounts], depends=deps)
     # no top-level `name:` (docker-compose 1.x rejects it): the project is named after the directory
     return {"services": services}
