@@ -484,7 +484,10 @@ def recorder_argv(run: str, out: str, expect: Sequence[str], *, connect: Sequenc
 
 def recorder_main(args: argparse.Namespace) -> int:
     """Run ``nashnet recorder`` with parsed ``args``; returns the exit code."""
+    from nashnet.runtime.orphan import watch
     from nashnet.runtime.zconf import config_from_args
+
+    watch("recorder")  # a child of `nashnet run` stops (closing its MCAP) when its launcher is gone
 
     from .live import LiveSink, parse_rerun_spec
 

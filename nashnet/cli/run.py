@@ -93,24 +93,29 @@ def _apply_overrides(sc: Scenario, args) -> Scenario:
     return from_dict(raw, source=sc.path)
 
 
+def _fail(args, command: str, problem: str, code: int) -> int:
+    """A run that failed: one line on stderr, and with --json one object with ok false on stdout."""
+    print(f"nashnet {command}: error: {problem}", file=sys.stderr)
+    if getattr(args, "json", False):
+        emit_json({"ok": False, "problems": [problem], "run": getattr(args, "run_id", None)})
+    return code
+
+
 def run_main(args) -> int:
     sc = _apply_overrides(_scenario(args.scenario), args)
     zc = None
     if args.attach:
         if not args.run_id:
-            print("nashnet run: error: --attach needs --run RUN (the run id the participants use)", file=sys.stderr)
-            return 2
+            return _fail(args, "run", "--attach needs --run RUN (the run id the participants use)", 2)
         for flag, given, fix in (("--port", args.port, "listen with -l/--listen ENDPOINT"),
                                  ("--baseline", args.baseline, "attach a second time to participants started "
                                                                "with the baseline scenario")):
             if given:
-                print(f"nashnet run: error: {flag} does nothing with --attach: {fix}", file=sys.stderr)
-                return 2
+                return _fail(args, "run", f"{flag} does nothing with --attach: {fix}", 2)
         try:
             zc = zconf.config_from_args(args)
         except ValueError as exc:
-            print(f"nashnet run: error: {exc}", file=sys.stderr)
-            return 2
+            return _fail(args, "run", str(exc), 2)
     try:
         res = run(sc, out_dir=args.out, record=not args.no_record, rerun=args.rerun, tol=args.tol,
                   timeout=args.timeout, progress=not args.json, compare_baseline=args.baseline and not args.attach,
@@ -119,8 +124,7 @@ def run_main(args) -> int:
         if args.attach:
             res.security = "mtls+acl" if args.credentials else "insecure"
     except (RuntimeError, TimeoutError) as exc:
-        print(f"nashnet run: error: {exc}", file=sys.stderr)
-        return 1
+        return _fail(args, "run", str(exc), 1)
     if args.json:
         emit_json(res.to_dict())
     else:
@@ -139,8 +143,7 @@ def demo_main(args) -> int:
                   timeout=args.timeout, progress=not args.json, compare_baseline=not args.no_baseline,
                   insecure=args.insecure)
     except (RuntimeError, TimeoutError) as exc:
-        print(f"nashnet demo: error: {exc}", file=sys.stderr)
-        return 1
+        return _fail(args, "demo", str(exc), 1)
     rrd = None
     if res.mcap and args.rerun != "none":
         rrd = _replay_to_rrd(res, args)

@@ -29,7 +29,7 @@ import zenoh
 from ..core import wire
 from ..core.keys import Keys, new_run_id, player_role
 from ..core.scenario import Scenario
-from . import checks, credentials, zconf
+from . import checks, credentials, orphan, zconf
 from .barrier import wait_for_roles
 
 REPORT_GRACE_S = 10.0  # after every child exited 0, how long its report may still take to arrive
@@ -126,8 +126,9 @@ class Children:
     def spawn(self, role: str, argv: list[str], env=None) -> None:
         log = self.log_dir / (self.prefix + role.replace("/", "-") + ".log")
         self.logs[role] = log
+        env = {**(env or os.environ), orphan.ENV: str(os.getpid())}  # children stop when we are gone
         if self.creds is not None:
-            env = {**(env or os.environ), credentials.ENV: str(self.creds.file_for(role))}
+            env[credentials.ENV] = str(self.creds.file_for(role))
         with open(log, "wb") as fh:
             self.procs[role] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL,
                                                 start_new_session=True, env=env)

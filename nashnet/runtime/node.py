@@ -188,6 +188,9 @@ def process_main(command: str, amain, args) -> int:
 
     if not args.scenario:
         raise ScenarioError("--scenario", "required (or set NASHNET_SCENARIO)")
+    from .orphan import watch
+
+    watch(command)  # a child of `nashnet run` stops when its launcher is gone
     try:
         return asyncio.run(amain(args))
     except (RuntimeError, TimeoutError) as exc:
