@@ -63,11 +63,8 @@ def _print_summary(res: RunResult, laws: list | None = None) -> None:
         ages = [r["data_age_ms"]["p50"] for r in rt.values() if r.get("data_age_ms")]
         age = f", data age p50 {max(ages):.2f} ms (worst player)" if ages else ""
         print(f"realtime: tick jitter p99 {jit:.2f} ms (worst player){age}")
-        late = {r: v.get("ticks_late") or 0 for r, v in rt.items()}
-        if any(late.values()):  # the machine could not keep the rate: say so, never pass it off as normal
-            worst = max(late, key=late.get)
-            print(f"realtime: the rate was NOT kept: {sum(late.values())} ticks began more than a period "
-                  f"late ({worst}: {late[worst]} of {res.steps}); estimates were staler than the rate implies")
+        late = sum(r.get("ticks_late") or 0 for r in rt.values())
+        print(f"realtime: {late} ticks began more than a period late (all players)")
     if res.security == "insecure":
         print("security: OFF (--insecure or an attach run without --credentials): no authentication, no "
               "access control; anyone on the run's Zenoh network could have spoken on its keys")

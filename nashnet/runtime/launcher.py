@@ -367,6 +367,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
     res.security = "mtls+acl" if creds is not None else "insecure"
     res.problems += first_reports.problems() + checks.jam_notice_problems(res.edges, rt.detection, rt.jammer)
+    res.problems += checks.realtime_problems(reports, steps, rt.rate_hz)
     res.ok = not res.problems
     res.messages["rejected_by"] = checks.rejected_by(reports)
     started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
