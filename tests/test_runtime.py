@@ -118,15 +118,13 @@ def test_realtime_converges_and_reports_jitter(tmp_path):
     d["algorithm"]["step"] = 0.02
     sc = nashnet.scenario_from_dict(d)
     res = run(sc, out_dir=tmp_path, record=False, timeout=120)
-    assert res.ok, res.problems
+    rt = res.to_dict()["realtime"]
     if any("could not keep 300 Hz" in p for p in res.problems):
         # a machine too loaded for the rate: the run says so and fails, never passes as normal
         assert not res.ok and sum(r["ticks_late"] for r in rt.values()) > 0.01 * sc.steps
     else:
         assert res.ok, res.problems
         assert res.relative_error < 1e-4
-    assert res.relative_error < 1e-4
-    rt = res.to_dict()["realtime"]
     assert set(rt) == {f"player/{i}" for i in range(1, 6)}
     for r in rt.values():
         assert r["tick_jitter_ms"]["p50"] >= 0 and r["data_age_ms"]["p50"] > 0
