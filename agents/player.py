@@ -2,8 +2,8 @@
 
 It knows its own cost (gradient), its in-neighbours and their normal-law weights, kappa
 and the step rules -- ``PlayerRule`` from the core -- and nothing of anyone else's cost.
-Each step it publishes its estimate on ``out/<i>`` and hears its in-neighbours on
-``in/<i>/<j>`` (through the jammer, or directly on ``out/<j>`` with no jammer).
+Each step it publishes its estimate on ``out/<i>`` and hears its in-neighbours through the
+jammer, one ``bundle`` a step on ``in/<i>`` (or directly on ``out/<j>`` with no jammer).
 
 Modes (``[runtime] mode``):
 - lockstep: step k+1 starts when step k's estimate from every in-neighbour is in, or known
@@ -88,9 +88,11 @@ class Player:
     # --- wiring ------------------------------------------------------------------------
     def declare(self):
         node, keys = self.node, self.keys
-        for j in self.senders:
-            key = keys.inbox(self.i, j) if self.jammer else keys.out(j)
-            node.subscribe_direct(key, self._make_handler(j))
+        if self.jammer and self.senders:
+            node.subscribe_direct(keys.inbox(self.i), self._on_bundle)
+        elif not self.jammer:
+            for j in self.senders:
+                node.subscribe_direct(keys.out(j), self._make_handler(j))
         node.subscribe_direct(keys.flags_to(self.i), self._on_flag)
         self.out_pub = node.publisher(keys.out(self.i))
         self.flag_pubs = {j: node.publisher(keys.flag(self.i, j)) for j in self.senders}
@@ -104,9 +106,23 @@ class Player:
                 rec = wire.safe_decode(payload, rejected, run=run, key=key, n=n, players=N)
                 if type(rec) is wire.Estimate:
                     self._deliver(c, rec.k, rec.x, rec.stamp)
-                elif type(rec) is wire.JamNotice:
-                    self._deliver(c, rec.k, None, rec.stamp)
         return handler
+
+    def _on_bundle(self, key, payload):
+        """One step's estimates and jam notices from the jammer, all of this player's in-edges."""
+        rejected, col = self.node.rejected, self.col
+        with self.lock:
+            rec = wire.safe_decode(payload, rejected, run=self.keys.run, key=key, n=self.n, players=self.N)
+            if type(rec) is not wire.Bundle:
+                return
+            if any(e.src not in col for e in rec.est) or any(j not in col for j in rec.jam):
+                rejected.accepted -= 1  # not from an in-neighbour: the whole bundle is dropped
+                rejected.add("sender_mismatch")
+                return
+            for j in rec.jam:
+                self._deliver(col[j], rec.k, None, rec.stamp)
+            for e in rec.est:
+                self._deliver(col[e.src], e.k, e.x, e.stamp)
 
     def _deliver(self, c, k, x, stamp):  # under the lock
         if k - self.k > self.N and self.mode == "lockstep":

@@ -1,13 +1,17 @@
 """The jammer: a man-in-the-middle relay between the players.
 
-Players publish on ``out/<j>``; the jammer forwards each estimate, byte for byte, to
-``in/<i>/<j>`` for every receiving edge [i, j], unless the schedule denies that edge at the
-message's step (``schedule.denied_at``, the same definition the simulator uses). A denied
-message is dropped; with carrier detection the receiver gets a payload-free ``jam`` notice
-instead (the paper's assumed detector). Attack on/off events go to ``jam/<i>/<j>``.
+Players publish on ``out/<j>``. For every receiving edge [i, j] the jammer decides on its own:
+it forwards the estimate unless the schedule denies that edge at the message's step
+(``schedule.denied_at``, the same definition the simulator uses). A denied message is dropped;
+with carrier detection the receiver is told so (the paper's assumed detector). What receiver i
+gets for step k travels as one ``bundle`` on ``in/<i>``, sent once the step-k estimates of all
+of i's in-neighbours are in: the forwarded estimates byte for byte, and the jammed senders.
+One put per receiver and step instead of one per edge (realtime relays at once, a bundle of
+one). Attack on/off events go to ``jam/<i>/<j>``, per edge as before.
 
 Per edge it counts received (from the sender), forwarded and dropped; a malformed message
-is dropped and counted by reason, never forwarded and never fatal."""
+is dropped and counted by reason, never forwarded and never fatal; a second estimate of
+the same sender and step is dropped and counted as ``duplicate``."""
 from __future__ import annotations
 
 import argparse
@@ -27,8 +31,12 @@ class Jammer:
         self.node, self.sc, self.keys = node, scenario, node.keys
         self.N, self.n, self.h = scenario.N, scenario.game.n, scenario.law.h
         self.carrier = detection == "carrier"
+        self.bundle_steps = scenario.runtime.mode == "lockstep"  # realtime: relay at once
         self.receivers = {j + 1: [int(i) + 1 for i in scenario.graph.out_neighbours(j)] for j in range(self.N)}
         self.edges = [(i, j) for j, rs in self.receivers.items() for i in rs]
+        self.n_senders = {i + 1: len(scenario.graph.in_neighbours(i)) for i in range(self.N)}
+        self.pending: dict[tuple[int, int], list] = {}  # (i, k) -> [estimates' bytes, jammed senders, count]
+        self.flushed = {i: -1 for i in self.n_senders}  # newest step whose bundle went to i (lockstep)
         self.received = {e: 0 for e in self.edges}
         self.forwarded = {e: 0 for e in self.edges}
         self.dropped = {e: 0 for e in self.edges}
@@ -45,8 +53,10 @@ class Jammer:
         self.jam_pub = {}
 
     def declare(self):
+        for i, m in self.n_senders.items():
+            if m:
+                self.in_pub[i] = self.node.publisher(self.keys.inbox(i))
         for (i, j) in self.edges:
-            self.in_pub[(i, j)] = self.node.publisher(self.keys.inbox(i, j))
             self.jam_pub[(i, j)] = self.node.publisher(self.keys.jam(i, j))
         # relayed on the Zenoh thread itself: no event-loop hop on the hot path
         self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
@@ -63,8 +73,8 @@ class Jammer:
                 return
             out = self.relay(rec, payload)
         # Put outside the lock: a put releases the GIL, and other senders' Zenoh threads would
-        # otherwise queue on the lock and hand the GIL back and forth. Order per edge holds:
-        # edge [i, j] carries only sender j's messages, which arrive on one link, in order.
+        # otherwise queue on the lock and hand the GIL back and forth. Two bundles for one
+        # receiver may then leave out of order; the player keeps a later step's for later.
         for pub, data in out:
             pub.put(data)
 
@@ -85,8 +95,13 @@ class Jammer:
         if k > self.max_k[j]:
             self.max_k[j] = k
         denied = denied_at(self.sc.schedule, self.h, k)
+        pending, lockstep = self.pending, self.bundle_steps
         for i in self.receivers[j]:
             e = (i, j)
+            p = pending.get((i, k)) if lockstep else None
+            if lockstep and (k <= self.flushed[i] or (p is not None and j in p[3])):
+                self.node.rejected.add("duplicate")  # a second step-k estimate of j: not relayed
+                continue
             self.received[e] += 1
             on = e in denied
             if on != self.state[e]:
@@ -94,14 +109,25 @@ class Jammer:
                 self.attacks[e] += on
                 out.append((self.jam_pub[e], wire.AttackEvent(
                     run=self.keys.run, edge=e, on=on, k=k, t=rec.t).encode()))
+            if p is None:
+                p = [[], [], 0, set()]
+                if lockstep:
+                    pending[(i, k)] = p
+            p[3].add(j)
+            p[2] += 1
             if on:
                 self.dropped[e] += 1
                 if self.carrier:
-                    out.append((self.in_pub[e], wire.JamNotice(
-                        run=self.keys.run, src=j, dst=i, k=k, t=rec.t).encode()))
+                    p[1].append(j)
             else:
                 self.forwarded[e] += 1
-                out.append((self.in_pub[e], payload))
+                p[0].append(payload)
+            if not lockstep or p[2] == self.n_senders[i]:
+                if lockstep:
+                    del pending[(i, k)]
+                    self.flushed[i] = k
+                if p[0] or p[1]:  # timeout detection, all jammed: nothing to tell i
+                    out.append((self.in_pub[i], wire.Bundle.assemble(self.keys.run, i, k, p[0], p[1])))
         if k >= self.expected_steps - 1 and all(m >= self.expected_steps - 1 for m in self.max_k.values()):
             self.node.loop.call_soon_threadsafe(self.done.set)
         return out

@@ -9,6 +9,11 @@ the way the floor measures them (from its step 0 to its last step); start-up is 
 last player's step 0.
 
     python bench/bench_floor.py [--players 5,10] [--steps 3000] [--rounds 2] [--record] [--json]
+                                [--before DIR]
+
+--before DIR: A/B against another version of nashnet, interleaved in the same rounds: DIR holds
+a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
+recorder/ copied under nashnet/) that the "before" runs import through PYTHONPATH.
 """
 import argparse
 import json
@@ -74,8 +79,23 @@ def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monit
     return {"steps_per_s": min(rates), "startup_s": res.startup_s, "total_s": total}
 
 
+def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool) -> dict:
+    import subprocess
+    env = {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
+    p = subprocess.run([sys.executable, os.path.abspath(__file__), "--one", f"{N},{steps},{int(attack)},{int(record)}"],
+                       env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True, timeout=900)
+    if p.returncode:
+        raise SystemExit(f"before: {p.stderr[-2000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "--one":  # one run, for --before
+        N, steps, attack, record = (int(x) for x in sys.argv[2].split(","))
+        print(json.dumps(nashnet_rate(N, steps, bool(attack), bool(record), tempfile.mkdtemp(prefix="nashnet-bench-"))))
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before", metavar="DIR", help="also run the nashnet variants from this older package tree")
     ap.add_argument("--players", default="5,10")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--rounds", type=int, default=2)
@@ -91,6 +111,11 @@ def main():
             variants = [("floor per-edge", lambda: {"steps_per_s": floor(N, a.steps)})]
             if a.per_receiver:
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
+            if a.before:
+                variants += [("before", lambda: nashnet_before(a.before, N, a.steps, False, False)),
+                             ("before attacks", lambda: nashnet_before(a.before, N, a.steps, True, False))]
+                if a.record:
+                    variants.append(("before attacks MCAP", lambda: nashnet_before(a.before, N, a.steps, True, True)))
             if a.ab_monitor:
                 variants.append(("nashnet + out monitor", lambda: nashnet_rate(N, a.steps, False, False, out, True)))
             variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),

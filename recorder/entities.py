@@ -15,7 +15,7 @@ entity                          what                                            
 ``/error/<run>/log10``          log10 ||x - 1(x)x*|| / ||1(x)x*|| (all N present)   Scalars (1)
 ``/error/<run>/relative``       the same, linear                                    Scalars (1)
 ``attack/e<i>_<j>``             the jammer's schedule for edge [i, j]               StateChange
-``link/e<i>_<j>``               what crossed in/<i>/<j>: delivered or jammed        StateChange
+``link/e<i>_<j>``               what crossed edge [i, j] (in/<i>): delivered/jammed StateChange
 ``psi/p<i>/in<j>``              psi(i, j) as receiver i holds it (0 / 1)            StateChange
 ``psi/p<j>/out<i>``             sender j told channel (i, j) is jammed (-1)         StateChange
 ``graph``                       the digraph: nodes, and the edges up at each time   GraphNodes/Edges
@@ -227,7 +227,6 @@ class RunEntities:
         self._edges: list[tuple[int, int]] = list(info.edges or [])
         self._edge_set = set(self._edges)
         self._series: dict[int, _Series] = {}
-        self._last_out: dict[int, tuple[bytes, wire.Estimate]] = {}  # j -> last out/<j> bytes, decoded
         self._pending_err: dict[int, list] = {}  # k -> [t, count, [x^1..x^N bytes]]
         self._err_rows: list[tuple[int, float, list[bytes]]] = []
         self._last_err_k: int | None = None
@@ -277,16 +276,7 @@ class RunEntities:
         st = self.stats
         st.messages += 1
         try:
-            _, kkind, f = parse_key(topic)
-            if kkind == "in":
-                # the jammer forwards out/<j> byte for byte: reuse that message's strict decode
-                last = self._last_out.get(f["j"])
-                if last is not None and last[0] == data:
-                    rec = last[1]
-                    st.rejected.accepted += 1
-                    st.by_kind["est"] = st.by_kind.get("est", 0) + 1
-                    self._add_delivered(f["i"], f["j"], rec.k, rec.t)
-                    return
+            parse_key(topic)  # bad_key before anything else
             rec = wire.decode(data, key=topic, **self._decode_kw)
         except KeyParseError:
             self._reject(topic, "bad_key")
@@ -301,13 +291,14 @@ class RunEntities:
         kind = rec.KIND
         st.by_kind[kind] = st.by_kind.get(kind, 0) + 1
         if kind == "est":
-            if kkind == "out":
-                self._last_out[rec.src] = (data, rec)
-                self._add_estimate(rec)
-            else:
-                self._add_delivered(f["i"], f["j"], rec.k, rec.t)
-        elif kind == "jam":
-            self._set_link((rec.dst, rec.src), rec.k, rec.t, True)
+            self._add_estimate(rec)
+        elif kind == "bundle":  # per edge: what the jammer let through to rec.dst, and what not
+            i, k = rec.dst, rec.k
+            t = rec.est[0].t if rec.est else (k * self.info.step if self.info.step else self._cur_t)
+            for e in rec.est:
+                self._add_delivered(i, e.src, k, t)
+            for j in rec.jam:
+                self._set_link((i, j), k, t, True)
         elif kind == "attack":
             self._add_attack(rec)
         elif kind == "start":

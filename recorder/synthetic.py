@@ -3,8 +3,9 @@ recorder's and replay's tests and benchmarks. Not a simulation: the estimates si
 exponentially to a made-up NE, with a little drift while a player's in-edge is jammed.
 
 The traffic per step k mimics the networked runtime with a jammer: every player j publishes
-``est`` on ``out/<j>``; for every edge [i, j] the jammer forwards those bytes on ``in/<i>/<j>``
-or, while the edge is denied, sends a ``jam`` notice there, and the receiver raises a ``flag``;
+``est`` on ``out/<j>``; for every receiver i the jammer sends one ``bundle`` on ``in/<i>`` with
+those bytes of every in-edge [i, j] not denied and the senders of the denied ones (each of
+which makes the receiver raise a ``flag``);
 the jammer announces ``attack`` on/off on ``jam/<i>/<j>``. ``ctl/start`` comes first and a
 ``report`` from every player and the jammer last.
 """
@@ -99,12 +100,16 @@ class SyntheticRun:
                         pout[i - 1] = -1
                 est[j] = wire.Estimate(run, j, k, tk, self.estimate(j, k), pin, pout, stamp=t).encode()
                 yield emit(keys.out(j), est[j])
+            bundles: dict[int, tuple[list, list]] = {}
             for (i, j) in self.edges:
+                b = bundles.setdefault(i, ([], []))
                 if self.denied((i, j), k):
-                    yield emit(keys.inbox(i, j), wire.JamNotice(run, j, i, k, tk, stamp=t).encode())
+                    b[1].append(j)
                     yield emit(keys.flag(i, j), wire.Flag(run, i, j, k, 1, stamp=t).encode())
                 else:
-                    yield emit(keys.inbox(i, j), est[j])
+                    b[0].append(est[j])
+            for i, (raws, jams) in bundles.items():
+                yield emit(keys.inbox(i), wire.Bundle.assemble(run, i, k, raws, jams, stamp=t))
         for j in range(1, N + 1):
             yield emit(keys.report(f"player/{j}"), wire.Report(run, f"player/{j}", {"steps": self.steps}, stamp=t).encode())
         yield emit(keys.report("jammer"), wire.Report(run, "jammer", {"dropped": sum(b - a for _, a, b in self.attacks)}, stamp=t).encode())

@@ -180,19 +180,19 @@ def check_attach_run(sc, out: dict[str, dict], run_id: str) -> None:
         elif isinstance(rec_, wire.Estimate) and "/out/" in topic:
             out_msgs[(rec_.src, rec_.k)] = bytes(data)
     for topic, _log_time, _pub_time, _seq, data in log.messages:
-        if "/in/" in topic:
+        if "/in/" in topic:  # one bundle per receiver and step
             rec_ = wire.decode(data, run=run_id, key=topic)
-            i, j = (int(x) for x in topic.split("/")[-2:])
-            if isinstance(rec_, wire.JamNotice):
+            i = rec_.dst
+            for j in rec_.jam:
                 notices[(i, j)].add(rec_.k)
-            else:  # forwarded byte for byte
-                assert bytes(data) == out_msgs[(j, rec_.k)], (topic, rec_.k)
-                forwarded[(i, j)].add(rec_.k)
+            for e in rec_.est:  # forwarded byte for byte, inside the bundle
+                assert out_msgs[(e.src, rec_.k)] in bytes(data), (topic, rec_.k)
+                forwarded[(i, e.src)].add(rec_.k)
     for j in range(1, sc.N + 1):
         assert got[f"{P}/out/{j}"] == sc.steps
         assert {k for (src, k) in out_msgs if src == j} == set(range(sc.steps))
     for c, (i, j) in enumerate(edges):
-        assert got[f"{P}/in/{i}/{j}"] == sc.steps  # carrier: data or a notice, every step
+        assert got[f"{P}/in/{i}"] == sc.steps  # carrier: a bundle every step
         assert notices[(i, j)] == set(np.flatnonzero(denied[:, c]).tolist()), (i, j)
         assert forwarded[(i, j)] == set(np.flatnonzero(~denied[:, c]).tolist()), (i, j)
     # each participant's own count of what it published, key by key

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import nashnet
+from nashnet.core import wire
 from nashnet.recorder.mcap_log import read_log
 from nashnet.runtime.launcher import run
 
@@ -35,8 +36,15 @@ def test_recorder_holds_every_message_at_full_lockstep_speed(tmp_path):
     prefix = f"nashnet/{res.run}"
     for j in range(1, 6):
         assert got[f"{prefix}/out/{j}"] == sc.steps
-    for i, j in sc.edge_index():
-        assert got[f"{prefix}/in/{i}/{j}"] == sc.steps  # no attack: every step forwarded
+    for i in range(1, 6):  # one bundle a receiver and step, holding every in-edge's estimate
+        assert got[f"{prefix}/in/{i}"] == sc.steps
+    per_edge = collections.Counter()
+    for topic, _, _, _, data in log.messages:
+        if "/in/" in topic:
+            rec = wire.decode(data, key=topic)
+            assert not rec.jam  # no attack
+            per_edge.update((rec.dst, e.src) for e in rec.est)
+    assert per_edge == {tuple(e): sc.steps for e in sc.edge_index()}
     # publish time is the sender's stamp, log time the receive time, sequences count up per channel
     seqs = collections.defaultdict(list)
     for topic, log_time, publish_time, seq, _ in log.messages:

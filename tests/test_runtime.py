@@ -158,7 +158,7 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
                __import__("msgpack").packb({"v": 1, "kind": "est", "run": run_id})]
         deadline = time.monotonic() + 60
         while t.is_alive() and time.monotonic() < deadline:
-            for key in (keys.out(1), keys.inbox(2, 1), keys.flag(1, 2), keys.out(3)):
+            for key in (keys.out(1), keys.inbox(2), keys.flag(1, 2), keys.out(3)):
                 for b in bad:
                     s.put(key, b)
             time.sleep(0.05)

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from nashnet.core import keys as K
 from nashnet.core import wire as W
 from nashnet.core.keys import KeyParseError, Keys, parse_key
-from nashnet.core.wire import (AttackEvent, Estimate, Flag, JamNotice, RejectCounter, Report, Start,
+from nashnet.core.wire import (AttackEvent, Bundle, Estimate, Flag, RejectCounter, Report, Start,
                                Status, WireError, decode, safe_decode)
 
 RUN = "test-run_1"
@@ -33,8 +33,8 @@ def samples() -> list[tuple[object, str]]:
     """One valid record of every kind, with a key it may arrive on."""
     return [
         (est(), KS.out(3)),
-        (est(), KS.inbox(1, 3)),
-        (JamNotice(RUN, src=3, dst=1, k=7, t=0.07, stamp=1), KS.inbox(1, 3)),
+        (Bundle(RUN, dst=1, k=7, est=(est(),), jam=(2,), stamp=1), KS.inbox(1)),
+        (Bundle(RUN, dst=1, k=7, jam=(3,), stamp=1), KS.inbox(1)),
         (Flag(RUN, src=1, dst=3, k=7, psi=1, stamp=2), KS.flag(1, 3)),
         (AttackEvent(RUN, edge=(1, 3), on=True, k=7, t=0.07, stamp=3), KS.jam(1, 3)),
         (Status(RUN, role="player/2", k=7, t=0.07, data={"err": 0.5, "n": [1, 2], "d": {"a": None}}, stamp=4),
@@ -175,7 +175,7 @@ F64 = np.dtype("<f8")
     (mutate(EST, psi_in=b"\x00" * 4, psi_out=b"\x00" * 4), {"players": 5}, "bad_length:psi_in"),
     (mutate(EST, psi_out=b"\x00" * 4), {}, "bad_length:psi_out"),
     (EST.encode(), {"key": KS.out(2)}, "sender_mismatch"),
-    (EST.encode(), {"key": KS.inbox(3, 1)}, "sender_mismatch"),
+    (EST.encode(), {"key": KS.inbox(3)}, "wrong_key"),  # in/<i> carries bundles only
     (EST.encode(), {"key_sender": 2}, "sender_mismatch"),
     (EST.encode(), {"key": KS.flag(1, 3)}, "wrong_key"),
     (EST.encode(), {"key": KS.alive("player/3")}, "wrong_key"),
@@ -183,8 +183,20 @@ F64 = np.dtype("<f8")
     (EST.encode(), {"key": "nashnet/" + RUN + "/out/03"}, "bad_key"),
     (EST.encode(), {"key": "elsewhere/x"}, "bad_key"),
     (EST.encode(), {"key": KS.all()}, "bad_key"),
-    (JamNotice(RUN, 3, 1, 0, 0.0).encode(), {"key": KS.inbox(2, 3)}, "sender_mismatch"),
-    (JamNotice(RUN, 3, 3, 0, 0.0).encode(), {}, "bad_field:to"),
+    (Bundle(RUN, 1, 7, (EST,)).encode(), {"key": KS.inbox(2)}, "sender_mismatch"),
+    (Bundle(RUN, 3, 7, (EST,)).encode(), {}, "bad_field:est"),  # a sender cannot be its own receiver
+    (Bundle(RUN, 1, 8, (EST,)).encode(), {}, "bad_field:est"),  # another step than the bundle's
+    (Bundle(RUN, 1, 7, (EST, EST)).encode(), {}, "bad_field:est"),  # a sender twice
+    (Bundle(RUN, 1, 7, (EST,), (3,)).encode(), {}, "bad_field:jam"),  # both delivered and jammed
+    (Bundle(RUN, 1, 7, (), (1,)).encode(), {}, "bad_field:jam"),
+    (Bundle(RUN, 1, 7, (), (0,)).encode(), {}, "bad_field:jam"),
+    (Bundle(RUN, 1, 7, (), ()).encode(), {}, "bad_field:est"),  # empty
+    (Bundle(RUN, 1, 7, (), (9,)).encode(), {"players": 5}, "bad_field:jam"),
+    (mutate(Bundle(RUN, 1, 7, (), (2,)), jam=[True]), {}, "bad_field:jam"),
+    (mutate(Bundle(RUN, 1, 7, (), (2,)), est={}), {}, "bad_field:est"),
+    (mutate(Bundle(RUN, 1, 7, (), (2,)), est=[{"v": 1}]), {}, "missing_field:kind"),
+    (Bundle(RUN, 1, 7, (est(run="other"),)).encode(), {}, "wrong_run"),
+    (Bundle(RUN, 1, 7, (est(x=np.array([np.nan] * N)),)).encode(), {}, "non_finite:x"),
     (Flag(RUN, 1, 3, 0, 1).encode(), {"key": KS.flag(3, 1)}, "sender_mismatch"),
     (Flag(RUN, 1, 3, 0, 2).encode(), {}, "bad_field:psi"),
     (Flag(RUN, 1, 3, 0, -1).encode(), {}, "bad_field:psi"),
@@ -328,7 +340,7 @@ def test_fuzz_mutated_fields(obj, data):
 def test_keys_layout():
     k = Keys("r1")
     assert k.out(2) == "nashnet/r1/out/2"
-    assert k.inbox(2, 1) == "nashnet/r1/in/2/1"
+    assert k.inbox(2) == "nashnet/r1/in/2"
     assert k.flag(2, 1) == "nashnet/r1/flag/2/1"
     assert k.jam(2, 1) == "nashnet/r1/jam/2/1"
     assert k.alive("player/4") == "nashnet/r1/alive/player/4"
@@ -336,7 +348,7 @@ def test_keys_layout():
     assert k.report("recorder") == "nashnet/r1/report/recorder"
     assert k.start() == "nashnet/r1/ctl/start"
     assert k.all() == "nashnet/r1/**"
-    assert k.inbox_of(2) == "nashnet/r1/in/2/*" and k.flags_to(1) == "nashnet/r1/flag/*/1"
+    assert k.flags_to(1) == "nashnet/r1/flag/*/1"
     assert k.out_any() == "nashnet/r1/out/*" and k.alive_any() == "nashnet/r1/alive/**"
 
 
@@ -344,7 +356,7 @@ def test_keys_parse_round_trip():
     k = Keys("r1")
     cases = [
         (k.out(2), ("out", {"j": 2})),
-        (k.inbox(2, 1), ("in", {"i": 2, "j": 1})),
+        (k.inbox(2), ("in", {"i": 2})),
         (k.flag(3, 10), ("flag", {"i": 3, "j": 10})),
         (k.jam(2, 1), ("jam", {"i": 2, "j": 1})),
         (k.alive("player/4"), ("alive", {"role": "player/4"})),
@@ -360,8 +372,8 @@ def test_keys_parse_round_trip():
 
 
 @pytest.mark.parametrize("key", [
-    "nashnet/r1/out/0", "nashnet/r1/out/01", "nashnet/r1/out/x", "nashnet/r1/out/1/2", "nashnet/r1/in/2",
-    "nashnet/r1/in/2/2", "nashnet/r1/flag/a/1", "nashnet/r1/alive/player/0", "nashnet/r1/alive/king",
+    "nashnet/r1/out/0", "nashnet/r1/out/01", "nashnet/r1/out/x", "nashnet/r1/out/1/2", "nashnet/r1/in/2/1",
+    "nashnet/r1/in/02", "nashnet/r1/flag/a/1", "nashnet/r1/alive/player/0", "nashnet/r1/alive/king",
     "nashnet/r1/ctl/stop", "nashnet/r1/**", "nashnet/r1/out/*", "nashnet/bad run/out/1", "other/r1/out/1",
     "nashnet/r1", "", "nashnet/r1/status/", "nashnet/r1/status/player/2/3",
 ])
@@ -373,7 +385,7 @@ def test_keys_parse_rejects(key):
 def test_keys_bound_checks():
     k = Keys("r1", n=3)
     assert k.out(3).endswith("/3")
-    for bad in (lambda: k.out(4), lambda: k.out(0), lambda: k.out(True), lambda: k.inbox(1, 1),
+    for bad in (lambda: k.out(4), lambda: k.out(0), lambda: k.out(True), lambda: k.inbox(4), lambda: k.flag(1, 1),
                 lambda: k.alive("player/4"), lambda: k.status("nobody"), lambda: k.out(1.0)):
         with pytest.raises(ValueError):
             bad()

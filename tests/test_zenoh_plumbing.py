@@ -270,9 +270,9 @@ def test_async_subscriber_queue_and_handler():
                 loop_thread.append(asyncio.get_running_loop() is not None)
                 handled.append((key, payload, recv_ns))
 
-            q_sub = AsyncSubscriber(b, keys.inbox_of(2))
+            q_sub = AsyncSubscriber(b, keys.inbox(2))
             h_sub = AsyncSubscriber(b, keys.flags_to(1), handler, with_time=True)
-            p_in = declare_block_publisher(a, keys.inbox(2, 1))
+            p_in = declare_block_publisher(a, keys.inbox(2))
             p_flag = declare_block_publisher(a, keys.flag(2, 1))
             await wait_matching(p_in, 5.0)
             await wait_matching(p_flag, 5.0)
@@ -281,7 +281,7 @@ def test_async_subscriber_queue_and_handler():
                 p_in.put(bytes([i]))
             p_flag.put(b"f")
             got = [await asyncio.wait_for(q_sub.get(), 5.0) for _ in range(3)]
-            assert got == [(keys.inbox(2, 1), bytes([i])) for i in range(3)]
+            assert got == [(keys.inbox(2), bytes([i])) for i in range(3)]
             for _ in range(200):
                 if handled:
                     break

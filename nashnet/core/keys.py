@@ -8,7 +8,7 @@ player i receives from player j.
 method                         key                        kind returned by ``parse``
 =============================  =========================  ==========================
 ``out(j)``                     ``P/out/<j>``              ``"out"``     {j}
-``inbox(i, j)``                ``P/in/<i>/<j>``           ``"in"``      {i, j}
+``inbox(i)``                    ``P/in/<i>``               ``"in"``      {i}
 ``flag(i, j)``                 ``P/flag/<i>/<j>``         ``"flag"``    {i, j}
 ``jam(i, j)``                  ``P/jam/<i>/<j>``          ``"jam"``     {i, j}
 ``alive(role)``                ``P/alive/<role>``         ``"alive"``   {role}
@@ -135,7 +135,9 @@ def _parse_cached(key: str) -> tuple[str, str, int, int, str | None]:
     run, kind, rest = parts[1], parts[2], parts[3:]
     if kind == "out" and len(rest) == 1 and _NUM_RE.fullmatch(rest[0]):
         return run, "out", 0, int(rest[0]), None
-    if kind in ("in", "flag", "jam") and len(rest) == 2 and all(_NUM_RE.fullmatch(p) for p in rest):
+    if kind == "in" and len(rest) == 1 and _NUM_RE.fullmatch(rest[0]):
+        return run, "in", int(rest[0]), 0, None
+    if kind in ("flag", "jam") and len(rest) == 2 and all(_NUM_RE.fullmatch(p) for p in rest):
         i, j = int(rest[0]), int(rest[1])
         if i != j:
             return run, kind, i, j, None
@@ -151,7 +153,7 @@ def _parse_cached(key: str) -> tuple[str, str, int, int, str | None]:
 def parse_key(key: str) -> tuple[str, str, dict]:
     """Map a concrete key back to ``(run, kind, fields)``.
 
-    ``fields`` is ``{"j": j}`` for ``out``, ``{"i": i, "j": j}`` for ``in``/``flag``/``jam``,
+    ``fields`` is ``{"j": j}`` for ``out``, ``{"i": i}`` for ``in``, ``{"i": i, "j": j}`` for ``flag``/``jam``,
     ``{"role": role}`` for ``alive``/``status``/``report`` and ``{}`` for ``start``.
     Raises :class:`KeyParseError` (a ValueError) for anything else, wildcards included.
     """
@@ -160,6 +162,8 @@ def parse_key(key: str) -> tuple[str, str, dict]:
     run, kind, i, j, role = _parse_cached(key)
     if kind == "out":
         return run, kind, {"j": j}
+    if kind == "in":
+        return run, kind, {"i": i}
     if role is not None:
         return run, kind, {"role": role}
     if kind == "start":
@@ -205,10 +209,9 @@ class Keys:
         """``P/out/<j>``: player j publishes its estimate here."""
         return f"{self.prefix}/out/{self._p(j)}"
 
-    def inbox(self, i: int, j: int) -> str:
-        """``P/in/<i>/<j>``: what player i receives from player j (through the jammer)."""
-        a, b = self._edge(i, j)
-        return f"{self.prefix}/in/{a}/{b}"
+    def inbox(self, i: int) -> str:
+        """``P/in/<i>``: what player i receives through the jammer, one bundle a step."""
+        return f"{self.prefix}/in/{self._p(i)}"
 
     def flag(self, i: int, j: int) -> str:
         """``P/flag/<i>/<j>``: receiver i tells sender j about channel (i, j)."""
@@ -242,10 +245,6 @@ class Keys:
         """``P/out/*``: every player's estimate (the jammer's subscription)."""
         return f"{self.prefix}/out/*"
 
-    def inbox_of(self, i: int) -> str:
-        """``P/in/<i>/*``: everything player i receives."""
-        return f"{self.prefix}/in/{self._p(i)}/*"
-
     def flags_to(self, j: int) -> str:
         """``P/flag/*/<j>``: every flag addressed to sender j."""
         return f"{self.prefix}/flag/*/{self._p(j)}"
@@ -263,8 +262,8 @@ class Keys:
     def parse(self, key: str) -> tuple[str, dict]:
         """Map a received concrete key of this run back to ``(kind, fields)``.
 
-        >>> Keys("r1").parse("nashnet/r1/in/2/1")
-        ('in', {'i': 2, 'j': 1})
+        >>> Keys("r1").parse("nashnet/r1/flag/2/1")
+        ('flag', {'i': 2, 'j': 1})
 
         Raises :class:`KeyParseError` for keys of another run, out-of-range players or
         anything not in the layout.

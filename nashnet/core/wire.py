@@ -9,7 +9,7 @@ sit side by side and mirror each other (as python-mcap's records do):
 class           kind      wire fields beyond the envelope (python attribute)
 ==============  ========  ==========================================================
 Estimate        est       from (src), k, t, x, psi_in, psi_out
-JamNotice       jam       from (src = j, the sender whose data was lost), to (dst = i), k, t
+Bundle          bundle    to (dst = i), k, est (list of est maps), jam (list of senders j)
 Flag            flag      from (src = i, the receiver), to (dst = j, the sender), k, psi
 AttackEvent     attack    edge [i, j], on, k, t
 Status          status    from (role), k, t, data
@@ -48,7 +48,7 @@ __all__ = [
     "REASONS",
     "WireError",
     "Estimate",
-    "JamNotice",
+    "Bundle",
     "Flag",
     "AttackEvent",
     "Status",
@@ -343,48 +343,77 @@ def _make_estimate_factory():
 _make_estimate = _make_estimate_factory()
 
 
-@dataclass(frozen=True, slots=True)
-class JamNotice:
-    """``jam``: the carrier's payload-free notice that step k on edge (dst, src) was jammed.
+def _array_header(m: int) -> bytes:
+    return bytes((0x90 | m,)) if m < 16 else b"\xdc" + m.to_bytes(2, "big")
 
-    ``src`` is j (whose data was lost), ``dst`` is i (the receiver), sent on ``in/<i>/<j>``.
+
+_EST_KEY = _packb("est")
+
+
+@dataclass(frozen=True, slots=True)
+class Bundle:
+    """``bundle``: what the jammer relays to receiver ``dst`` (= i) for step k, one message on
+    ``in/<i>``. ``est``: the step-k estimates of i's in-neighbours that got through, each the
+    sender's own ``est`` map embedded byte for byte; ``jam``: the senders j whose step-k
+    message to i was jammed (the carrier's notices; empty with timeout detection, where a
+    jammed estimate is simply absent). Each sender appears at most once, in one of the two.
     """
 
-    KIND: ClassVar[str] = "jam"
-    _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("from", "to", "k", "t")
+    KIND: ClassVar[str] = "bundle"
+    _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("to", "k", "est", "jam")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
 
     run: str
-    src: int
     dst: int
     k: int
-    t: float
+    est: tuple = ()
+    jam: tuple = ()
     stamp: int = field(default_factory=time.time_ns)
 
+    @staticmethod
+    def assemble(run: str, dst: int, k: int, est_raw: list, jam: list, stamp: int | None = None) -> bytes:
+        """The bundle's bytes from the estimates' own bytes, without re-encoding them: the
+        items of a msgpack array are simply concatenated objects."""
+        head = _packb({"v": VERSION, "kind": "bundle", "run": run,
+                       "stamp": time.time_ns() if stamp is None else _index(stamp),
+                       "to": _index(dst), "k": _index(k), "jam": [_index(j) for j in jam]})
+        # head is a fixmap of 7 entries (0x87); the 8th, est, is appended raw
+        return b"\x88" + head[1:] + _EST_KEY + _array_header(len(est_raw)) + b"".join(est_raw)
+
     def encode(self) -> bytes:
-        return _packb({
-            "v": VERSION,
-            "kind": "jam",
-            "run": self.run,
-            "stamp": _index(self.stamp),
-            "from": _index(self.src),
-            "to": _index(self.dst),
-            "k": _index(self.k),
-            "t": float(self.t),
-        })
+        return Bundle.assemble(self.run, self.dst, self.k, [e.encode() for e in self.est], self.jam, self.stamp)
 
     @classmethod
-    def decode(cls, obj: Any, *, n: int | None = None, players: int | None = None) -> "JamNotice":
+    def decode(cls, obj: Any, *, n: int | None = None, players: int | None = None) -> "Bundle":
         run, stamp = _envelope(obj, cls)
-        src = _player(obj, "from", players)
         dst = _player(obj, "to", players)
-        if dst == src:
-            raise WireError("bad_field:to")
-        return cls(run, src, dst, _int(obj, "k"), _float(obj, "t"), stamp)
+        k = _int(obj, "k")
+        items, jam = obj["est"], obj["jam"]
+        if type(items) is not list:
+            raise WireError("bad_field:est")
+        if type(jam) is not list:
+            raise WireError("bad_field:jam")
+        seen = {dst}
+        est = []
+        for it in items:
+            e = Estimate.decode(it, n=n, players=players)
+            if e.run != run:
+                raise WireError("wrong_run", "est")
+            if e.k != k or e.src in seen:
+                raise WireError("bad_field:est")
+            seen.add(e.src)
+            est.append(e)
+        for j in jam:
+            if type(j) is not int or j < 1 or (players is not None and j > players) or j in seen:
+                raise WireError("bad_field:jam")
+            seen.add(j)
+        if len(seen) == 1:
+            raise WireError("bad_field:est", "empty bundle")
+        return cls(run, dst, k, tuple(est), tuple(jam), stamp)
 
     @property
-    def sender(self) -> int:
-        return self.src
+    def sender(self) -> None:
+        return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -582,13 +611,13 @@ class Start:
         return None
 
 
-Record = Union[Estimate, JamNotice, Flag, AttackEvent, Status, Report, Start]
-KINDS: dict[str, type] = {c.KIND: c for c in (Estimate, JamNotice, Flag, AttackEvent, Status, Report, Start)}
+Record = Union[Estimate, Bundle, Flag, AttackEvent, Status, Report, Start]
+KINDS: dict[str, type] = {c.KIND: c for c in (Estimate, Bundle, Flag, AttackEvent, Status, Report, Start)}
 
 # which record kinds may arrive on which key kind (docs/protocol.md key table)
 _KEY_KINDS: dict[str, tuple[str, ...]] = {
     "out": ("est",),
-    "in": ("est", "jam"),
+    "in": ("bundle",),
     "flag": ("flag",),
     "jam": ("attack",),
     "status": ("status",),
@@ -601,7 +630,7 @@ REASONS: tuple[str, ...] = (
     "not_bytes", "bad_msgpack", "not_map", "bad_version", "unknown_kind", "wrong_kind",
     "extra_field", "wrong_run", "non_finite:x", "non_finite:t", "bad_length:x",
     "bad_length:psi_in", "bad_length:psi_out", "bad_key", "wrong_key", "sender_mismatch",
-    "internal_error",
+    "duplicate", "internal_error",
 ) + tuple("missing_field:" + f for f in sorted({f for c in KINDS.values() for f in c._FIELDS})) \
   + tuple("bad_field:" + f for f in sorted({f for c in KINDS.values() for f in c._FIELDS} - {"v", "kind"}))
 """Every reason code :func:`decode` can raise (and :func:`safe_decode` can count)."""
@@ -624,9 +653,9 @@ def _check_key(rec: Record, key: str) -> None:
         raise WireError("wrong_key", f"{rec.KIND} on {kkind}")
     kind = rec.KIND
     if kind == "est":
-        ok = rec.src == j  # out/<j> and in/<i>/<j>
-    elif kind == "jam":
-        ok = rec.src == j and rec.dst == i
+        ok = rec.src == j  # out/<j>
+    elif kind == "bundle":
+        ok = rec.dst == i  # in/<i>
     elif kind == "flag":
         ok = rec.src == i and rec.dst == j
     elif kind == "attack":
@@ -755,8 +784,11 @@ def _build_schema() -> dict:
             "psi_out": {"type": "string", "contentEncoding": "msgpack-bin", "x-dtype": "i1",
                         "x-values": [0, -1], "description": "N int8: -1 where j was told channel (m, j) is jammed"},
         },
-        "jam": {"from": dict(player, description="sender j whose data was lost"),
-                "to": dict(player, description="receiver i"), "k": uint, "t": num},
+        "bundle": {"to": dict(player, description="receiver i"), "k": dict(uint, description="step"),
+                   "est": {"type": "array", "items": {"$ref": "#/$defs/est"},
+                           "description": "step-k estimates of i's in-neighbours that got through, verbatim"},
+                   "jam": {"type": "array", "items": player,
+                           "description": "senders whose step-k message to i was jammed (carrier notices)"}},
         "flag": {"from": dict(player, description="receiver i"), "to": dict(player, description="sender j"),
                  "k": uint, "psi": {"enum": [0, 1]}},
         "attack": {"edge": {"type": "array", "items": player, "minItems": 2, "maxItems": 2,
