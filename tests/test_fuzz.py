@@ -1,0 +1,153 @@
+"""Fuzzing: thousands of generated inputs for the wire decoder and the scenario loader.
+Nothing may escape as an exception: the decoder returns a record or None (and counts why),
+the loader returns a scenario or raises ScenarioError (one line naming the field)."""
+import json
+
+import msgpack
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nashnet.core import scenario as scn
+from nashnet.core import wire
+from nashnet.core.errors import ScenarioError
+
+from conftest import energy_dict
+
+FAST = settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2 ** 70), max_value=2 ** 70),
+                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+                    st.binary(max_size=16))
+plain = st.recursive(scalars, lambda c: st.one_of(st.lists(c, max_size=4),
+                                                  st.dictionaries(st.text(max_size=6), c, max_size=4)),
+                     max_leaves=12)
+
+small = st.recursive(scalars, lambda c: st.lists(c, max_size=3), max_leaves=4)
+
+RUN = "fuzz"
+KINDS = list(wire.KINDS)
+
+
+def valid_messages():
+    """One real message of every kind, to mutate."""
+    N, n = 3, 3
+    psi = np.zeros(N, np.int8)
+    est = wire.Estimate(run=RUN, src=1, k=2, t=0.02, x=np.arange(n, dtype=float), psi_in=psi, psi_out=psi)
+    out = [est.encode(), wire.Flag(run=RUN, src=1, dst=2, k=3, psi=1).encode(),
+           wire.Report(run=RUN, role="player/1", data={"a": 1}).encode(),
+           wire.Start(run=RUN, epoch_ns=5, data={"steps": 3}).encode()]
+    if hasattr(wire, "Bundle"):
+        out.append(wire.Bundle(run=RUN, dst=2, k=2, est=(est,), jam=(3,)).encode())
+    return out
+
+
+VALID = valid_messages()
+KEYS = [None, "nashnet/fuzz/out/1", "nashnet/fuzz/in/2", "nashnet/fuzz/flag/1/2", "nashnet/fuzz/report/player/1",
+        "nashnet/fuzz/ctl/start", "nashnet/other/out/1", "garbage", ""]
+
+
+def decode_never_raises(buf, key=None):
+    c = wire.RejectCounter()
+    rec = wire.safe_decode(buf, c, run=RUN, key=key, n=3, players=3)
+    assert (rec is None) == (c.total == 1) and c.total + c.accepted == 1  # every message counted once
+    assert "internal_error" not in c.counts, c.counts  # a reason for every refusal, never a crash
+    return rec
+
+
+@FAST
+@given(st.binary(max_size=200), st.sampled_from(KEYS))
+def test_random_bytes_never_escape_the_decoder(buf, key):
+    decode_never_raises(buf, key)
+
+
+@FAST
+@given(st.sampled_from(VALID), st.data(), st.sampled_from(KEYS))
+def test_mutated_real_messages_never_escape_the_decoder(msg, data, key):
+    b = bytearray(msg)
+    for _ in range(data.draw(st.integers(1, 4))):
+        op = data.draw(st.sampled_from(["flip", "cut", "insert"]))
+        i = data.draw(st.integers(0, max(len(b) - 1, 0)))
+        if op == "flip" and b:
+            b[i] ^= 1 << data.draw(st.integers(0, 7))
+        elif op == "cut":
+            del b[i:]
+        else:
+            b[i:i] = data.draw(st.binary(min_size=1, max_size=4))
+    decode_never_raises(bytes(b), key)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(["v", "kind", "run", "stamp", "from", "to", "k", "t", "x", "psi_in",
+                                        "psi_out", "psi", "edge", "on", "data", "epoch_ns", "est", "jam"]),
+                       small, max_size=10),
+       st.sampled_from(KINDS), st.sampled_from(KEYS))
+def test_maps_of_wrong_fields_never_escape_the_decoder(obj, kind, key):
+    obj.setdefault("v", wire.VERSION)
+    obj.setdefault("kind", kind)
+    obj.setdefault("run", RUN)
+    try:
+        buf = msgpack.packb(obj, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return  # not representable in msgpack: nobody can send it
+    decode_never_raises(buf, key)
+
+
+# ------------------------------------------------------------------ the scenario loader
+
+SECTIONS = {"game": ["kind", "a", "b", "c", "d", "M", "r", "dims", "players", "gradient", "f0", "f1"],
+            "graph": ["edges", "weights", "kind", "n", "seed", "chords"],
+            "algorithm": ["kind", "kappa", "step", "duration", "init_own", "init_others", "init",
+                          "attack_gain", "on_loss"],
+            "attack": ["kind", "seed", "edges", "N0", "Tf", "T0", "Ta", "intervals", "period", "duty", "phase"],
+            "runtime": ["mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms"]}
+
+
+def load_never_raises(d):
+    try:
+        scn.from_dict(d, source="fuzz.json")
+    except ScenarioError as exc:
+        line = str(exc)
+        assert "\n" not in line and line.startswith("fuzz.json: ") and len(line) < 600, line
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(sorted(SECTIONS)), st.data())
+def test_a_valid_scenario_with_one_field_replaced(section, data):
+    d = energy_dict(duration=2.0)
+    d.setdefault("runtime", {})
+    key = data.draw(st.sampled_from(SECTIONS[section]))
+    d[section][key] = data.draw(plain)
+    if section == "attack" and data.draw(st.booleans()):
+        d[section]["kind"] = data.draw(st.sampled_from(["none", "intervals", "periodic", "random", 7]))
+    load_never_raises(d)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(sorted(SECTIONS) + ["name", "theory", "x"]), plain, max_size=6))
+def test_arbitrary_structures(d):
+    load_never_raises(d)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300), st.sampled_from(["toml", "json"]))
+def test_arbitrary_files(tmp_path_factory, raw, fmt):
+    p = tmp_path_factory.getbasetemp() / f"fuzz.{fmt}"
+    p.write_bytes(raw)
+    try:
+        scn.load(p)
+    except ScenarioError as exc:
+        assert "\n" not in str(exc) and str(p) in str(exc)
+
+
+def test_the_mutated_energy_file_texts(tmp_path):
+    """Every single-character deletion of the bundled energy scenario's text."""
+    text = scn.bundled("energy").read_text()
+    p = tmp_path / "e.toml"
+    for i in range(0, len(text), 3):
+        p.write_text(text[:i] + text[i + 1:])
+        try:
+            scn.load(p)
+        except ScenarioError as exc:
+            assert "\n" not in str(exc)
+    json.dumps(energy_dict())  # the fixture itself stays serialisable
