@@ -357,6 +357,7 @@ class McapLog:
     orphan_messages: int = 0  # messages whose channel record was not found
     error: str | None = None  # why reading stopped before a footer, if it did
     summary_messages: int | None = None  # message count in the summary (clean files)
+    dropped_metadata: list[str] = field(default_factory=list)  # crafted or oversized fields, ignored
 
     @property
     def counts(self) -> dict[str, int]:
@@ -502,6 +503,7 @@ class McapLogReader:
             except Exception as e:
                 log.error = f"bad record 0x{op:02x}: {e!r}"
         log.closed_cleanly = footer and summary is not None
+        _sanitize_metadata(log)
         if log.closed_cleanly and log.summary_messages is not None and keep_messages:
             if log.summary_messages != len(msgs) + log.orphan_messages:
                 log.error = f"read {len(msgs)} messages, summary says {log.summary_messages}"
@@ -541,6 +543,41 @@ class McapLogReader:
                     return
 
 
+MAX_METADATA_VALUE = 4 << 20  # bytes: the scenario's text is the largest, a few kB
+MAX_PLAYERS = 1000  # as nashnet.core.scenario.MAX_PLAYERS
+
+
+def _sanitize_metadata(log: McapLog) -> None:
+    """Metadata is input like any other: a crafted ``graph.n`` (1e9, -5) or a huge value would
+    make replay build a layout for a billion players, or fail. Such fields are dropped, named
+    in ``dropped_metadata``, and replay infers what it needs from the messages instead."""
+    for name, rec in list(log.metadata.items()):
+        for k, v in list(rec.items()):
+            if not isinstance(v, str) or len(v) > MAX_METADATA_VALUE:
+                del rec[k]
+                log.dropped_metadata.append(f"{name}.{k}: larger than {MAX_METADATA_VALUE} bytes")
+    g = log.metadata.get("graph", {})
+    if "n" in g:
+        try:
+            n = int(g["n"])
+            ok = 1 <= n <= MAX_PLAYERS
+        except ValueError:
+            ok = False
+        if not ok:
+            log.dropped_metadata.append(f"graph.n: {g.pop('n')[:40]!r} is not a player count in 1..{MAX_PLAYERS}")
+    if "edges" in g:
+        try:
+            edges = json.loads(g["edges"])
+            ok = (isinstance(edges, list) and len(edges) <= MAX_PLAYERS ** 2 and
+                  all(isinstance(e, list) and len(e) == 2 and all(type(v) is int and 1 <= v <= MAX_PLAYERS for v in e)
+                      for e in edges))
+        except ValueError:
+            ok = False
+        if not ok:
+            g.pop("edges")
+            log.dropped_metadata.append(f"graph.edges: not a list of [i, j] with players in 1..{MAX_PLAYERS}")
+
+
 def read_log(path: str | os.PathLike) -> McapLog:
     """Every message, metadata record and attachment of a nashnet MCAP, clean or truncated."""
     return McapLogReader(path).read()
@@ -557,32 +594,9 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
     recovered bytes against the file size, and the time span of the messages."""
     reader = McapLogReader(path)
     size = os.path.getsize(reader.path)
-    summary = reader.summary()
     out: dict[str, Any] = {"path": reader.path, "file_size": size}
-    if summary is not None and summary.statistics is not None:
-        st = summary.statistics
-        chans = {cid: ch.topic for cid, ch in summary.channels.items()}
-        counts = {chans.get(cid, f"#{cid}"): n for cid, n in st.channel_message_counts.items()}
-        for topic in chans.values():
-            counts.setdefault(topic, 0)
-        with open(reader.path, "rb") as f:
-            r = SeekingReader(f)
-            metadata_names = sorted({m.name for m in r.iter_metadata()})
-            attachment_names = [a.name for a in r.iter_attachments()]
-        out.update(
-            closed_cleanly=True,
-            recovered_bytes=size,
-            lost_bytes=0,
-            messages=st.message_count,
-            channels=dict(sorted(counts.items())),
-            chunks=st.chunk_count,
-            bad_chunks=0,
-            metadata=metadata_names,
-            attachments=attachment_names,
-            error=None,
-            **_span(st.message_start_time if st.message_count else None, st.message_end_time if st.message_count else None),
-        )
-        return out
+    # every chunk is read and its CRC checked, clean file or not: a footer and a summary say
+    # nothing about whether the chunks before them are intact
     first: list[int | None] = [None]
     last: list[int | None] = [None]
     counts: dict[str, int] = {}
@@ -596,7 +610,24 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
             last[0] = lt
 
     log = reader.read(keep_messages=False, on_message=on_message)
+    problems = [f"{log.bad_chunks} chunk(s) failed their CRC or would not decompress: their messages are lost"
+                ] if log.bad_chunks else []
+    summary = reader.summary() if log.closed_cleanly else None
+    if summary is not None and summary.statistics is not None:
+        chans = {cid: ch.topic for cid, ch in summary.channels.items()}
+        said = {chans.get(cid, f"#{cid}"): n for cid, n in summary.statistics.channel_message_counts.items()}
+        problems += [f"{t}: the summary says {n}, the chunks hold {counts.get(t, 0)}"
+                     for t, n in sorted(said.items()) if n != counts.get(t, 0)]
+    written = log.metadata.get(COUNTS_METADATA)
+    if written:
+        for t, n in sorted(written.items()):
+            if not n.isdigit() or int(n) != counts.get(t, 0):
+                problems.append(f"{t}: the recorder wrote {n[:20]}, the file holds {counts.get(t, 0)}")
+    intact = not problems  # nothing lost, every count agrees
+    problems += [f"metadata {d} (ignored)" for d in log.dropped_metadata]
     out.update(
+        intact=intact,
+        problems=problems,
         closed_cleanly=log.closed_cleanly,
         recovered_bytes=log.recovered_bytes,
         lost_bytes=log.lost_bytes,
@@ -620,8 +651,8 @@ def format_check(info: Mapping[str, Any]) -> str:
         f"  {info['messages']} messages on {len(info['channels'])} channels in {info['chunks']} chunks, "
         f"span {info['duration_s']:.3f} s; read {info['recovered_bytes']} of {info['file_size']} bytes ({pct:.1f}%)"
     )
-    if info.get("bad_chunks"):
-        lines.append(f"  {info['bad_chunks']} corrupt chunks skipped")
+    for p in info.get("problems", []):
+        lines.append(f"  PROBLEM: {p}")
     if info.get("error") and not info["closed_cleanly"]:
         lines.append(f"  stopped: {info['error']}")
     lines.append(f"  metadata: {', '.join(info['metadata']) or '-'}; attachments: {', '.join(info['attachments']) or '-'}")

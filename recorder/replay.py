@@ -249,8 +249,8 @@ def replay_main(args: argparse.Namespace) -> int:
                 info["readable"] = info.get("recovered_bytes", 0) > 8
                 if not info["readable"]:
                     code = 1
-                elif not info["closed_cleanly"] and code == 0:
-                    code = 3
+                elif (not info["closed_cleanly"] or not info.get("intact", True)) and code == 0:
+                    code = 3  # readable, but truncated or damaged: messages were lost
             infos.append(info)
         if args.json:
             print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True))
@@ -266,16 +266,20 @@ def replay_main(args: argparse.Namespace) -> int:
         else:
             print(f"nashnet replay: {e}", file=sys.stderr)
         return 1
+    # a replay that lost messages (truncated file, corrupt chunks) is not a success
+    code = 3 if any(not r.closed_cleanly or r.bad_chunks for r in res.runs) else 0
     if args.json:
         print(json.dumps(res.as_dict(), sort_keys=True))
-        return 0
+        return code
     for r in res.runs:
         print("\n".join(_fmt_run(r)))
     where = {"save": f"saved to {res.rrd}", "connect": f"sent to {args.connect}", "spawn": "sent to a new viewer",
              "none": "nothing sent (--no-spawn)"}[res.target]
     print(f"replayed {sum(r.messages for r in res.runs)} messages in {res.seconds:.2f} s "
           f"(reading {res.read_seconds:.2f} s); {where}")
-    return 0
+    if code:
+        print("nashnet replay: messages were lost (see above): exit 3", file=sys.stderr)
+    return code
 
 
 def main(argv: Sequence[str] | None = None) -> int:

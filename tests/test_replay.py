@@ -147,7 +147,8 @@ def test_replay_of_a_truncated_file_says_what_it_recovered(tmp_path, rerun_home)
     rrd = tmp_path / "cut.rrd"
     r = subprocess.run([PY, "-m", "nashnet.recorder.replay", str(cut), "--save", str(rrd)], env=rerun_home,
                        capture_output=True, text=True, timeout=120, start_new_session=True)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 3, r.stderr  # the .rrd is written, but messages were lost: not a success
+    assert "messages were lost" in r.stderr
     assert "NOT closed cleanly: recovered" in r.stdout
     recovered = ml.read_log(cut)
     assert f"recovered {len(recovered.messages)} messages" in r.stdout

@@ -181,3 +181,58 @@ def test_acl_allows_each_role_only_its_own_keys():
     for r in acl["rules"]:
         if r["permission"] == "allow" and "put" in r["messages"] and r["flows"] == ["ingress"]:
             assert "**" not in r["key_exprs"]
+
+
+# ---------------------------------------------------------------- damaged and crafted MCAP logs
+
+def _synthetic(path, metadata_edit=None, steps=200):
+    from nashnet.recorder import mcap_log as ml
+    from nashnet.recorder.synthetic import SyntheticRun
+
+    run_ = SyntheticRun(steps=steps)
+    md = run_.metadata()
+    if metadata_edit:
+        metadata_edit(md)
+    w = ml.McapLogWriter(path, md, chunk_size=8 * 1024)
+    for key, data, t in run_.messages():
+        w.write(key, data, t)
+    w.close()
+    return path
+
+
+def test_a_chunk_that_fails_its_crc_is_not_closed_cleanly_and_intact(tmp_path, capsys):
+    """A cleanly closed file whose chunk bytes were damaged afterwards: --check reads every chunk,
+    names the loss and the per-channel counts that no longer agree, and exits 3."""
+    from nashnet.recorder import mcap_log as ml
+    from nashnet.recorder.replay import main as replay_main
+
+    p = _synthetic(tmp_path / "ok.mcap")
+    clean = ml.check(p)
+    assert clean["closed_cleanly"] and clean["intact"] and clean["problems"] == []
+    data = bytearray(p.read_bytes())
+    i = data.index(b"\x06", 200)  # inside the first chunk's records (opcode 0x06 is a chunk)
+    for k in range(i + 60, i + 68):
+        data[k] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    info = ml.check(bad)
+    assert info["bad_chunks"] >= 1 and not info["intact"]
+    assert any("CRC" in q for q in info["problems"])
+    assert any("the summary says" in q for q in info["problems"])  # a count per channel disagrees
+    assert info["messages"] < clean["messages"]
+    assert replay_main(["--check", str(bad)]) == 3
+    assert "PROBLEM" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("n", ["1000000000", "-5", "five"])
+def test_crafted_metadata_cannot_hang_or_crash_replay(tmp_path, capsys, n):
+    from nashnet.recorder import mcap_log as ml
+    from nashnet.recorder.replay import main as replay_main
+
+    p = _synthetic(tmp_path / "crafted.mcap", lambda md: md["graph"].update(n=n))
+    info = ml.check(p)
+    assert any("graph.n" in q for q in info["problems"]) and info["intact"]
+    t = time.monotonic()
+    assert replay_main([str(p), "--no-spawn"]) == 0
+    assert time.monotonic() - t < 60
+    assert ml.read_log(p).metadata["graph"].get("n") is None  # ignored; the players come from the messages
