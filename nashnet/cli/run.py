@@ -74,6 +74,8 @@ def _print_summary(res: RunResult, laws: list | None = None) -> None:
         print(f"MCAP: {res.mcap}")
     if res.baseline is not None and res.baseline.mcap:
         print(f"baseline MCAP: {res.baseline.mcap}")
+    for p in res.notes:
+        print(f"note: {p}")
     for p in res.problems + (res.baseline.problems if res.baseline else []):
         print(f"problem: {p}")
 

@@ -80,10 +80,10 @@ async def matching_start(starts: list, digest: str, rejected, grace: float = STA
 LATE_TICKS_FRACTION = 0.01  # more than this share of a player's ticks began a period late
 
 
-def realtime_problems(reports: dict, steps: int, rate_hz: float) -> list[str]:
+def realtime_rate(reports: dict, steps: int, rate_hz: float) -> list[str]:
     """A realtime run on a machine that could not keep its rate is not a run at that rate:
-    its neighbours' data was staler than the rate implies, and the result may not have
-    converged. Said once, naming the worst player, and the run fails."""
+    its neighbours' data was staler than the rate implies. One line naming the worst player
+    (empty if the rate was kept); the launcher fails the run with it if it did not converge."""
     late = {r: rep.get("ticks_late") or 0 for r, rep in reports.items()
             if r.startswith("player/") and isinstance(rep, dict) and rep.get("mode") == "realtime"}
     bad = {r: n for r, n in late.items() if n > max(1, LATE_TICKS_FRACTION * steps)}
@@ -94,4 +94,4 @@ def realtime_problems(reports: dict, steps: int, rate_hz: float) -> list[str]:
     age_s = f", data age up to {age['max']:.0f} ms" if "max" in age else ""
     return [f"realtime: could not keep {rate_hz:g} Hz: {worst} began {bad[worst]} of {steps} ticks more than "
             f"a period late{age_s} ({len(bad)} player(s) fell behind): this is not the result of a "
-            f"{rate_hz:g} Hz run; lower rate_hz or load"]
+            f"{rate_hz:g} Hz run; lower rate_hz or the load"]

@@ -58,6 +58,7 @@ class RunResult:
     mode: str
     detection: str
     security: str = "insecure"  # "mtls+acl": fresh per-run certificates and the run's access control
+    notes: list = field(default_factory=list)  # worth saying, not a failure (a realtime rate not kept)
     startup_s: float | None = None  # launch to step 0 (the last player's), lockstep only
     reports: dict = field(repr=False, default_factory=dict)
     error: np.ndarray = field(repr=False, default=None)  # NaN where a step was not seen whole
@@ -67,7 +68,7 @@ class RunResult:
         d = {k: getattr(self, k) for k in ("scenario", "algorithm", "run", "ne", "final_estimates",
                                            "relative_error", "time_to_tol", "steps", "tol", "messages",
                                            "mcap", "edges", "ok", "problems", "wall_s", "steps_per_s",
-                                           "mode", "detection", "startup_s", "security")}
+                                           "mode", "detection", "startup_s", "security", "notes")}
         for role, rep in self.reports.items():
             if role.startswith("player/") and "tick_jitter_ms" in rep:
                 d.setdefault("realtime", {})[role] = {k: rep.get(k) for k in ("tick_jitter_ms", "data_age_ms", "ticks_late")}
@@ -215,7 +216,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     seed = zconf.loopback_endpoint(ports[0])
     creds = None if insecure or attach else credentials.generate(run_dir, N)
     session = zenoh.open(zenoh_config if attach else
-                         zconf.loopback_config(ports[0], creds=creds and creds.role("launcher")))
+                         zconf.loopback_config(ports[0], scouting_delay_ms=0,
+                                               creds=creds and creds.role("launcher")))
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     children.creds = creds
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
@@ -268,9 +270,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         subs.append(session.liveliness().declare_subscriber(keys.alive_any(),
                                                             zenoh.handlers.Callback(on_alive, indirect=False)))
 
+        # scouting/delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness
+        # barrier is what tells a participant that its peers are there
         zargs = lambda port: ["-m", "peer", "-l", zconf.loopback_endpoint(port), "-e", seed,  # noqa: E731
-                              "--no-multicast-scouting"]
-        base = [python, "-m", "nashnet"]
+                              "--no-multicast-scouting", "--cfg", "scouting/delay:0"]
+        base = [python, "-m", "nashnet.runtime.child"]  # `nashnet <cmd>` without the whole CLI's imports
         common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         port_of = dict(zip(all_roles, ports[1:]))
@@ -367,7 +371,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
     res.security = "mtls+acl" if creds is not None else "insecure"
     res.problems += first_reports.problems() + checks.jam_notice_problems(res.edges, rt.detection, rt.jammer)
-    res.problems += checks.realtime_problems(reports, steps, rt.rate_hz)
+    late = checks.realtime_rate(reports, steps, rt.rate_hz)
+    if late and not res.relative_error < tol:  # not converged, and the machine is why it may not have
+        res.problems += late
+    else:
+        res.notes += late  # converged all the same: said, not failed
     res.ok = not res.problems
     res.messages["rejected_by"] = checks.rejected_by(reports)
     started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
