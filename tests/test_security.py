@@ -236,3 +236,41 @@ def test_crafted_metadata_cannot_hang_or_crash_replay(tmp_path, capsys, n):
     assert replay_main([str(p), "--no-spawn"]) == 0
     assert time.monotonic() - t < 60
     assert ml.read_log(p).metadata["graph"].get("n") is None  # ignored; the players come from the messages
+
+
+def test_an_attach_run_with_credentials_is_authenticated(tmp_path):
+    """Processes started by hand, each with only its own role's file (--credentials, as a
+    container would get it), and a coordinator with the launcher's: the run works, over mTLS."""
+    import secrets as _secrets
+
+    from deploy_util import NASHNET, Procs, base_env, short_energy
+    from test_attach import peers_of_player
+
+    sc, scen = short_energy(tmp_path, duration=2.0)
+    creds = cr.generate(tmp_path, sc.N)
+    run_id = f"attach-auth-{os.getpid()}-{_secrets.token_hex(3)}"
+    seed, jam_port, *ports = zconf.free_ports(2 + sc.N)
+    z = lambda port: ["-l", zconf.loopback_endpoint(port), "-e", zconf.loopback_endpoint(seed),  # noqa: E731
+                      "--no-multicast-scouting"]
+    common = ["--scenario", str(scen), "--run", run_id, "--json", "--start-timeout", "30"]
+    procs = Procs(tmp_path)
+    try:
+        procs.start("jammer", [*NASHNET, "jammer", *common, "--credentials", str(creds.file_for("jammer")),
+                               "--peers", ",".join(f"player/{i}" for i in range(1, sc.N + 1)), *z(jam_port)])
+        for i, port in zip(range(1, sc.N + 1), ports):
+            procs.start(f"player/{i}", [*NASHNET, "player", *common, "--id", str(i), "--peers",
+                                        peers_of_player(sc, i, record=False), *z(port)],
+                        env={**base_env(), cr.ENV: str(creds.file_for(f"player/{i}"))})
+        procs.start("coordinator", [*NASHNET, "run", str(scen), "--attach", "--run", run_id, "--json",
+                                    "--timeout", "60", "--out", str(tmp_path / "runs"), "--no-record",
+                                    "--credentials", str(creds.file_for("launcher")),
+                                    "-l", zconf.loopback_endpoint(seed), "--no-multicast-scouting"])
+        codes = procs.wait(list(procs.procs), timeout=90)
+    finally:
+        procs.stop_all()
+    assert codes == {name: 0 for name in procs.procs}, procs.logs()
+    out = {name: procs.json(name) for name in procs.procs}
+    assert out["coordinator"]["security"] == "mtls+acl"
+    d = out["coordinator"]
+    assert d["ok"], d["problems"]
+    assert rel(d["final_estimates"], nashnet.simulate(sc).final_estimates) < 1e-9
