@@ -1,11 +1,16 @@
 """Reference simulator throughput: steps per second for N = 5, 20 and 100 players
-(energy game, b_i = 5 i + 5, ring-with-chords digraph, under a bounded random schedule).
+(energy game, b_i = 5 i + 5, ring-with-chords digraph, under a bounded random schedule), and
+``nashnet.simulate`` against a lean numpy loop of the same step (energy game, no attacks),
+interleaved in one run: the ratio is what the simulator's generality costs.
 
-    python bench/bench_simulator.py [--steps 10000]
+    python bench/bench_simulator.py [--steps 10000] [--rounds 3] [--lean-only]
 
-Target on a 2-core machine: N = 100 runs 10,000 steps in under 2 s."""
+Targets on a 2-core machine: N = 100 runs 10,000 steps in under 2 s; N = 5 and N = 100 within
+1.5x of the lean loop."""
 import argparse
 import time
+
+import numpy as np
 
 import nashnet
 
@@ -34,16 +39,72 @@ def bench(N: int, steps: int, kind: str = "resilient") -> dict:
             "final_error": res.relative_error}
 
 
+def lean_loop(sc, steps: int):
+    """The reference: the energy game's step with no attacks and nothing else. In-edges are
+    gathered per receiver into max-in-degree slots with zero-weight padding; no reduceat."""
+    g, G, law = sc.game, sc.graph, sc.law
+    N = g.N
+    rcv, snd = G.edges[:, 0], G.edges[:, 1]
+    D = int(np.bincount(rcv, minlength=N).max())
+    S = np.tile(np.arange(N)[:, None], (1, D))
+    W = np.zeros((N, D))
+    fill = np.zeros(N, int)
+    for i, j in zip(rcv, snd):
+        S[i, fill[i]], W[i, fill[i]] = j, law.kappa * G.A[i, j]
+        fill[i] += 1
+    Wsum, W3 = W.sum(axis=1)[:, None], W[:, :, None]
+    a, b, c, d = g.a, g.b, g.c, g.d
+    X, xs, h = np.array(sc.X0, float), sc.x_star, law.h
+    idx = np.arange(N)
+    err = np.empty(steps + 1)
+    denom = np.sqrt(N) * np.linalg.norm(xs)
+    for k in range(steps + 1):
+        err[k] = np.linalg.norm(X - xs) / denom
+        if k == steps:
+            break
+        e = (W3 * X[S]).sum(axis=1) - Wsum * X
+        own = X[idx, idx]
+        e[idx, idx] -= 2 * a * (own - b) + c * X.sum(axis=1) + d + c * own
+        X = X + h * e
+    return X, err
+
+
+def versus_lean(steps: int, rounds: int) -> None:
+    print(f"\nnashnet.simulate against the lean loop, energy game, no attacks, {steps} steps, {rounds} rounds")
+    print(f"{'N':>4} {'lean s':>8} {'simulate s':>11} {'ratio':>6} {'+ baselines s':>14} {'ratio':>6}  max |diff|")
+    for N in (5, 100):
+        sc = scenario(N, steps, attack=False)
+        sc.x_star
+        rows = []
+        for _ in range(rounds):
+            t = time.perf_counter()
+            X, _ = lean_loop(sc, steps)
+            tl = time.perf_counter() - t
+            t = time.perf_counter()
+            res = nashnet.simulate(sc)
+            ts = time.perf_counter() - t
+            t = time.perf_counter()
+            nashnet.simulate(sc, compare_baseline=True)
+            tb = time.perf_counter() - t
+            rows.append((tl, ts, tb, float(np.max(np.abs(X - np.asarray(res.final_estimates))))))
+        for tl, ts, tb, diff in rows:
+            print(f"{N:>4} {tl:>8.3f} {ts:>11.3f} {ts / tl:>6.2f} {tb:>14.3f} {tb / tl:>6.2f}  {diff:.1e}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=10_000)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--lean-only", action="store_true", help="only the comparison with the lean loop")
     args = ap.parse_args()
-    print(f"{'N':>4} {'law':>10} {'steps':>7} {'seconds':>8} {'steps/s':>10} {'final err':>10}")
-    for N in (5, 20, 100):
-        for kind in ("resilient", "baseline"):
-            r = bench(N, args.steps, kind)
-            print(f"{r['N']:>4} {r['kind']:>10} {r['steps']:>7} {r['seconds']:>8.3f} "
-                  f"{r['steps_per_s']:>10.0f} {r['final_error']:>10.2e}")
+    if not args.lean_only:
+        print(f"{'N':>4} {'law':>10} {'steps':>7} {'seconds':>8} {'steps/s':>10} {'final err':>10}")
+        for N in (5, 20, 100):
+            for kind in ("resilient", "baseline"):
+                r = bench(N, args.steps, kind)
+                print(f"{r['N']:>4} {r['kind']:>10} {r['steps']:>7} {r['seconds']:>8.3f} "
+                      f"{r['steps_per_s']:>10.0f} {r['final_error']:>10.2e}")
+    versus_lean(args.steps, args.rounds)
 
 
 if __name__ == "__main__":

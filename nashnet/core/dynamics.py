@@ -157,15 +157,25 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     steps, E = denied.shape
     if E != len(graph.edges):
         raise ValueError("denied must have one column per graph edge")
+    N = game.N
     rcv, snd = graph.edges[:, 0], graph.edges[:, 1]
-    starts = np.flatnonzero(np.r_[True, rcv[1:] != rcv[:-1]])  # every player has an in-edge
-    w = graph.A[rcv, snd]
-    kw = law.kappa * w
-    kwsum = np.add.reduceat(kw, starts)
+    # In-edges gathered per receiver into D = max in-degree slots (padding: weight 0, own row),
+    # so a step is a few whole-array operations and no reduceat. Slots keep graph.edges order,
+    # so every sum adds in the same order as a player's own step (bit-identical results).
+    pos = np.arange(E) - np.searchsorted(rcv, rcv)  # slot of each edge (edges sorted by receiver)
+    D = int(pos.max()) + 1 if E else 1
+    S = np.tile(np.arange(N)[:, None], (1, D))
+    S[rcv, pos] = snd
+    valid = np.zeros((N, D), bool)
+    valid[rcv, pos] = True
+    KW = np.zeros((N, D))
+    KW[rcv, pos] = law.kappa * graph.A[rcv, snd]
+    kwsum = KW.sum(axis=1)
     owner, cols = game.owner, np.arange(game.n)
     h = law.h
     X = np.array(X0, float)
-    held = X[rcv].copy()  # see PlayerRule.build: own x^i(0) until j's first delivery
+    held = np.repeat(X[:, None, :], D, axis=1)  # see PlayerRule.build: own x^i(0) until j's first delivery
+    dm = np.zeros((N, D), bool)
     stride = max(1, -(-(steps + 1) // max_samples))
     sample_steps = np.unique(np.r_[np.arange(0, steps + 1, stride), steps])
     samples = np.empty((len(sample_steps), game.N, game.n))
@@ -176,36 +186,36 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     denom = denom if denom > 0 else 1.0
     resilient = law.kind == "resilient"
     zero_loss = law.on_loss == "zero"
+    hold = not resilient and not zero_loss
+    gain = law.attack_gain
+    any_denied = denied.any(axis=1)
     report_every = max(1, steps // 100)
+    norm = np.linalg.norm
     for k in range(steps + 1):
-        err[k] = np.linalg.norm(X - x_star) / denom
+        err[k] = norm(X - x_star) / denom
         if si < len(sample_steps) and sample_steps[si] == k:
             samples[si] = X
             si += 1
         if k == steps:
             break
-        d = denied[k]
-        Xs = X[snd]
-        if resilient:
-            if d.any():
-                under = np.logical_or.reduceat(d, starts)
-                c = np.where(under[rcv], law.attack_gain * ~d, kw)
-                Xs = np.where(d[:, None], 0.0, Xs)
-                csum = np.add.reduceat(c, starts)
+        Xs = X[S]
+        c, csum = KW, kwsum
+        if any_denied[k]:
+            dm[rcv, pos] = denied[k]
+            if resilient:
+                under = dm.any(axis=1)
+                c = np.where(under[:, None], gain * (valid & ~dm), KW)
+                csum = c.sum(axis=1)
                 attacked[k] = int(under.sum())
+            if hold:
+                up = ~dm
+                held[up] = Xs[up]
+                Xs = held
             else:
-                c, csum = kw, kwsum
-        else:
-            c, csum = kw, kwsum
-            if d.any():
-                if zero_loss:
-                    Xs = np.where(d[:, None], 0.0, Xs)
-                else:
-                    held[~d] = Xs[~d]
-                    Xs = held
-            elif not zero_loss:
-                held[:] = Xs
-        e = np.add.reduceat(c[:, None] * Xs, starts, axis=0) - csum[:, None] * X
+                Xs = np.where(dm[:, :, None], 0.0, Xs)
+        elif hold:
+            held = Xs
+        e = (c[:, :, None] * Xs).sum(axis=1) - csum[:, None] * X
         e[owner, cols] -= game.partials(X)
         X = X + h * e
         if progress is not None and k % report_every == 0:
