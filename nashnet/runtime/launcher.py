@@ -216,7 +216,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     seed = zconf.loopback_endpoint(ports[0])
     creds = None if insecure or attach else credentials.generate(run_dir, N)
     session = zenoh.open(zenoh_config if attach else
-                         zconf.loopback_config(ports[0], creds=creds and creds.role("launcher")))
+                         zconf.loopback_config(ports[0], scouting_delay_ms=0,
+                                               creds=creds and creds.role("launcher")))
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     children.creds = creds
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
@@ -269,9 +270,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         subs.append(session.liveliness().declare_subscriber(keys.alive_any(),
                                                             zenoh.handlers.Callback(on_alive, indirect=False)))
 
+        # scouting/delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness
+        # barrier is what tells a participant that its peers are there
         zargs = lambda port: ["-m", "peer", "-l", zconf.loopback_endpoint(port), "-e", seed,  # noqa: E731
-                              "--no-multicast-scouting"]
-        base = [python, "-m", "nashnet"]
+                              "--no-multicast-scouting", "--cfg", "scouting/delay:0"]
+        base = [python, "-m", "nashnet.runtime.child"]  # `nashnet <cmd>` without the whole CLI's imports
         common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         port_of = dict(zip(all_roles, ports[1:]))
