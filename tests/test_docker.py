@@ -34,7 +34,7 @@ import nashnet
 from nashnet.core import scenario as scn
 from nashnet.recorder.mcap_log import read_log
 
-from deploy_util import NASHNET, REPO, RUNS_IN_IMAGE, base_env, check_attach_run, load_compose, rel
+from deploy_util import NASHNET, REPO, RUNS_IN_IMAGE, base_env, check_attach_run, load_compose
 
 yaml = pytest.importorskip("yaml", reason="needs PyYAML (the test extra: pip install -e '.[test]')")
 
@@ -159,12 +159,20 @@ def docker(tmp_path_factory, request):
                         pytest.skip(f"dockerd did not start: {_last_line((tmp / 'dockerd.log').read_text(errors='replace'))}")
                     time.sleep(0.3)
         compose = _compose_cmd()
-        with timed("base image"):
-            r = sh([str(REPO / "docker" / "base-image.sh"), BASE_IMAGE], 900, check=False)
-            if r.returncode != 0:
-                pytest.skip(f"could not make the base image {BASE_IMAGE}: {_last_line(r.stderr or r.stdout)}")
-        with timed("wheelhouse"):
-            sh([str(REPO / "docker" / "wheelhouse.sh")], 900, env={**os.environ, "PYTHON": sys.executable})
+        # both mostly download: side by side
+        with timed("base image and wheelhouse"):
+            wheels = subprocess.Popen([str(REPO / "docker" / "wheelhouse.sh")], stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHON": sys.executable})
+            try:
+                r = sh([str(REPO / "docker" / "base-image.sh"), BASE_IMAGE], 900, check=False)
+                if r.returncode != 0:
+                    pytest.skip(f"could not make the base image {BASE_IMAGE}: {_last_line(r.stderr or r.stdout)}")
+                w_out, _ = wheels.communicate(timeout=900)
+            finally:
+                if wheels.poll() is None:
+                    wheels.kill()
+                    wheels.wait(30)
+            assert wheels.returncode == 0, f"docker/wheelhouse.sh failed:\n{w_out[-3000:]}"
         with timed("build"):
             sh(["docker", "build", "-q", "--build-arg", f"BASE={BASE_IMAGE}", "--build-arg", "OFFLINE=1",
                 "-f", "docker/Dockerfile", "-t", IMAGE, "."], 900, cwd=REPO)
@@ -180,9 +188,10 @@ def docker(tmp_path_factory, request):
                     engine.wait(30)
         fcntl.flock(lock, fcntl.LOCK_UN)
         lock.close()
-        tr = request.config.pluginmanager.getplugin("terminalreporter")
-        if TIMINGS and tr is not None:
-            tr.write_line("test_docker timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in TIMINGS.items()))
+        capman = request.config.pluginmanager.getplugin("capturemanager")
+        if TIMINGS and capman is not None:
+            with capman.global_and_fixture_disabled():  # to the terminal, past pytest's capture
+                print("\ntest_docker timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in TIMINGS.items()))
 
 
 def services() -> dict:
@@ -222,8 +231,6 @@ def test_compose_run_equals_the_simulator(docker):
         assert out["coordinator"]["mcap"] == str(proj.runs / "demo.mcap")
         sc = nashnet.load_scenario(scn.bundled("energy"))
         check_attach_run(sc, out, run_id="demo")  # simulator to 1e-9, the jammer's drops, the MCAP
-        sim = nashnet.simulate(sc, compare_baseline=False)
-        assert rel(out["coordinator"]["final_estimates"], sim.final_estimates) < 1e-9
         r = sh([*NASHNET, "replay", "--check", str(proj.runs / "demo.mcap")], 120, env=base_env())
         assert "closed cleanly" in r.stdout and "NOT closed" not in r.stdout, r.stdout
     finally:
