@@ -40,6 +40,20 @@ def nashnet_cli(*args, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([*NASHNET, *args], capture_output=True, text=True, timeout=60, cwd=cwd, env=base_env())
 
 
+def generate(capsys, monkeypatch, *args, cwd=None) -> tuple[int, str, str]:
+    """``nashnet compose ARGS`` in this process (a subprocess costs seconds of imports on a
+    loaded machine): (exit code, stdout, stderr)."""
+    from nashnet.cli import main
+
+    with monkeypatch.context() as m:
+        if cwd is not None:
+            m.chdir(cwd)
+        capsys.readouterr()
+        rc = main(["compose", *args])
+        out, err = capsys.readouterr()
+    return rc, out, err
+
+
 def dockerfile() -> list[tuple[str, str]]:
     """The Dockerfile's instructions as (INSTRUCTION, arguments), continuation lines joined."""
     out, cont = [], ""
@@ -249,15 +263,15 @@ def test_multihost_runs_these_commands_with_only_the_documented_changes(compose)
 
 # ------------------------------------------------------------------ the generator
 
-def test_generator_follows_the_scenario_graph_and_mounts_a_scenario_file(tmp_path):
+def test_generator_follows_the_scenario_graph_and_mounts_a_scenario_file(tmp_path, capsys, monkeypatch):
     """Another N and graph (Cournot, 6 players), from a file: the file is mounted read-only in
     every container that reads it, each player waits for its own neighbours, and the ports of
     the multi-host placement never clash."""
     src = scn.bundled("cournot")
     (tmp_path / "my game.toml").write_bytes(src.read_bytes())
-    r = nashnet_cli("compose", "my game.toml", "--run", "c6", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    d = yaml.safe_load(r.stdout)
+    rc, out, err = generate(capsys, monkeypatch, "my game.toml", "--run", "c6", cwd=tmp_path)
+    assert rc == 0, err
+    d = yaml.safe_load(out)
     sc = scn.load(src)
     svcs = d["services"]
     assert set(svcs) == {"router", "jammer", "recorder", "coordinator"} | {f"player{i}" for i in range(1, sc.N + 1)}
@@ -278,13 +292,13 @@ def test_generator_follows_the_scenario_graph_and_mounts_a_scenario_file(tmp_pat
     assert "/runs/c6.mcap" in svcs["recorder"]["command"]
 
 
-def test_generator_without_a_jammer_and_with_zenohd(tmp_path):
+def test_generator_without_a_jammer_and_with_zenohd(tmp_path, capsys, monkeypatch):
     raw = json.loads(json.dumps(energy().raw))
     raw.setdefault("runtime", {})["jammer"] = False
     (tmp_path / "nojam.json").write_text(json.dumps(raw))
-    r = nashnet_cli("compose", "nojam.json", "--router", "zenohd", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    svcs = yaml.safe_load(r.stdout)["services"]
+    rc, out, err = generate(capsys, monkeypatch, "nojam.json", "--router", "zenohd", cwd=tmp_path)
+    assert rc == 0, err
+    svcs = yaml.safe_load(out)["services"]
     assert "jammer" not in svcs
     assert "--expect" not in svcs["recorder"]["command"]
     assert all("jammer" not in s.get("environment", {}).get("NASHNET_PEERS", "") for s in svcs.values())
@@ -296,11 +310,11 @@ def test_generator_without_a_jammer_and_with_zenohd(tmp_path):
 
 
 @pytest.mark.parametrize("args, field", [(["nosuch"], "scenario"), (["energy", "--run", "a/b"], "--run")])
-def test_generator_bad_input_is_one_line_and_exit_2(args, field):
-    r = nashnet_cli("compose", *args)
-    assert r.returncode == 2 and r.stdout == ""
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and field in lines[0] and "Traceback" not in r.stderr, r.stderr
+def test_generator_bad_input_is_one_line_and_exit_2(args, field, capsys, monkeypatch):
+    rc, out, err = generate(capsys, monkeypatch, *args)
+    assert rc == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and "Traceback" not in err, err
 
 
 # ------------------------------------------------------------------------ the router
@@ -346,6 +360,35 @@ def test_router_routes_between_clients_and_stops_on_sigterm():
             p.wait(10)
 
 
-def test_router_refuses_another_mode():
-    r = nashnet_cli("router", "-m", "peer")
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--mode" in r.stderr, r.stderr
+def test_router_refuses_another_mode(capsys):
+    from nashnet.cli import main
+
+    assert main(["router", "-m", "peer"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--mode" in err, err
+
+
+def _compose_cli() -> list[str] | None:
+    import shutil
+
+    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True,
+                                                 timeout=30).returncode == 0:
+        return ["docker", "compose"]
+    return ["docker-compose"] if shutil.which("docker-compose") else None
+
+
+def test_compose_itself_accepts_the_files(tmp_path, capsys, monkeypatch):
+    """Compose's own schema check (`config -q`, no engine needed) on the repository's file and on
+    a generated one with a mounted scenario; docker-compose 1.x rejects what v2 would let pass
+    (a top-level name), so this runs whichever is installed."""
+    cli = _compose_cli()
+    if cli is None:
+        pytest.skip("no docker compose or docker-compose installed (test_docker installs docker-compose under CI=true)")
+    (tmp_path / "cournot.toml").write_bytes(scn.bundled("cournot").read_bytes())
+    rc, out, err = generate(capsys, monkeypatch, "cournot.toml", "--router", "zenohd", cwd=tmp_path)
+    assert rc == 0, err
+    (tmp_path / "docker-compose.yml").write_text(out)
+    for f in (COMPOSE_FILE, tmp_path / "docker-compose.yml"):
+        r = subprocess.run([*cli, "-f", str(f), "config", "-q"], capture_output=True, text=True, timeout=60,
+                           cwd=f.parent)
+        assert r.returncode == 0, f"{f}: {r.stderr}"
