@@ -140,7 +140,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     rrd = tmp_path / "killed.rrd"
     rep = subprocess.run([PY, "-m", "nashnet.recorder.replay", str(out), "--save", str(rrd)], env=rerun_env,
                          capture_output=True, text=True, timeout=120, start_new_session=True)
-    assert rep.returncode == 0, rep.stderr
+    assert rep.returncode == 3, rep.stderr  # the .rrd is written, but messages were lost: not a success
     assert f"NOT closed cleanly: recovered {len(log.messages)} messages" in rep.stdout, rep.stdout
     assert rrd.stat().st_size > 0
 
