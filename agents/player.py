@@ -75,6 +75,7 @@ class Player:
         self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
         self.jitter: list[float] = []
         self.ticks_late = 0  # realtime: ticks that began more than a period late
+        self.diverged = False
         self.ages: list[float] = []
         self.status_every = max(1, self.steps // 50)
         # every published estimate, for the report: the launcher's error curve comes from here,
@@ -169,6 +170,12 @@ class Player:
 
     # --- the algorithm -----------------------------------------------------------------
     def publish(self, k):
+        if not np.isfinite(self.x @ self.x):  # diverged (as the simulator's error curve sees it: the
+            # squared norm overflows): say so once, at once, and send nothing more
+            if not self.diverged:
+                self.diverged = True
+                self.node.fail(f"player {self.i}: diverged at step {k}: its estimate is no longer finite")
+            return
         self.out_pub.put(wire.Estimate(run=self.keys.run, src=self.i, k=k, t=k * self.h, x=self.x,
                                        psi_in=self.psi_in, psi_out=self.psi_out).encode())
         self.c_sent += 1

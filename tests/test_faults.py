@@ -118,3 +118,35 @@ def test_kill_9_of_a_participant_names_it(tmp_path, victim, words, as_json):
         assert d["ok"] is False and any(victim in q for q in d["problems"])
     else:
         assert out == ""
+
+
+BLOWS_UP = '''
+def blows_up(i, x):
+    return -100.0 * x[i - 1] - 1.0   # a concave "cost": the estimates double every step
+'''
+
+
+def test_a_diverging_networked_run_says_so_at_once(tmp_path, monkeypatch):
+    """Non-finite estimates are caught where they appear: 'diverged at step k', exit 3, long
+    before any stall timeout; with --json one object with ok false."""
+    import nashnet
+
+    (tmp_path / "usergrad.py").write_text(BLOWS_UP)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    d = energy_dict(duration=400.0, attack=False)
+    d["game"] = {"kind": "python", "gradient": "usergrad:blows_up", "players": 5, "x0": [-0.1] * 5}
+    k = nashnet.simulate(nashnet.scenario_from_dict(d)).diverged_at
+    assert k is not None
+    scen = tmp_path / "diverges.json"
+    scen.write_text(json.dumps(d))
+    p = subprocess.run([sys.executable, "-m", "nashnet", "run", str(scen), "--no-record", "--json",
+                        "--out", str(tmp_path), "--timeout", "120"], capture_output=True, text=True, timeout=180)
+    assert p.returncode == 3, p.stderr
+    assert "stalled" not in p.stderr
+    out = json.loads(p.stdout)
+    assert out["ok"] is False and "diverged at step" in out["problems"][0]
+    # where the simulator's error curve stops being finite, give or take the few steps between the
+    # stacked norm's overflow and one player's
+    said = int(out["problems"][0].split("diverged at step ")[1].split(":")[0])
+    assert abs(said - k) <= 3, (said, k)

@@ -123,7 +123,7 @@ def run_main(args) -> int:
         if args.attach:
             res.security = "mtls+acl" if args.credentials else "insecure"
     except (RuntimeError, TimeoutError) as exc:
-        return _fail(args, "run", str(exc), 1)
+        return _fail(args, "run", str(exc), 3 if "diverged at step" in str(exc) else 1)  # 3: did not converge
     if args.json:
         emit_json(res.to_dict())
     else:
