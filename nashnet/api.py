@@ -100,7 +100,8 @@ def _simulate(sc: Scenario, law, denied, x_star, **kw) -> SimResult:
 
 
 def diverged_at(error: np.ndarray) -> int | None:
-    """First step whose relative error is not finite (an estimate overflowed or became NaN)."""
+    """First step whose relative error is not finite: the estimates' norm overflowed, or one of
+    them became NaN (the players over the network apply the same test to their own estimate)."""
     bad = np.flatnonzero(~np.isfinite(np.asarray(error, float)))
     return int(bad[0]) if len(bad) else None
 
