@@ -32,9 +32,24 @@ from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
 
-def floor(N: int, steps: int, relay: str = "per-edge") -> float:
-    import zenoh_lockstep_floor as zf
-    return zf.measure(N, steps, "ring_chords", "callback", relay)["steps_per_s"]
+def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3) -> float:
+    """The floor tool in its own process group, with a timeout: under heavy load a first put
+    can beat a subscription to the relay, and the bare topology (no barrier) then waits forever."""
+    import signal
+    import subprocess
+    tool = os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
+    for _ in range(tries):
+        p = subprocess.Popen([sys.executable, tool, "--players", str(N), "--steps", str(steps), "--relay", relay,
+                              "--json"], stdout=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            out, _ = p.communicate(timeout=30 + steps / 20)
+            if p.returncode == 0:
+                return json.loads(out.strip().splitlines()[-1])["steps_per_s"]
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        print(f"floor N={N} {relay}: hung or failed, again", file=sys.stderr)
+    raise SystemExit("the floor tool did not finish")
 
 
 class OutMonitor:
@@ -61,14 +76,16 @@ class OutMonitor:
         self.s.close()
 
 
-def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monitor: bool = False) -> dict:
+def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monitor: bool = False,
+                 insecure: bool = False) -> dict:
     from nashnet.runtime import zconf
     sc = scenario(N, steps, attack)
     seed = zconf.free_ports(1)[0]
     mon = OutMonitor(sc, seed) if monitor else None
     t0 = time.perf_counter()
+    kw = {"insecure": True} if insecure else {}  # the floor has no TLS: nashnet without it, beside
     try:
-        res = run(sc, out_dir=out, record=record, timeout=600, seed_port=seed)
+        res = run(sc, out_dir=out, record=record, timeout=600, seed_port=seed, **kw)
     finally:
         if mon:
             mon.close()
@@ -101,6 +118,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--record", action="store_true", help="also N with attacks and the MCAP recorder")
     ap.add_argument("--per-receiver", action="store_true", help="also the floor with per-receiver bundling")
+    ap.add_argument("--insecure", action="store_true", help="also nashnet without TLS/ACL (as the floor)")
     ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -120,6 +138,9 @@ def main():
                 variants.append(("nashnet + out monitor", lambda: nashnet_rate(N, a.steps, False, False, out, True)))
             variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),
                          ("nashnet attacks", lambda: nashnet_rate(N, a.steps, True, False, out))]
+            if a.insecure:
+                variants += [("nashnet insecure", lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True)),
+                             ("nashnet insecure attacks", lambda: nashnet_rate(N, a.steps, True, False, out, insecure=True))]
             if a.record:
                 variants.append(("nashnet attacks MCAP", lambda: nashnet_rate(N, a.steps, True, True, out)))
             for name, fn in variants:

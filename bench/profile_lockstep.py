@@ -4,23 +4,24 @@ puts, and the rest of the Python-side callback. Needs py-spy (``pip install py-s
 
     python bench/profile_lockstep.py [--players 5] [--attack] [--record] [--seconds 6]
 
-It starts ``nashnet run`` on a long scenario, waits until the players step, measures every
-child's CPU over a window (no profiler attached), then samples each child with py-spy over a
-second window, and stops the run. CPU per step = CPU seconds in the window / steps taken in it.
+It runs ``nashnet.run`` (the launcher in this process) on a scenario long enough to outlast the
+windows, measures every process's CPU over a window (no profiler attached), then samples each
+with py-spy over a second window. CPU per step = CPU seconds in the window / (the run's
+steps/s x the window).
 """
 import argparse
 import collections
-import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 from bench_lockstep import scenario  # noqa: E402
+from nashnet.runtime.launcher import run  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 # the first matching (frame substring -> category), searched from the leaf up
@@ -83,50 +84,50 @@ def main():
     ap.add_argument("--players", type=int, default=5)
     ap.add_argument("--attack", action="store_true")
     ap.add_argument("--record", action="store_true")
-    ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--settle", type=float, default=4.0, help="seconds after the players appear")
+    ap.add_argument("--steps", type=int, default=12000)
     ap.add_argument("--rate", type=int, default=100, help="py-spy samples per second")
     a = ap.parse_args()
     tmp = tempfile.mkdtemp(prefix="nashnet-prof-")
-    sc = scenario(a.players, 200_000, a.attack)
-    path = os.path.join(tmp, "scenario.json")
-    with open(path, "w") as fh:
-        fh.write(sc.to_json())
-    argv = [sys.executable, "-m", "nashnet", "run", path, "--out", tmp, "--json", "--timeout", "900"]
-    if not a.record:
-        argv.append("--no-record")
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        time.sleep(1.0)
-        kids = {}
-        for _ in range(200):
-            kids = children_of(proc.pid)
-            if sum(r.startswith("player/") for r in kids.values()) == a.players:
-                break
-            time.sleep(0.1)
-        time.sleep(6.0)  # past start-up, stepping
-        pids = {proc.pid: "launcher", **kids}
-        logs = {}
-        c0 = {p: cpu_s(p) for p in pids}
-        t0 = time.perf_counter()
-        time.sleep(a.seconds)
-        c1 = {p: cpu_s(p) for p in pids}
-        dt = time.perf_counter() - t0
-        rate = probe_rate(tmp)
-        spies = {}
-        for p, role in pids.items():
-            out = os.path.join(tmp, f"{role.replace('/', '-')}.raw")
-            spies[p] = (subprocess.Popen(["py-spy", "record", "-r", str(a.rate), "-d", str(int(a.seconds)),
-                                          "-f", "raw", "-o", out, "--pid", str(p), "--nonblocking"],
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), out)
-        for p, (sp, out) in spies.items():
-            sp.wait(a.seconds + 60)
-            try:
-                logs[p] = categorise(open(out).read())
-            except OSError:
-                logs[p] = collections.Counter()
-    finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(30)
+    sc = scenario(a.players, a.steps, a.attack)
+    box = {}
+    th = threading.Thread(target=lambda: box.setdefault("res", run(sc, out_dir=tmp, record=a.record, timeout=900)))
+    th.start()
+    kids = {}
+    for _ in range(600):
+        kids = children_of(os.getpid())
+        if sum(r.startswith("player/") for r in kids.values()) == a.players:
+            break
+        time.sleep(0.1)
+    time.sleep(a.settle)  # past start-up, stepping
+    pids = {os.getpid(): "launcher", **kids}
+    c0 = {p: cpu_s(p) for p in pids}
+    t0 = time.perf_counter()
+    time.sleep(a.seconds)
+    c1 = {p: cpu_s(p) for p in pids}
+    dt = time.perf_counter() - t0
+    spies, logs = {}, {}
+    for p, role in pids.items():
+        out = os.path.join(tmp, f"{role.replace('/', '-')}.raw")
+        spies[p] = (subprocess.Popen(["py-spy", "record", "-r", str(a.rate), "-d", str(int(a.seconds)),
+                                      "-f", "raw", "-o", out, "--pid", str(p), "--nonblocking"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), out)
+    for p, (sp, out) in spies.items():
+        sp.wait(a.seconds + 60)
+        try:
+            logs[p] = categorise(open(out).read())
+        except OSError:
+            logs[p] = collections.Counter()
+    th.join()
+    res = box.get("res")
+    if res is None or not res.ok:
+        raise SystemExit(f"the run failed: {res and res.problems}")
+    # the run's rate (slowest player, step 0 to last) stands in for the rate in the window
+    rate = min(r["steps_per_s"] for role, r in res.reports.items() if role.startswith("player/"))
+    if a.settle + 2 * a.seconds > 0.9 * a.steps / rate:
+        print(f"warning: the windows ({a.settle + 2 * a.seconds:.0f} s) are not well inside the run "
+              f"({a.steps / rate:.0f} s): raise --steps", file=sys.stderr)
     cats = ["decode", "encode", "step", "counting", "status", "zenoh put", "callback", "error curve",
             "mcap write", "idle/other"]
     steps_in = rate * dt if rate else None
@@ -141,41 +142,6 @@ def main():
         busy = sum(v for k, v in cnt.items() if k != "idle/other") or 1
         print(f"{role:<10} {ms:>11.3f} " + " ".join(f"{100 * cnt.get(c, 0) / busy:>9.0f}%" for c in cats[:-1]))
     print(f"{'total':<10} {total:>11.3f}  (a step takes {1e3 / rate:.2f} ms of wall time on 2 cores)")
-
-
-def probe_rate(tmp) -> float:
-    """Steps/s now: count player 1's estimates on out/1 for 2 s through the launcher's seed
-    port (after the CPU window, so this extra subscriber does not load it)."""
-    import zenoh
-
-    run_id = next(d for d in os.listdir(tmp) if os.path.isdir(os.path.join(tmp, d)))
-    port = None
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                a = [x.decode(errors="replace") for x in open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")]
-            except OSError:
-                continue
-            if "--run" in a and a[a.index("--run") + 1] == run_id and "-e" in a:
-                port = int(a[a.index("-e") + 1].rsplit(":", 1)[1])
-                break
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    s = zenoh.open(c)
-    n = [0]
-
-    def on(sample):
-        n[0] += 1
-    sub = s.declare_subscriber(f"nashnet/{run_id}/out/1", zenoh.handlers.Callback(on, indirect=False))
-    time.sleep(1.0)
-    n0, t0 = n[0], time.perf_counter()
-    time.sleep(2.0)
-    rate = (n[0] - n0) / (time.perf_counter() - t0)
-    sub.undeclare()
-    s.close()
-    return rate
 
 
 if __name__ == "__main__":
