@@ -87,3 +87,15 @@ def test_error_curve_and_samples_are_consistent():
     assert np.isclose(res.error[0], relative_error(sc.X0, sc.x_star))
     below = np.flatnonzero(res.error < 1e-6)
     assert np.isclose(res.time_to_tol, below[0] * sc.law.h)
+
+
+@pytest.mark.parametrize("N", [5, 12, 100])
+def test_energy_players_own_gradient_has_the_simulators_bits(N):
+    """A player's own partial (its fast closed form) is bit for bit the row of the simulator's
+    all-players ``partials``: the networked run equals the simulator exactly, not nearly."""
+    g = EnergyGame(np.linspace(1, 2, N), 5.0 * np.arange(1, N + 1) + 5, 0.1, 10)
+    X = np.random.default_rng(N).normal(scale=20.0, size=(N, N))
+    P = g.partials(X)
+    for i in range(N):
+        got = g.local(i)(X[i])
+        assert got.shape == (1,) and got[0] == P[i]

@@ -84,6 +84,18 @@ class EnergyGame(Game):
     def jacobian(self, x=None):
         return np.diag(2 * self.a) + self.c * (np.ones((self.N, self.N)) + np.eye(self.N))
 
+    def local(self, i: int):
+        """Player i's partial alone: the generic ``local`` evaluates all N players' and keeps
+        one (10 of a networked step's 16 us at N = 5). Same operations in the same order as
+        ``partials``, so the same bits as the simulator."""
+        a, b, c, d = float(self.a[i]), float(self.b[i]), self.c, self.d
+
+        def grad(x):
+            own = x[i]
+            return np.array([2 * a * (own - b) + c * x.sum() + d + c * own])
+
+        return grad
+
     def describe(self):
         return {**super().describe(), "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c, "d": self.d}
 
