@@ -171,7 +171,7 @@ def _wire_costs(n: int) -> dict:
     e = wire.Estimate("20250101-120000-abcdef", 2, 12345, 123.45, np.arange(float(n)),
                       np.zeros(n, np.int8), np.zeros(n, np.int8))
     b = e.encode()
-    key = Keys(e.run).inbox(1, 2)
+    key = Keys(e.run).out(2)  # where an est arrives (in/<i> carries bundles)
 
     def t(f, number=20000):
         return min(timeit.repeat(f, number=number, repeat=5)) / number * 1e6
