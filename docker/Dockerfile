@@ -6,7 +6,8 @@
 # for air-gapped machines and for TLS-intercepting proxies a container does not trust.
 ARG BASE=python:3.11-slim-bookworm
 
-# stage 1: every wheel the image needs, nashnet's own built from this source
+# stage 1: every wheel the image needs, nashnet's own built from this source (set apart, and the
+# others' times reset, so that a change of the source alone leaves the next stage cached)
 FROM ${BASE} AS wheels
 ARG OFFLINE=0
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
@@ -20,7 +21,8 @@ COPY recorder /src/recorder
 RUN python3 -m venv /venv \
  && if [ "$OFFLINE" = 1 ]; then set -- --no-index; else set --; fi \
  && /venv/bin/pip wheel -q "$@" --find-links /wheelhouse -w /wheels /src \
- && mkdir /self && mv /wheels/nashnet-*.whl /self/
+ && mkdir /self && mv /wheels/nashnet-*.whl /self/ \
+ && touch -d @0 /wheels/*
 
 # stage 2: the dependencies in a venv (a stage of its own, so the wheels stay out of the image)
 FROM ${BASE} AS venv

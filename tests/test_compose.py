@@ -392,3 +392,39 @@ def test_compose_itself_accepts_the_files(tmp_path, capsys, monkeypatch):
         r = subprocess.run([*cli, "-f", str(f), "config", "-q"], capture_output=True, text=True, timeout=60,
                            cwd=f.parent)
         assert r.returncode == 0, f"{f}: {r.stderr}"
+
+
+def test_generator_with_credentials_gives_each_service_only_its_own(tmp_path, capsys, monkeypatch):
+    """--credentials DIR: the run's files made once (0600), one secret per service, its own only;
+    every endpoint tls/; no router (the ACL acts where traffic arrives, so peers link directly)
+    and the others dial the recorder; every command still parses; a second call reuses the files,
+    and a directory made for another N is refused in one line."""
+    rc, out, err = generate(capsys, monkeypatch, "energy", "--credentials", "secrets", cwd=tmp_path)
+    assert rc == 0, err
+    d = yaml.safe_load(out)
+    files = tmp_path / "secrets" / "credentials"
+    sc = energy()
+    users = [f"player-{i}" for i in range(1, sc.N + 1)] + ["jammer", "recorder", "launcher"]
+    assert sorted(p.name for p in files.iterdir()) == sorted(f"{u}.json" for u in users)
+    assert all(p.stat().st_mode & 0o077 == 0 for p in files.iterdir())
+    assert d["secrets"] == {u: {"file": f"./secrets/credentials/{u}.json"} for u in users}
+    svcs = d["services"]
+    assert "router" not in svcs
+    role_of = {"coordinator": "launcher", "jammer": "jammer", "recorder": "recorder",
+               **{f"player{i}": f"player-{i}" for i in range(1, sc.N + 1)}}
+    for name, svc in svcs.items():
+        assert svc["secrets"] == [role_of[name]], name
+        assert svc["environment"]["NASHNET_CREDENTIALS"] == f"/run/secrets/{role_of[name]}", name
+        listen, connect = endpoints(svc["command"])
+        assert all(ep.startswith("tls/") for ep in listen + connect), name
+        assert connect == ([] if name == "recorder" else ["tls/recorder:7449"]), name
+        assert "recorder" in svc.get("depends_on", {}) or name == "recorder", name
+        with monkeypatch.context() as m:
+            for k, v in svc["environment"].items():
+                m.setenv(k, v)
+            build_parser().parse_args(svc["command"])
+    before = {p.name: p.read_bytes() for p in files.iterdir()}
+    rc, out2, err = generate(capsys, monkeypatch, "energy", "--credentials", "secrets", cwd=tmp_path)
+    assert rc == 0 and out2 == out and before == {p.name: p.read_bytes() for p in files.iterdir()}
+    rc, out3, err = generate(capsys, monkeypatch, "cournot", "--credentials", "secrets", cwd=tmp_path)
+    assert rc == 2 and out3 == "" and len(err.strip().splitlines()) == 1 and "--credentials" in err, err

@@ -105,10 +105,11 @@ class Docker:
     def __init__(self, compose: list[str], tmp: Path):
         self.compose, self.tmp = compose, tmp
 
-    def project(self, name: str, services: dict) -> "Project":
+    def project(self, name: str, services: dict, secrets: dict | None = None) -> "Project":
         d = self.tmp / name
-        (d / "runs").mkdir(parents=True)
-        (d / "docker-compose.yml").write_text(yaml.safe_dump({"services": services}, sort_keys=False))
+        (d / "runs").mkdir(parents=True, exist_ok=True)
+        doc = {"services": services, **({"secrets": secrets} if secrets else {})}
+        (d / "docker-compose.yml").write_text(yaml.safe_dump(doc, sort_keys=False))
         return Project(self, f"nashnet-test-{os.getpid()}-{name}", d)
 
 
@@ -237,8 +238,24 @@ def test_compose_run_equals_the_simulator(docker):
         proj.down()
 
 
-def test_killed_player_container_fails_the_run_fast_and_is_named(docker):
-    proj = docker.project("kill", services())
+def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_path, capsys, monkeypatch):
+    """On the authenticated variant (``nashnet compose energy --credentials DIR``: mutual TLS,
+    the run's ACL, no router), so that one run covers both: it starts and steps like the
+    plain one, and a killed player still fails it fast."""
+    from nashnet.cli import main
+
+    d = docker.tmp / "kill"
+    d.mkdir()
+    monkeypatch.chdir(d)
+    capsys.readouterr()
+    assert main(["compose", "energy", "--credentials", "secrets"]) == 0
+    secure = yaml.safe_load(capsys.readouterr().out)
+    assert "router" not in secure["services"] and len(secure["secrets"]) == 5 + 3
+    # every link is TLS (a tls/ listener takes nothing else), each process with its own identity
+    for name, svc in secure["services"].items():
+        assert all(ep.startswith("tls/") for ep in svc["command"] if "/" in ep and ":" in ep), name
+        assert svc["environment"]["NASHNET_CREDENTIALS"] == f"/run/secrets/{svc['secrets'][0]}", name
+    proj = docker.project("kill", secure["services"], secrets=secure["secrets"])
     mcap = proj.runs / "demo.mcap"
     try:
         proj("up", "-d", "--no-build", timeout=300)

@@ -35,6 +35,9 @@ def add_compose_args(p) -> None:
                    help="the router service: `nashnet router` from the nashnet image (default; nothing to "
                         f"pull) or zenohd from eclipse/zenoh:{ZENOH_VERSION}")
     p.add_argument("--image", default=IMAGE, help=f"the nashnet image's tag (default {IMAGE})")
+    p.add_argument("--credentials", metavar="DIR",
+                   help="authenticate the run: DIR/credentials/<role>.json (made here with openssl when "
+                        "DIR has none), one secret per service, mutual TLS, the run's ACL, no router")
 
 
 def add_router_args(p) -> None:
@@ -57,9 +60,32 @@ def compose_main(args) -> int:
               f"segment and a file name)", file=sys.stderr)
         return 2
     sc = scenario_arg(args.scenario)  # a bad scenario is one line and exit 2 (ScenarioError)
-    sys.stdout.write(to_yaml(compose_dict(sc, args.scenario, run=args.run, router=args.router, image=args.image),
+    creds = None
+    if args.credentials:
+        try:
+            creds = _credentials_dir(Path(args.credentials), sc.N)
+        except ValueError as exc:
+            print(f"nashnet compose: error: --credentials: {exc}", file=sys.stderr)
+            return 2
+    sys.stdout.write(to_yaml(compose_dict(sc, args.scenario, run=args.run, router=args.router, image=args.image,
+                                          credentials=creds),
                              header=_header(args), common=common(args.image)))
     return 0
+
+
+def _credentials_dir(d: Path, n_players: int) -> str:
+    """The run's credentials files in ``d/credentials``, made now if there are none; returned as
+    the compose file names the directory (relative to it, i.e. to the current directory)."""
+    from ..runtime import credentials as cr
+
+    files = d / cr.DIR_NAME
+    if not (files / "launcher.json").exists():
+        cr.generate(d, n_players)
+    have = cr.load(files / "launcher.json", "launcher").players
+    if have != n_players:
+        raise ValueError(f"{files} holds credentials for {have} players, the scenario has {n_players}: "
+                         f"give another directory")
+    return str(files) if files.is_absolute() else "./" + os.path.relpath(files).replace(os.sep, "/")
 
 
 def _header(args) -> list[str]:
@@ -84,9 +110,14 @@ def _esc(s: str) -> str:
 
 
 def compose_dict(sc, scenario_arg: str, *, run: str = "demo", router: str = "nashnet",
-                 image: str = IMAGE) -> dict:
+                 image: str = IMAGE, credentials: str | None = None) -> dict:
     """The compose file as a dict. ``scenario_arg`` is what the user named: a bundled name is
-    read from the image, a file is bind-mounted read-only into every nashnet container."""
+    read from the image, a file is bind-mounted read-only into every nashnet container.
+
+    ``credentials``: the host directory holding the run's ``<role>.json`` files. Then each
+    service gets its own file as a secret (NASHNET_CREDENTIALS), every link is mutual TLS, and
+    there is no router: the run's ACL acts where traffic arrives, so the participants link to
+    each other directly (peer mode, gossip), dialling the recorder as their seed."""
     p = Path(scenario_arg)
     bundled = not p.exists()
     if bundled:
@@ -96,22 +127,34 @@ def compose_dict(sc, scenario_arg: str, *, run: str = "demo", router: str = "nas
         in_image = f"{SCENARIO_MOUNT}/{p.name}"
         coord_arg, mounts = in_image, [f"{_esc(host)}:{_esc(in_image)}:ro"]
     N, rt = sc.N, sc.runtime
+    proto, seed = ("tls", "recorder") if credentials else ("tcp", "router")
     router_ep = f"tcp/router:{PORT['router']}"
-    zflags = lambda name, port: ["-l", f"tcp/{name}:{port}", "-e", router_ep, "--no-multicast-scouting"]  # noqa: E731
+    seed_ep = f"{proto}/{seed}:{PORT[seed]}"
+    zflags = lambda name, port: ["-l", f"{proto}/{name}:{port}", *(["-e", seed_ep] if name != seed else []),  # noqa: E731
+                                 "--no-multicast-scouting"]
     env = {"NASHNET_RUN": run, "NASHNET_SCENARIO": _esc(in_image)}
+    secrets: dict[str, dict] = {}
 
-    def nashnet(command, *, environment=None, volumes=(), depends=None, extra=None):
+    def nashnet(command, *, role=None, environment=None, volumes=(), depends=None, extra=None):
         svc = {**common(image), "command": command}
+        environment = dict(environment or {})
+        if credentials and role:  # its own file only, at /run/secrets/<user>
+            user = role.replace("/", "-")
+            secrets[user] = {"file": f"{_esc(credentials.rstrip('/'))}/{user}.json"}
+            svc["secrets"] = [user]
+            environment["NASHNET_CREDENTIALS"] = f"/run/secrets/{user}"
         if environment:
             svc["environment"] = environment
         if list(volumes):
             svc["volumes"] = list(volumes)
-        svc["depends_on"] = depends if depends is not None else {"router": {"condition": router_ready}}
+        svc["depends_on"] = depends if depends is not None else {seed: {"condition": router_ready}}
         svc.update(extra or {})
         return svc
 
     services: dict[str, dict] = {}
-    if router == "zenohd":
+    if credentials:
+        router_ready = "service_started"
+    elif router == "zenohd":
         # eclipse/zenoh's entrypoint is zenohd; its image has no shell or Python for a health check
         services["router"] = {"image": f"eclipse/zenoh:{ZENOH_VERSION}", "init": True,
                               "command": ["-l", router_ep, "--no-multicast-scouting"]}
@@ -126,26 +169,31 @@ def compose_dict(sc, scenario_arg: str, *, run: str = "demo", router: str = "nas
     everyone = [player_role(i) for i in range(1, N + 1)]
     services["recorder"] = nashnet(["recorder", "--out", f"/runs/{run}.mcap", "--players", str(N),
                                     *(["--expect", "jammer"] if rt.jammer else []),
-                                    *zflags("recorder", PORT["recorder"])],
-                                   environment=env, volumes=["./runs:/runs", *mounts])
+                                    *zflags("recorder", PORT["recorder"])], role="recorder",
+                                   environment=env, volumes=["./runs:/runs", *mounts],
+                                   depends={} if credentials else None)
+    if credentials:
+        del services["recorder"]["depends_on"]
     if rt.jammer:
         services["jammer"] = nashnet(["jammer", "--peers", ",".join(everyone + ["recorder"]),
-                                      *zflags("jammer", PORT["jammer"])], environment=env, volumes=mounts)
+                                      *zflags("jammer", PORT["jammer"])], role="jammer", environment=env,
+                                     volumes=mounts)
     for i in range(1, N + 1):
         nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
         peers = (["jammer"] if rt.jammer else []) + ["recorder"] + [player_role(j + 1) for j in nb]
         services[f"player{i}"] = nashnet(["player", *zflags(f"player{i}", PORT["coordinator"] + i)],
+                                         role=player_role(i),
                                          environment={"NASHNET_ID": str(i), "NASHNET_PEERS": ",".join(peers), **env},
                                          volumes=mounts)
     # the coordinator only needs the others started: the start barrier (liveliness) waits for them
-    deps = {"router": {"condition": router_ready}, **{s: {"condition": "service_started"} for s in services if s != "router"}}
+    deps = {s: {"condition": router_ready if s == seed else "service_started"} for s in services}
     # the coordinator listens on every interface, not on its name: `compose run coordinator`
     # starts it in a one-off container that does not answer to the service name
     services["coordinator"] = nashnet(["run", _esc(coord_arg), "--attach", "--run", run, "--out", "/runs",
-                                       *zflags("0.0.0.0", PORT["coordinator"])],
+                                       *zflags("0.0.0.0", PORT["coordinator"])], role="launcher",
                                       volumes=["./runs:/runs", *mounts], depends=deps)
     # no top-level `name:` (docker-compose 1.x rejects it): the project is named after the directory
-    return {"services": services}
+    return {"services": services, **({"secrets": secrets} if secrets else {})}
 
 
 def common(image: str = IMAGE) -> dict:
