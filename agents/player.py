@@ -126,9 +126,11 @@ class Player:
                 self._deliver(col[e.src], e.k, e.x, e.stamp)
 
     def _deliver(self, c, k, x, stamp):  # under the lock
-        if k - self.k > self.N and self.mode == "lockstep":
-            # a neighbour is at most N - 1 steps ahead (its inputs come from us through at most
-            # N - 1 hops): anything further is forged or broken, dropped, not buffered without bound
+        if self.mode == "lockstep" and (k >= self.steps or (k - self.k > self.N and self.detection == "carrier")):
+            # beyond the run, or (carrier detection: a neighbour waits for inputs that reach it from
+            # us through at most N - 1 hops) more than N steps ahead: forged or broken, dropped and
+            # counted, never buffered. With timeout detection a neighbour may legitimately run far
+            # ahead, and what it sends is bounded by the run's own steps.
             self.node.rejected.add("too_far_ahead")
             return
         j = self.senders[c]

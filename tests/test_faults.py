@@ -131,11 +131,11 @@ def test_a_diverging_networked_run_says_so_at_once(tmp_path, monkeypatch):
     before any stall timeout; with --json one object with ok false."""
     import nashnet
 
-    (tmp_path / "usergrad.py").write_text(BLOWS_UP)
+    (tmp_path / "usergrad_faults.py").write_text(BLOWS_UP)
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setenv("PYTHONPATH", str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     d = energy_dict(duration=400.0, attack=False)
-    d["game"] = {"kind": "python", "gradient": "usergrad:blows_up", "players": 5, "x0": [-0.1] * 5}
+    d["game"] = {"kind": "python", "gradient": "usergrad_faults:blows_up", "players": 5, "x0": [-0.1] * 5}
     k = nashnet.simulate(nashnet.scenario_from_dict(d)).diverged_at
     assert k is not None
     scen = tmp_path / "diverges.json"

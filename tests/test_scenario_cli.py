@@ -236,10 +236,10 @@ def blows_up(i, x):
 
 
 def test_a_python_gradient_that_raises_later_is_one_line(tmp_path, capsys, monkeypatch):
-    (tmp_path / "usergrad.py").write_text(GRADIENTS)
+    (tmp_path / "usergrad_cli.py").write_text(GRADIENTS)
     monkeypatch.syspath_prepend(str(tmp_path))
     d = energy_dict(duration=2.0, attack=False)
-    d["game"] = {"kind": "python", "gradient": "usergrad:later_raises", "players": 5, "x0": [0.5] * 5}
+    d["game"] = {"kind": "python", "gradient": "usergrad_cli:later_raises", "players": 5, "x0": [0.5] * 5}
     p = _write(tmp_path, d)
     rc, lines, _ = _cli_error(capsys, "simulate", str(p), "--no-baseline")
     assert rc == 2 and len(lines) == 1 and "game.gradient" in lines[0] and "ZeroDivisionError" in lines[0]
@@ -247,10 +247,10 @@ def test_a_python_gradient_that_raises_later_is_one_line(tmp_path, capsys, monke
 
 def test_a_diverging_simulation_says_so_and_fails(tmp_path, capsys, monkeypatch):
     """Not a scenario error -- the run is valid and diverges: 'diverged at step k', exit 3."""
-    (tmp_path / "usergrad.py").write_text(GRADIENTS)
+    (tmp_path / "usergrad_cli.py").write_text(GRADIENTS)
     monkeypatch.syspath_prepend(str(tmp_path))
     d = energy_dict(duration=200.0, attack=False)
-    d["game"] = {"kind": "python", "gradient": "usergrad:blows_up", "players": 5, "x0": [-0.1] * 5}
+    d["game"] = {"kind": "python", "gradient": "usergrad_cli:blows_up", "players": 5, "x0": [-0.1] * 5}
     sc = nashnet.scenario_from_dict(d)
     res = nashnet.simulate(sc)
     k = res.diverged_at
