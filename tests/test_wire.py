@@ -330,8 +330,8 @@ def test_fuzz_mutated_fields(obj, data):
         rec = decode(buf, run=RUN, n=N, players=N)
     except WireError as e:
         assert e.reason in W.REASONS
-    else:  # a mutation that happens to be valid must still round-trip
-        assert decode(rec.encode()) == rec
+    else:  # a mutation that happens to be valid must still round-trip (as bytes: NaN != NaN in data)
+        assert decode(rec.encode()).encode() == rec.encode()
         if rec.KIND == "est":
             assert all(math.isfinite(v) for v in rec.x)
 
