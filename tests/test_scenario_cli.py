@@ -262,3 +262,18 @@ def test_a_diverging_simulation_says_so_and_fails(tmp_path, capsys, monkeypatch)
     assert rc == 3 and f"diverged at step {k}" in out
     rc = main(["simulate", str(p), "--no-baseline", "--json"])
     assert rc == 3 and json.loads(capsys.readouterr().out)["diverged_at"] == k
+
+
+def test_failures_under_json_are_one_object_and_one_line(tmp_path):
+    """A bad scenario and a Zenoh endpoint that cannot resolve: exit 2, one line on stderr
+    naming what to fix, no traceback, and with --json exactly one JSON object with ok false."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[game\n")
+    rc, out, err = run_cli("simulate", str(bad), "--json")
+    assert rc == 2 and "Traceback" not in err and "bad.toml" in err
+    obj = json.loads(out)
+    assert obj["ok"] is False and "not valid TOML" in obj["problems"][0]
+    rc, out, err = run_cli("run", "energy", "--attach", "--run", "r", "--json", "--timeout", "5",
+                           "-l", "tcp/nonexistent.invalid:7447")
+    assert rc == 2 and "Traceback" not in err and "-l/--listen" in err, err
+    assert len(out.splitlines()) == 1 and json.loads(out)["ok"] is False

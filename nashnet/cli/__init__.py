@@ -189,17 +189,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _error(args, message: str, code: int) -> int:
+    """A command that failed: one line on stderr, and with --json one object on stdout too."""
+    print(f"nashnet: error: {message}", file=sys.stderr)
+    if getattr(args, "json", False):
+        emit_json({"ok": False, "problems": [message]})
+    return code
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.fn(args) or 0)
     except ScenarioError as exc:
-        print(f"nashnet: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(args, str(exc), 2)
     except ConvergenceError as exc:
-        print(f"nashnet: error: {exc}", file=sys.stderr)
-        return 3
+        return _error(args, str(exc), 3)
     except KeyboardInterrupt:
         print("nashnet: interrupted", file=sys.stderr)
         return 130
@@ -207,6 +213,12 @@ def main(argv=None) -> int:
         sys.stderr.close()  # and no second complaint when Python flushes stdout at exit
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Exception as exc:
+        if type(exc).__name__ != "ZError":  # only Zenoh's own errors are the user's to fix
+            raise
+        # a bad endpoint or config, a port in use: one line, without Zenoh's source location
+        msg = str(exc).split(" at /")[0].rstrip(".")
+        return _error(args, f"Zenoh: {msg} (check -e/--connect, -l/--listen, -c/--config and --cfg)", 2)
 
 
 if __name__ == "__main__":
