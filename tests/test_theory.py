@@ -145,6 +145,10 @@ def test_no_attacks():
         assert any("hold trivially" in m for m in t.messages)
         d = json.loads(json.dumps(t.to_dict(), allow_nan=False))
         assert d["Tf"] is None and d["Ta"] is None
+    # below kappa_min the theorem does not apply (conditions_hold is False), but a schedule with
+    # no attacks still meets the frequency and duration bounds: they are not what fails
+    low = theory(GAME2, GRAPH2, None, 1e-3)
+    assert not low.kappa_ok and not low.conditions_hold and low.frequency_ok and low.duration_ok
 
 
 def test_energy_game_of_the_paper():

@@ -223,8 +223,10 @@ def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N
         Tf_min = 2 * math.log(mu) / eta_star
         Ta_min = (lambda_a + lambda_b) / (lambda_a - eta_star) if star_ok else math.inf
         eta = lambda_a - (lambda_a + lambda_b) / Ta - eta_star
-    frequency_ok = bool(Tf > Tf_min)  # False when Tf_min is nan
-    duration_ok = bool(Ta > Ta_min)
+    # no attacks at all (Tf = Ta = inf) meets both bounds whatever the thresholds, even where
+    # they are undefined (kappa below kappa_min); otherwise a nan threshold compares False
+    frequency_ok = bool(math.isinf(Tf) or Tf > Tf_min)
+    duration_ok = bool(math.isinf(Ta) or Ta > Ta_min)
     if lambda_a > 0:
         if not frequency_ok:
             msgs.append(f"attack frequency: Tf = {Tf:.4g} is not above Tf_min = {Tf_min:.4g} "
