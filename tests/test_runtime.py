@@ -172,6 +172,47 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
     assert jam_rej["total"] > 0
 
 
+def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
+    """Every estimate of player 2 published a second time (a replay, byte for byte): the jammer
+    relays each (sender, step) once, counts the copies as duplicate, every per-edge count still
+    adds up, and the run is exactly the simulator's."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=4.0))
+    seed = zconf.free_ports(1)[0]
+    run_id = "duplicate-test"
+    out = {}
+    keys = Keys(run_id)
+    s = zenoh.open(zconf.loopback_config(None, [seed]))
+    replayed: list[bytes] = []
+    sub = s.declare_subscriber(keys.out(2))  # a FIFO: the copies are put from this thread
+    t = threading.Thread(target=lambda: out.setdefault("res", run(
+        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
+    t.start()
+    try:
+        while t.is_alive():
+            sample = sub.try_recv()
+            if sample is None:
+                time.sleep(0.001)
+                continue
+            b = sample.payload.to_bytes()
+            if b in replayed:  # our own copy, delivered back to this session
+                continue
+            replayed.append(b)
+            s.put(keys.out(2), b, congestion_control=zenoh.CongestionControl.BLOCK)  # DROP could lose copies
+    finally:
+        t.join(120)
+        sub.undeclare()
+        s.close()
+    res = out["res"]
+    assert_matches_simulation(res, sc)
+    dup = res.reports["jammer"]["rejected"]["reasons"].get("duplicate", 0)
+    assert len(replayed) > 0 and dup > 0
+    # each copy is dropped once per out-edge of player 2; the last few copies may reach the
+    # jammer after its report (the players are done by then)
+    deg = len(sc.graph.out_neighbours(1))
+    assert dup % deg == 0 and len(replayed) * deg // 2 <= dup <= len(replayed) * deg
+    assert res.reports["jammer"]["forwarded"]["1,2"] + res.reports["jammer"]["dropped"]["1,2"] == sc.steps
+
+
 def _children_of_run(run_id):
     out = subprocess.run(["pgrep", "-f", run_id], capture_output=True, text=True).stdout.split()
     return [int(p) for p in out if int(p) != os.getpid()]
