@@ -305,3 +305,16 @@ if __name__ == "__main__":
         _subscriber_main(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]))
     else:
         sys.exit(f"usage: {sys.argv[0]} sub PORT RUN COUNT")
+
+
+def test_a_participants_readable_report_leaves_out_bulk_bytes(capsys):
+    """The trajectory travels in the report as bytes; the readable line and the JSON name only
+    its size, never the raw bytes."""
+    from nashnet.runtime.node import print_report
+
+    data = {"steps": 3, "trajectory": bytes(range(200)), "rejected": {}}
+    print_report("player/1", data, as_json=False)
+    line = capsys.readouterr().out
+    assert line.startswith("player/1: ") and "steps=3" in line and "trajectory" not in line
+    print_report("player/1", data, as_json=True)
+    assert json.loads(capsys.readouterr().out)["trajectory"] == "<200 bytes>"

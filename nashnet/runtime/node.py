@@ -203,7 +203,8 @@ def print_report(role: str, data: dict, as_json: bool) -> None:
         data = {k: f"<{len(v)} bytes>" if type(v) is bytes else v for k, v in data.items()}
         sys.stdout.write(json.dumps({"role": role, **data}, default=str) + "\n")
     else:
-        print(f"{role}: " + ", ".join(f"{k}={v}" for k, v in data.items() if not isinstance(v, (list, dict))))
+        print(f"{role}: " + ", ".join(f"{k}={v}" for k, v in data.items()
+                                      if not isinstance(v, (list, dict, bytes))))  # bytes: the trajectory
 
 
 def now_ns() -> int:
