@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..core.jsonable import jsonable
+
 
 def scenario_arg(arg: str):
     """A path, or the name of a bundled scenario (energy, cournot, nonquadratic)."""
@@ -19,18 +21,8 @@ def scenario_arg(arg: str):
     return sc.load(p)
 
 
-def _jsonable(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    return v
-
-
 def emit_json(obj) -> None:
-    sys.stdout.write(json.dumps(_jsonable(obj)) + "\n")
+    sys.stdout.write(json.dumps(jsonable(obj)) + "\n")
 
 
 def _fmt(v, digits=6) -> str:

@@ -3,7 +3,6 @@ only here and only when a figure is drawn). Each ``fig_<name>`` takes an Experim
 returns a matplotlib Figure; the runner saves it."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

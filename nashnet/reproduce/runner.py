@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import api
+from ..core.jsonable import jsonable
 from . import figures, metrics, table
 from .experiments import EXPERIMENTS, Experiment, lossmap_csv_rows, variant
 
@@ -28,18 +28,8 @@ class Outcome:
 
     def to_dict(self) -> dict:
         return {"name": self.experiment.name, "title": self.experiment.title, "figure": self.experiment.figure,
-                "rows": _json_safe(self.experiment.rows()), "findings": self.experiment.findings,
+                "rows": jsonable(self.experiment.rows()), "findings": self.experiment.findings,
                 "files": self.files, "problems": self.problems, "seconds": round(self.seconds, 2)}
-
-
-def _json_safe(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v
 
 
 def check_plot_extra() -> None:
@@ -94,7 +84,7 @@ def run_experiment(name: str, out: Path, network: bool = False, quick: bool = Fa
     oc.files.append(figures.save_figure(exp, out / f"{name}.png"))
     rows = exp.rows()
     (out / f"{name}.md").write_text(table.markdown(rows))
-    (out / f"{name}.json").write_text(json.dumps(_json_safe(rows), indent=1) + "\n")
+    (out / f"{name}.json").write_text(json.dumps(jsonable(rows), indent=1) + "\n")
     oc.files += [str(out / f"{name}.md"), str(out / f"{name}.json")]
     if name == "lossmap":
         p = out / "lossmap.csv"
