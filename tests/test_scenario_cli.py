@@ -277,3 +277,13 @@ def test_failures_under_json_are_one_object_and_one_line(tmp_path):
                            "-l", "tcp/nonexistent.invalid:7447")
     assert rc == 2 and "Traceback" not in err and "-l/--listen" in err, err
     assert len(out.splitlines()) == 1 and json.loads(out)["ok"] is False
+
+
+def test_a_child_process_fails_like_the_cli(tmp_path):
+    """The launcher's children start through nashnet.runtime.child: a bad endpoint there is the
+    same one line, exit 2 and (with --json) one object as on the CLI, not a traceback."""
+    p = subprocess.run([sys.executable, "-m", "nashnet.runtime.child", "player", "--scenario",
+                        str(scn.bundled("energy")), "--run", "r", "--id", "1", "--json",
+                        "-l", "tcp/nonexistent.invalid:7447"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "-l/--listen" in p.stderr, p.stderr
+    assert json.loads(p.stdout)["ok"] is False

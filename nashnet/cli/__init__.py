@@ -200,8 +200,14 @@ def _error(args, message: str, code: int) -> int:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    return dispatch(args.fn, args)
+
+
+def dispatch(fn, args) -> int:
+    """Run one command; what the user can fix is one line (and one JSON object under --json),
+    with the exit code that says what went wrong. ``nashnet.runtime.child`` runs through here too."""
     try:
-        return int(args.fn(args) or 0)
+        return int(fn(args) or 0)
     except ScenarioError as exc:
         return _error(args, str(exc), 2)
     except ConvergenceError as exc:

@@ -9,8 +9,6 @@ import argparse
 import importlib
 import sys
 
-from ..core.errors import ScenarioError
-
 COMMANDS = {  # command -> (module, add-args function, main function)
     "player": ("nashnet.agents.player", "add_player_args", "player_main"),
     "jammer": ("nashnet.attacker.jammer", "add_jammer_args", "jammer_main"),
@@ -29,13 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     getattr(module, add)(p)
     args = p.parse_args(argv[1:])
     args.command = argv[0]
-    try:
-        return int(getattr(module, fn)(args) or 0)
-    except ScenarioError as exc:
-        print(f"nashnet: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    from ..cli import dispatch  # the CLI's error handling, without building every parser
+
+    return dispatch(getattr(module, fn), args)
 
 
 if __name__ == "__main__":
