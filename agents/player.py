@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import os
 import statistics
 import threading
@@ -30,12 +31,14 @@ import time
 import numpy as np
 
 from ..core import wire
+from ..core.hotpath import EstimateWriter, Reader
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
 from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
 from ..runtime.node import Node, add_common_args, open_session, process_main
 
+_isfinite = math.isfinite
 MAX_LOST_LISTED = 100_000  # per neighbour, in the report
 STALL_TIMEOUT_S = float(os.environ.get("NASHNET_STALL_TIMEOUT", 30.0))  # lockstep+carrier never hangs
 
@@ -59,9 +62,19 @@ class Player:
         self.k = 0
         self.running = False  # lockstep: set at start; deliveries before it are kept
         m = len(self.senders)
-        self.nbr = np.zeros((m, self.n))
-        self.got = np.zeros(m, bool)  # something (data or notice) arrived for the current step
-        self.up = np.zeros(m, bool)  # ... and it was data
+        self.m = m
+        self.nbr = np.zeros((m, self.n))  # realtime: the freshest estimate of each neighbour
+        # The current step's inputs, as plain Python (cheaper per delivery than numpy scalars):
+        self.got = bytearray(m)  # 1: something (data or notice) arrived for the current step
+        self.up = bytearray(m)  # 1: ... and it was data
+        self.n_got = 0  # = sum(got), kept by hand: it is asked on every delivery
+        self.zero_row = bytes(8 * self.n)
+        self.rows = [self.zero_row] * m  # lockstep: the current step's estimates' bytes (zeros: none)
+        self.all_up = bytes([1] * m)
+        self.up_was = self.all_up  # the in-edge pattern psi_in last told the senders
+        self.reader = Reader(self.keys.run, self.n, self.N, senders=self.senders)
+        self.writer = EstimateWriter(self.keys.run, i)
+        self.lockstep, self.carrier = mode == "lockstep", detection == "carrier"
         self.ahead: dict[int, list] = {}  # deliveries for later steps (a neighbour ran ahead)
         self.fresh_k = np.full(m, -1)  # realtime: step of the freshest delivery per neighbour
         self.fresh_ns = np.zeros(m, np.int64)
@@ -71,7 +84,7 @@ class Player:
         z = lambda: {j: 0 for j in self.senders}  # noqa: E731
         self.c_received, self.c_notices, self.c_lost, self.c_late = z(), z(), z(), z()
         self.lost_steps = {j: [] for j in self.senders}  # timeout: which steps were taken as lost
-        self.last_k = np.full(m, -1)  # newest step heard from each neighbour (data or notice)
+        self.last_k = [-1] * m  # newest step heard from each neighbour (data or notice)
         self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
         self.jitter: list[float] = []
         self.ticks_late = 0  # realtime: ticks that began more than a period late
@@ -106,27 +119,38 @@ class Player:
             with self.lock:
                 rec = wire.safe_decode(payload, rejected, run=run, key=key, n=n, players=N)
                 if type(rec) is wire.Estimate:
-                    self._deliver(c, rec.k, rec.x, rec.stamp)
+                    self._deliver(c, rec.k, rec.x.tobytes(), rec.stamp)
+                    self._maybe_step()
         return handler
 
     def _on_bundle(self, key, payload):
         """One step's estimates and jam notices from the jammer, all of this player's in-edges."""
         rejected, col = self.node.rejected, self.col
         with self.lock:
-            rec = wire.safe_decode(payload, rejected, run=self.keys.run, key=key, n=self.n, players=self.N)
-            if type(rec) is not wire.Bundle:
-                return
-            if any(e.src not in col for e in rec.est) or any(j not in col for j in rec.jam):
-                rejected.accepted -= 1  # not from an in-neighbour: the whole bundle is dropped
-                rejected.add("sender_mismatch")
-                return
-            for j in rec.jam:
-                self._deliver(col[j], rec.k, None, rec.stamp)
-            for e in rec.est:
-                self._deliver(col[e.src], e.k, e.x, e.stamp)
+            got = self.reader.bundle(payload, self.i)
+            if got is None:  # not sure: the strict decoder decides, and counts the reason
+                rec = wire.safe_decode(payload, rejected, count_accepted=False, run=self.keys.run, key=key,
+                                       n=self.n, players=self.N)
+                if rec is None:
+                    return
+                got = rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], rec.jam
+                if any(e[0] not in col for e in got[2]) or any(j not in col for j in got[3]):
+                    rejected.add("sender_mismatch")  # not from an in-neighbour: the whole bundle is dropped
+                    return
+            rejected.accepted += 1
+            k, stamp, est, jam = got
+            for j in jam:
+                self._deliver(col[j], k, None, stamp)
+            for j, xb, st in est:
+                self._deliver(col[j], k, xb, st)
+            self._maybe_step()
 
-    def _deliver(self, c, k, x, stamp):  # under the lock
-        if self.mode == "lockstep" and (k >= self.steps or (k - self.k > self.N and self.detection == "carrier")):
+    def _maybe_step(self):  # under the lock, after deliveries
+        if self.n_got == self.m and self.running and self.lockstep:
+            self._finish_step()
+
+    def _deliver(self, c, k, x, stamp):  # under the lock; x: the estimate's bytes, None for a jam notice
+        if self.lockstep and (k >= self.steps or (k - self.k > self.N and self.carrier)):
             # beyond the run, or (carrier detection: a neighbour waits for inputs that reach it from
             # us through at most N - 1 hops) more than N steps ahead: forged or broken, dropped and
             # counted, never buffered. With timeout detection a neighbour may legitimately run far
@@ -140,16 +164,14 @@ class Player:
             self.c_notices[j] += 1
         else:
             self.c_received[j] += 1
-        if self.mode == "realtime":
+        if not self.lockstep:
             if k >= self.fresh_k[c]:
                 self.fresh_k[c], self.fresh_ns[c], self.fresh_jam[c] = k, stamp, x is None
                 if x is not None:
-                    self.nbr[c] = x
+                    self.nbr[c] = np.frombuffer(x)
             return
         if k == self.k:
             self._place(c, x)
-            if self.running and self.got.all():
-                self._finish_step()
         elif k > self.k:
             self.ahead.setdefault(k, []).append((c, x))
         else:
@@ -158,10 +180,11 @@ class Player:
     def _place(self, c, x):
         if self.got[c]:
             return  # a duplicate for this step
-        self.got[c] = True
+        self.got[c] = 1
+        self.n_got += 1
         if x is not None:
-            self.nbr[c] = x
-            self.up[c] = True
+            self.rows[c] = x
+            self.up[c] = 1
 
     def _on_flag(self, key, payload):
         with self.lock:
@@ -172,19 +195,22 @@ class Player:
 
     # --- the algorithm -----------------------------------------------------------------
     def publish(self, k):
-        if not np.isfinite(self.x @ self.x):  # diverged (as the simulator's error curve sees it: the
+        if not _isfinite(self.x @ self.x):  # diverged (as the simulator's error curve sees it: the
             # squared norm overflows): say so once, at once, and send nothing more
             if not self.diverged:
                 self.diverged = True
                 self.node.fail(f"player {self.i}: diverged at step {k}: its estimate is no longer finite")
             return
-        self.out_pub.put(wire.Estimate(run=self.keys.run, src=self.i, k=k, t=k * self.h, x=self.x,
-                                       psi_in=self.psi_in, psi_out=self.psi_out).encode())
+        self.out_pub.put(self.writer.encode(k, k * self.h, self.x, self.psi_in.tobytes(), self.psi_out.tobytes()))
         self.c_sent += 1
         self.traj[k] = self.x
         self.n_published = k + 1
 
     def handshake(self, k, up):
+        pattern = bytes(up)
+        if pattern == self.up_was:  # psi_in already says this to every sender
+            return
+        self.up_was = pattern
         for c, j in enumerate(self.senders):
             want = 0 if up[c] else 1
             if self.psi_in[j - 1] != want:
@@ -192,21 +218,22 @@ class Player:
                 self.flag_pubs[j].put(wire.Flag(run=self.keys.run, src=self.i, dst=j, k=k, psi=want).encode())
                 self.c_flags_sent += 1
 
-    def advance(self, k, up):
-        if not up.all():
+    def advance(self, k, up, nbr):
+        """up: bytes, 1 per in-edge that delivered data at step k; nbr: their estimates (rows)."""
+        if up != self.all_up:
             self.attack_steps += 1
         self.handshake(k, up)
-        xk, self.x = self.x, self.rule.step(self.x, self.nbr, up)
+        xk, self.x = self.x, self.rule.step(self.x, nbr, np.frombuffer(up, bool))
         if k % self.status_every == 0:  # x(k): the launcher's progress line shows its error
             self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": xk.tolist()})
 
     # lockstep ------------------------------------------------------------------------
     def _finish_step(self):  # under the lock; loops while inputs for the next step are in
         while True:
-            k = self.k
-            self.advance(k, self.up.copy())
-            self.got[:] = False
-            self.up[:] = False
+            k, m = self.k, self.m
+            up, rows = bytes(self.up), self.rows
+            self.got, self.up, self.rows, self.n_got = bytearray(m), bytearray(m), [self.zero_row] * m, 0
+            self.advance(k, up, np.frombuffer(b"".join(rows)).reshape(m, self.n))
             self.k = k + 1
             if self.k >= self.steps:
                 self.running = False
@@ -216,7 +243,7 @@ class Player:
             self._arm_deadline(self.k)
             for c, x in self.ahead.pop(self.k, ()):
                 self._place(c, x)
-            if not self.got.all():
+            if self.n_got < m:
                 return
 
     def _signal_done(self, failure: str | None = None):
@@ -235,12 +262,15 @@ class Player:
         with self.lock:
             if not self.running or self.k != k:
                 return
-            for c in np.flatnonzero(~self.got):
+            for c in range(self.m):
+                if self.got[c]:
+                    continue
                 j = self.senders[c]
                 self.c_lost[j] += 1
                 if len(self.lost_steps[j]) < MAX_LOST_LISTED:
                     self.lost_steps[j].append(k)
-            self.got[:] = True
+            self.got[:] = bytes([1] * self.m)
+            self.n_got = self.m
             self._finish_step()
 
     async def run_lockstep(self):
@@ -253,7 +283,7 @@ class Player:
             self.publish(0)
             self._arm_deadline(0)
             self.last_progress = time.monotonic()
-            if self.got.all():
+            if self.n_got == self.m:
                 self._finish_step()
         while True:
             try:
@@ -263,7 +293,7 @@ class Player:
                 with self.lock:
                     stalled = self.detection == "carrier" and time.monotonic() - self.last_progress > STALL_TIMEOUT_S
                     if stalled:
-                        missing = [self.senders[c] for c in np.flatnonzero(~self.got)]
+                        missing = [self.senders[c] for c in range(self.m) if not self.got[c]]
                         msg = (f"player {self.i}: stalled at step {self.k}: nothing from {missing} "
                                f"for {STALL_TIMEOUT_S:g} s")
                         raise RuntimeError(msg)
@@ -292,7 +322,7 @@ class Player:
                     self.c_lost[self.senders[c]] += 1
                 if up.any():
                     self.ages.extend(((now - self.fresh_ns[up]) / 1e6).tolist())
-                self.advance(k, up)
+                self.advance(k, up.tobytes(), self.nbr)
         self.k = self.steps
 
     async def drain(self, linger_s: float):
@@ -302,7 +332,7 @@ class Player:
         end = time.monotonic() + linger_s
         while time.monotonic() < end:
             with self.lock:
-                if np.all(self.last_k >= self.steps - 1):
+                if all(k >= self.steps - 1 for k in self.last_k):
                     return
             await asyncio.sleep(0.01)
 

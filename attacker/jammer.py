@@ -20,6 +20,7 @@ import threading
 import time
 
 from ..core import wire
+from ..core.hotpath import Reader
 from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
 from ..core.schedule import denied_at
@@ -35,19 +36,23 @@ class Jammer:
         self.receivers = {j + 1: [int(i) + 1 for i in scenario.graph.out_neighbours(j)] for j in range(self.N)}
         self.edges = [(i, j) for j, rs in self.receivers.items() for i in rs]
         self.n_senders = {i + 1: len(scenario.graph.in_neighbours(i)) for i in range(self.N)}
-        self.pending: dict[tuple[int, int], list] = {}  # (i, k) -> [estimates' bytes, jammed senders, count]
+        self.pending_of: dict[int, dict] = {i: {} for i in self.n_senders}  # i -> {k: its bundle so far}
         self.flushed = {i: -1 for i in self.n_senders}  # newest step whose bundle went to i (lockstep)
-        self.received = {e: 0 for e in self.edges}
-        self.forwarded = {e: 0 for e in self.edges}
-        self.dropped = {e: 0 for e in self.edges}
-        self.state = {e: False for e in self.edges}  # currently denied, as last seen
-        self.attacks = {e: 0 for e in self.edges}
+        # per edge, in the order of self.edges
+        self.received = [0] * len(self.edges)
+        self.forwarded = [0] * len(self.edges)
+        self.dropped = [0] * len(self.edges)
+        self.state = [False] * len(self.edges)  # currently denied, as last seen
+        self.attacks = [0] * len(self.edges)
         self.messages = 0
         self.max_k = {j: -1 for j in self.receivers}
         self.expected_steps = scenario.steps
         self.done = asyncio.Event()
         self.backlog: list | None = []
         self.lock = threading.Lock()
+        self.reader = Reader(node.keys.run, self.n, self.N)
+        self.attacked = bool(scenario.schedule.intervals)
+        self._denied_k, self._denied = None, frozenset()
         # publishers resolved once: the relay is the hot path
         self.in_pub = {}
         self.jam_pub = {}
@@ -58,20 +63,35 @@ class Jammer:
                 self.in_pub[i] = self.node.publisher(self.keys.inbox(i))
         for (i, j) in self.edges:
             self.jam_pub[(i, j)] = self.node.publisher(self.keys.jam(i, j))
+        # per sender j, resolved once: (receiver i, edge, index of the edge, i's inbox publisher,
+        # i's pending steps, j's bit among i's senders, the bits of all of i's senders)
+        eidx = {e: n for n, e in enumerate(self.edges)}
+        bit = {(i, j): 1 << c for i in self.n_senders for c, j in
+               enumerate(int(s) + 1 for s in self.sc.graph.in_neighbours(i - 1))}
+        full = {i: (1 << m) - 1 for i, m in self.n_senders.items()}
+        self.route = {j: [(i, (i, j), eidx[(i, j)], self.in_pub[i], self.pending_of[i], bit[(i, j)], full[i])
+                          for i in rs] for j, rs in self.receivers.items()}
+        self.src_of_key = {self.keys.out(j): j for j in self.receivers}
         # relayed on the Zenoh thread itself: no event-loop hop on the hot path
         self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
 
     def on_estimate(self, key, payload):
         with self.lock:
-            rec = wire.safe_decode(payload, self.node.rejected, run=self.keys.run, key=key,
-                                   n=self.n, players=self.N)
-            if type(rec) is not wire.Estimate:
-                return
+            j = self.src_of_key.get(key)
+            k = None if j is None else self.reader.estimate(payload, j)
+            rejected = self.node.rejected
+            if k is None:  # not sure: the strict decoder decides, and counts the reason
+                rec = wire.safe_decode(payload, rejected, run=self.keys.run, key=key, n=self.n, players=self.N)
+                if type(rec) is not wire.Estimate:
+                    return
+                j, k = rec.src, rec.k
+            else:
+                rejected.accepted += 1
             if self.backlog is not None:
                 # not every receiver's subscription may have reached us yet: hold, never drop
-                self.backlog.append((rec, payload))
+                self.backlog.append((j, k, payload))
                 return
-            out = self.relay(rec, payload)
+            out = self.relay(j, k, payload)
         # Put outside the lock: a put releases the GIL, and other senders' Zenoh threads would
         # otherwise queue on the lock and hand the GIL back and forth. Two bundles for one
         # receiver may then leave out of order; the player keeps a later step's for later.
@@ -83,60 +103,64 @@ class Jammer:
         lock, so that nothing newer overtakes the backlog)."""
         with self.lock:
             backlog, self.backlog = self.backlog, None
-            for rec, payload in backlog:
-                for pub, data in self.relay(rec, payload):
+            for j, k, payload in backlog:
+                for pub, data in self.relay(j, k, payload):
                     pub.put(data)
 
-    def relay(self, rec, payload) -> list:
-        """Count and decide one estimate; returns the (publisher, bytes) puts to make."""
+    def denied(self, k: int) -> frozenset:
+        """The schedule's denied edges at step k (every sender's step-k message asks)."""
+        if k != self._denied_k:
+            self._denied_k, self._denied = k, denied_at(self.sc.schedule, self.h, k)
+        return self._denied
+
+    def relay(self, j: int, k: int, payload: bytes) -> list:
+        """Count and decide sender j's step-k estimate; returns the (publisher, bytes) puts to make."""
         out = []
         self.messages += 1
-        j, k = rec.src, rec.k
         if k > self.max_k[j]:
             self.max_k[j] = k
-        denied = denied_at(self.sc.schedule, self.h, k)
-        pending, lockstep = self.pending, self.bundle_steps
-        for i in self.receivers[j]:
-            e = (i, j)
-            p = pending.get((i, k)) if lockstep else None
-            if lockstep and (k <= self.flushed[i] or (p is not None and j in p[3])):
+        denied = self.denied(k) if self.attacked else ()
+        lockstep, flushed, state = self.bundle_steps, self.flushed, self.state
+        received, forwarded, dropped = self.received, self.forwarded, self.dropped
+        for i, e, n, pub, pending, bit, full in self.route[j]:
+            p = pending.get(k) if lockstep else None
+            if lockstep and (k <= flushed[i] or (p is not None and p[2] & bit)):
                 self.node.rejected.add("duplicate")  # a second step-k estimate of j: not relayed
                 continue
-            self.received[e] += 1
+            received[n] += 1
             on = e in denied
-            if on != self.state[e]:
-                self.state[e] = on
-                self.attacks[e] += on
+            if on is not state[n]:
+                state[n] = on
+                self.attacks[n] += on
                 out.append((self.jam_pub[e], wire.AttackEvent(
-                    run=self.keys.run, edge=e, on=on, k=k, t=rec.t).encode()))
+                    run=self.keys.run, edge=e, on=on, k=k, t=k * self.h).encode()))
             if p is None:
-                p = [[], [], 0, set()]
+                p = [[], [], 0]  # forwarded estimates' bytes, jammed senders, bits of the senders seen
                 if lockstep:
-                    pending[(i, k)] = p
-            p[3].add(j)
-            p[2] += 1
+                    pending[k] = p
+            p[2] |= bit
             if on:
-                self.dropped[e] += 1
+                dropped[n] += 1
                 if self.carrier:
                     p[1].append(j)
             else:
-                self.forwarded[e] += 1
+                forwarded[n] += 1
                 p[0].append(payload)
-            if not lockstep or p[2] == self.n_senders[i]:
+            if not lockstep or p[2] == full:
                 if lockstep:
-                    del pending[(i, k)]
-                    self.flushed[i] = k
+                    del pending[k]
+                    flushed[i] = k
                 if p[0] or p[1]:  # timeout detection, all jammed: nothing to tell i
-                    out.append((self.in_pub[i], wire.Bundle.assemble(self.keys.run, i, k, p[0], p[1])))
+                    out.append((pub, wire.Bundle.assemble(self.keys.run, i, k, p[0], p[1])))
         if k >= self.expected_steps - 1 and all(m >= self.expected_steps - 1 for m in self.max_k.values()):
             self.node.loop.call_soon_threadsafe(self.done.set)
         return out
 
     def report_data(self, wall_s):
-        ed = lambda d: {f"{i},{j}": v for (i, j), v in d.items()}  # noqa: E731
+        ed = lambda d: {f"{i},{j}": v for (i, j), v in zip(self.edges, d)}  # noqa: E731
         return {"messages": self.messages, "received": ed(self.received), "forwarded": ed(self.forwarded),
                 "dropped": ed(self.dropped), "attacks": ed(self.attacks),
-                "dropped_total": sum(self.dropped.values()), "forwarded_total": sum(self.forwarded.values()),
+                "dropped_total": sum(self.dropped), "forwarded_total": sum(self.forwarded),
                 "rejected": self.node.rejected.as_dict(), "wall_s": wall_s,
                 "detection": "carrier" if self.carrier else "timeout"}
 

@@ -96,6 +96,20 @@ def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monit
     return {"steps_per_s": min(rates), "startup_s": res.startup_s, "total_s": total}
 
 
+def with_env(kv: str, fn):
+    """fn() with one environment variable set (the launcher's children inherit it)."""
+    key, _, value = kv.partition("=")
+    old = os.environ.get(key)
+    os.environ[key] = value
+    try:
+        return fn()
+    finally:
+        if old is None:
+            del os.environ[key]
+        else:
+            os.environ[key] = old
+
+
 def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool) -> dict:
     import subprocess
     env = {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
@@ -120,6 +134,9 @@ def main():
     ap.add_argument("--per-receiver", action="store_true", help="also the floor with per-receiver bundling")
     ap.add_argument("--insecure", action="store_true", help="also nashnet without TLS/ACL (as the floor)")
     ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
+    ap.add_argument("--ab-env", metavar="KEY=VALUE", action="append", default=[],
+                    help="also nashnet with this environment variable set for its processes (repeatable: "
+                         "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))'")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     out = tempfile.mkdtemp(prefix="nashnet-bench-")
@@ -138,6 +155,8 @@ def main():
                 variants.append(("nashnet + out monitor", lambda: nashnet_rate(N, a.steps, False, False, out, True)))
             variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),
                          ("nashnet attacks", lambda: nashnet_rate(N, a.steps, True, False, out))]
+            for kv in a.ab_env:
+                variants.append((f"nashnet {kv}"[:40], lambda kv=kv: with_env(kv, lambda: nashnet_rate(N, a.steps, False, False, out))))
             if a.insecure:
                 variants += [("nashnet insecure", lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True)),
                              ("nashnet insecure attacks", lambda: nashnet_rate(N, a.steps, True, False, out, insecure=True))]
@@ -147,7 +166,7 @@ def main():
                 r = fn()
                 rows.setdefault((N, name), []).append(r)
                 extra = f"  start-up {r['startup_s']:.2f} s" if r.get("startup_s") is not None else ""
-                print(f"round {rnd + 1} N={N:<3} {name:<22} {r['steps_per_s']:>7.0f} steps/s{extra}", flush=True)
+                print(f"round {rnd + 1} N={N:<3} {name:<24} {r['steps_per_s']:>7.0f} steps/s{extra}", flush=True)
     print(f"\nsteps/s (each round), ratio to the per-edge floor of the same round; {a.steps} steps")
     summary = []
     for (N, name), rs in rows.items():
@@ -158,7 +177,7 @@ def main():
              "vs_floor": [round(x, 2) for x in ratios],
              "startup_s": [round(x, 2) for x in su] or None}
         summary.append(s)
-        print(f"N={N:<3} {name:<22} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
+        print(f"N={N:<3} {name:<24} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
               f"x floor {' / '.join(f'{x:.2f}' for x in ratios)}"
               + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
     if a.json:

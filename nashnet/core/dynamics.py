@@ -93,6 +93,7 @@ class PlayerRule:
     grad: object  # x^i -> grad_i J_i(x^i), shape (n_i,)
     law: Law
     held: np.ndarray | None = field(default=None)
+    _coef_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def build(cls, game: Game, graph: Graph, law: Law, i: int, x0=None) -> "PlayerRule":
@@ -122,13 +123,23 @@ class PlayerRule:
                 src = self.held
             else:
                 src = np.where(up[:, None], nbr, 0.0)
-            c = law.kappa * self.weights
+            c, csum = self._coef(b"")
         else:
-            c, _ = self.coefficients(up)
-            src = np.where(up[:, None], nbr, 0.0)
-        e = (c[:, None] * src).sum(axis=0) - c.sum() * x
+            # a denied row has c_e = 0 under the attack law: 0 * (a finite estimate) adds nothing
+            c, csum = self._coef(up.tobytes())
+            src = nbr
+        e = c @ src - csum * x
         e[self.own] -= self.grad(x)
         return x + law.h * e
+
+    def _coef(self, key: bytes):
+        """(c, sum c) for an in-edge pattern, computed once: a networked player asks every step."""
+        cache = self._coef_cache
+        hit = cache.get(key)
+        if hit is None:
+            c = self.coefficients(np.frombuffer(key, bool))[0] if key else self.law.kappa * self.weights
+            hit = cache[key] = (c, float(c.sum()))
+        return hit
 
 
 # -------------------------------------------------------------------- the simulator

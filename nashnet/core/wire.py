@@ -743,8 +743,10 @@ class RejectCounter:
         return f"RejectCounter(total={self.total}, accepted={self.accepted}, {dict(self.counts)})"
 
 
-def safe_decode(buf: bytes, counter: RejectCounter | None = None, **expect: Any) -> Record | None:
-    """:func:`decode` that never raises: returns None and counts the reason instead."""
+def safe_decode(buf: bytes, counter: RejectCounter | None = None, *, count_accepted: bool = True,
+                **expect: Any) -> Record | None:
+    """:func:`decode` that never raises: returns None and counts the reason instead.
+    ``count_accepted=False``: the caller counts an accepted message itself, after checks of its own."""
     try:
         rec = decode(buf, **expect)
     except WireError as e:
@@ -755,7 +757,7 @@ def safe_decode(buf: bytes, counter: RejectCounter | None = None, **expect: Any)
         if counter is not None:
             counter.add("internal_error")
         return None
-    if counter is not None:
+    if counter is not None and count_accepted:
         counter.accepted += 1
     return rec
 

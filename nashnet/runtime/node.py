@@ -38,6 +38,7 @@ def open_session(args) -> zenoh.Session:
     except ValueError as exc:  # a bad flag or credentials file: bad input, exit 2
         print(f"nashnet: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    zconf.one_rx_thread()
     return zenoh.open(conf)
 
 

@@ -1,0 +1,118 @@
+"""The hot path's codec against the strict one: the same bytes out, and never a message accepted
+that the strict decoder rejects (nor read differently from it)."""
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nashnet.core import hotpath, wire
+from nashnet.core.keys import Keys
+
+RUN, N, n = "hot", 5, 5
+KS = Keys(RUN, N)
+
+
+def est(j, k, x=None, psi_in=None, psi_out=None, run=RUN):
+    return wire.Estimate(run=run, src=j, k=k, t=k * 0.01, x=np.arange(n, dtype=float) + j if x is None else x,
+                         psi_in=np.zeros(N, np.int8) if psi_in is None else psi_in,
+                         psi_out=np.zeros(N, np.int8) if psi_out is None else psi_out).encode()
+
+
+def test_writer_makes_the_estimate_bytes():
+    w = hotpath.EstimateWriter(RUN, 3)
+    x = np.array([1.5, -2.0, 0.0, 1e300, -1e-300])
+    pin, pout = bytes([0, 1, 0, 0, 1]), bytes([0, 0, 255, 0, 0])
+    b = w.encode(7, 0.07, x, pin, pout)
+    rec = wire.decode(b, run=RUN, key=KS.out(3), n=n, players=N)
+    assert (rec.src, rec.k, rec.t) == (3, 7, 0.07)
+    assert rec.x.tobytes() == x.tobytes() and rec.psi_in.tobytes() == pin and rec.psi_out.tobytes() == pout
+    same = wire.Estimate(run=RUN, src=3, k=7, t=0.07, x=x, psi_in=np.frombuffer(pin, np.int8),
+                         psi_out=np.frombuffer(pout, np.int8), stamp=rec.stamp).encode()
+    assert b == same  # byte for byte what Estimate.encode writes
+
+
+def test_reader_reads_what_the_strict_decoder_reads():
+    r = hotpath.Reader(RUN, n, N, senders=[4, 5])
+    assert r.estimate(est(4, 9), 4) == 9
+    assert r.estimate(est(4, 9), 3) is None  # not what its key says
+    b = wire.Bundle.assemble(RUN, 1, 9, [est(4, 9)], [5])
+    k, stamp, items, jam = r.bundle(b, 1)
+    strict = wire.decode(b, run=RUN, key=KS.inbox(1), n=n, players=N)
+    assert (k, stamp, jam) == (strict.k, strict.stamp, list(strict.jam))
+    assert items == [(e.src, e.x.tobytes(), e.stamp) for e in strict.est]
+    assert r.bundle(b, 2) is None  # another receiver's
+    other = wire.Bundle.assemble(RUN, 1, 9, [est(3, 9)], [])
+    assert r.bundle(other, 1) is None  # 3 is not an in-neighbour: the strict path decides
+    wire.decode(other, run=RUN, key=KS.inbox(1), n=n, players=N)  # ... and it is well formed
+
+
+@pytest.mark.parametrize("payload", [
+    est(4, 1, x=np.array([0.0, np.nan, 0, 0, 0])),
+    est(4, 1, x=np.array([0.0, np.inf, 0, 0, 0])),
+    est(4, 1, x=np.zeros(4)),
+    est(4, 1, psi_in=np.array([0, 2, 0, 0, 0], np.int8)),
+    est(4, 1, psi_out=np.array([0, 1, 0, 0, 0], np.int8)),
+    est(4, 1, run="other"),
+    msgpack.packb({**msgpack.unpackb(est(4, 1)), "v": True}),
+    msgpack.packb({**msgpack.unpackb(est(4, 1)), "k": -1}),
+    msgpack.packb({**msgpack.unpackb(est(4, 1)), "t": 1}),
+    msgpack.packb({**msgpack.unpackb(est(4, 1)), "extra": 1}),
+    b"\xc1", b"",
+])
+def test_reader_is_never_sure_of_a_bad_estimate(payload):
+    r = hotpath.Reader(RUN, n, N)
+    assert r.estimate(payload, 4) is None
+    assert wire.safe_decode(payload, run=RUN, key=KS.out(4), n=n, players=N) is None
+
+
+def test_a_sum_that_overflows_is_left_to_the_strict_decoder():
+    big = est(4, 1, x=np.full(n, 1.5e308))  # every value finite, their sum is not
+    assert hotpath.Reader(RUN, n, N).estimate(big, 4) is None
+    assert wire.safe_decode(big, run=RUN, key=KS.out(4), n=n, players=N) is not None
+
+
+VALID = [est(4, 3), est(5, 3), wire.Bundle.assemble(RUN, 1, 3, [est(4, 3), est(5, 3)], []),
+         wire.Bundle.assemble(RUN, 1, 3, [est(5, 3)], [4]), wire.Bundle.assemble(RUN, 1, 3, [], [4, 5])]
+
+
+def _agree(buf):
+    r = hotpath.Reader(RUN, n, N, senders=[4, 5])
+    for j in (4, 5):
+        k = r.estimate(buf, j)
+        if k is not None:
+            rec = wire.decode(buf, run=RUN, key=KS.out(j), n=n, players=N)  # raises if the fast path was wrong
+            assert (rec.src, rec.k) == (j, k)
+    got = r.bundle(buf, 1)
+    if got is not None:
+        rec = wire.decode(buf, run=RUN, key=KS.inbox(1), n=n, players=N)
+        assert got == (rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], list(rec.jam))
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(VALID), st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255)), min_size=1,
+                                         max_size=3), st.integers(0, 2))
+def test_fuzzed_bytes_fast_accepts_only_what_strict_accepts(buf, flips, cut):
+    b = bytearray(buf)
+    for pos, val in flips:
+        b[pos % len(b)] = val
+    _agree(bytes(b[: len(b) - cut] if cut else b))
+
+
+plain = st.none() | st.booleans() | st.integers(-3, 2**64 - 1) | st.floats() | st.text(max_size=4) \
+    | st.binary(max_size=48) | st.lists(st.integers(-1, 7), max_size=3)
+
+
+@settings(max_examples=600, deadline=None)
+@given(st.sampled_from([msgpack.unpackb(b) for b in VALID]), st.data())
+def test_fuzzed_fields_fast_accepts_only_what_strict_accepts(obj, data):
+    d = dict(obj)
+    name = data.draw(st.sampled_from(sorted(d)))
+    if name == "est" and d["est"] and data.draw(st.booleans()):  # a field of an embedded estimate
+        items = [dict(e) for e in d["est"]]
+        e = items[data.draw(st.integers(0, len(items) - 1))]
+        e[data.draw(st.sampled_from(sorted(e)))] = data.draw(plain)
+        d["est"] = items
+    else:
+        d[name] = data.draw(plain)
+    _agree(msgpack.packb(d))
