@@ -373,7 +373,7 @@ async def _amain(args) -> int:
     rt = sc.runtime
     jammer = rt.jammer and not args.no_jammer
     keys = Keys(args.run, sc.N)
-    session = open_session(args)
+    session = open_session(args, sc.runtime.mode)
     role = player_role(args.id)
     try:
         node = Node(session, keys, role)

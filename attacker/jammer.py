@@ -175,7 +175,7 @@ def add_jammer_args(p: argparse.ArgumentParser) -> None:
 async def _amain(args) -> int:
     sc = load_scenario(args.scenario)
     keys = Keys(args.run, sc.N)
-    session = open_session(args)
+    session = open_session(args, sc.runtime.mode)
     try:
         node = Node(session, keys, "jammer")
         jam = Jammer(node, sc, sc.runtime.detection)

@@ -485,7 +485,8 @@ def recorder_argv(run: str, out: str, expect: Sequence[str], *, connect: Sequenc
 def recorder_main(args: argparse.Namespace) -> int:
     """Run ``nashnet recorder`` with parsed ``args``; returns the exit code."""
     from nashnet.runtime.orphan import watch
-    from nashnet.runtime.zconf import config_from_args, one_rx_thread
+    from nashnet.runtime.tuning import before_session
+    from nashnet.runtime.zconf import config_from_args
 
     watch("recorder")  # a child of `nashnet run` stops (closing its MCAP) when its launcher is gone
 
@@ -519,7 +520,7 @@ def recorder_main(args: argparse.Namespace) -> int:
         if mode != "none":
             sink = LiveSink(mode, target, md, run=args.run)
             sink.start()
-        one_rx_thread()
+        before_session(None)
         session = zenoh.open(conf)
         try:
             return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,

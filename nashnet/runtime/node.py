@@ -16,7 +16,7 @@ import zenoh
 
 from ..core import wire
 from ..core.keys import Keys
-from . import zconf
+from . import tuning, zconf
 
 
 def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
@@ -32,13 +32,14 @@ def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
     zconf.add_zenoh_args(p)
 
 
-def open_session(args) -> zenoh.Session:
+def open_session(args, mode: str | None = None) -> zenoh.Session:
+    """The process's Zenoh session; ``mode``: the run's runtime.mode (tuning.before_session)."""
     try:
         conf = zconf.config_from_args(args)
     except ValueError as exc:  # a bad flag or credentials file: bad input, exit 2
         print(f"nashnet: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    zconf.one_rx_thread()
+    tuning.before_session(mode)
     return zenoh.open(conf)
 
 

@@ -33,26 +33,10 @@ __all__ = [
     "loopback_config",
     "loopback_endpoint",
     "free_ports",
-    "one_rx_thread",
     "LOOPBACK",
 ]
 
 LOOPBACK = "127.0.0.1"
-
-RUNTIME_ENV = "ZENOH_RUNTIME"
-ONE_RX_THREAD = "(rx: (worker_threads: 1))"
-
-
-def one_rx_thread() -> None:
-    """Give this process's Zenoh one RX thread (Zenoh's default is two), unless ZENOH_RUNTIME
-    already says otherwise. Call it before the process opens its first session: Zenoh reads the
-    variable once. Why: subscriber callbacks run on the RX threads, and a nashnet process does
-    all its work there under one lock and the GIL; with two threads, a put (which releases the
-    GIL) hands the GIL to the other thread and must wait to get it back. A py-spy sample of the
-    jammer put a third of its callback time in that wait (bench/bench_floor.py --ab-env). An
-    empty value counts as unset: Zenoh hangs on it."""
-    if not os.environ.get(RUNTIME_ENV):
-        os.environ[RUNTIME_ENV] = ONE_RX_THREAD
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

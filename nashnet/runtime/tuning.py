@@ -1,0 +1,50 @@
+"""How a nashnet process asks the OS and Zenoh to run it: set once, before its first Zenoh session.
+
+A lockstep run on one machine is CPU-bound and every step crosses every process: what costs is
+not the algorithm but wake-ups, context switches and cold caches (bench/bench_floor.py measures
+each of these A/B). Two settings, both per process and both overridable:
+
+- One Zenoh RX thread (``ZENOH_RUNTIME``, Zenoh's own variable; its default is two). Subscriber
+  callbacks run on the RX threads, and a nashnet process does all its work there under one lock
+  and the GIL: with two threads, a put (which releases the GIL) hands the GIL to the other
+  thread and then waits to get it back. A py-spy sample of the jammer put a third of its
+  callback time in that wait. An empty ZENOH_RUNTIME counts as unset: Zenoh hangs on it.
+- ``SCHED_BATCH`` for lockstep runs (``NASHNET_SCHED=normal`` keeps the default policy). The
+  kernel then lets a running callback finish instead of preempting it for every thread that
+  wakes up (a put wakes the process's own TX thread at once); a player's RX thread was preempted 1.3-1.5
+  times a step before, 0.6-0.8 after. Needs no privilege. Realtime runs keep the normal policy: their ticks
+  must wake on time.
+"""
+from __future__ import annotations
+
+import os
+
+RUNTIME_ENV = "ZENOH_RUNTIME"
+ONE_RX_THREAD = "(rx: (worker_threads: 1))"
+SCHED_ENV = "NASHNET_SCHED"
+
+
+def one_rx_thread() -> None:
+    """One Zenoh RX thread for this process, unless ZENOH_RUNTIME already says otherwise."""
+    if not os.environ.get(RUNTIME_ENV):
+        os.environ[RUNTIME_ENV] = ONE_RX_THREAD
+
+
+def batch_scheduling() -> bool:
+    """SCHED_BATCH for this thread and every thread it starts later (Zenoh's among them);
+    False where the OS has no such policy or NASHNET_SCHED=normal."""
+    if os.environ.get(SCHED_ENV, "batch") == "normal" or not hasattr(os, "SCHED_BATCH"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except OSError:
+        return False
+    return True
+
+
+def before_session(mode: str | None) -> None:
+    """Everything above, for a process about to open its Zenoh session; ``mode`` is the run's
+    ``runtime.mode`` (None: not known, e.g. the recorder, which only ever sinks data)."""
+    one_rx_thread()
+    if mode != "realtime":
+        batch_scheduling()
