@@ -136,7 +136,8 @@ def main():
     ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
     ap.add_argument("--ab-env", metavar="KEY=VALUE", action="append", default=[],
                     help="also nashnet with this environment variable set for its processes (repeatable: "
-                         "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))'")
+                         "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))'; with --record "
+                         "the variant has attacks and the recorder")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     out = tempfile.mkdtemp(prefix="nashnet-bench-")
@@ -156,7 +157,8 @@ def main():
             variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),
                          ("nashnet attacks", lambda: nashnet_rate(N, a.steps, True, False, out))]
             for kv in a.ab_env:
-                variants.append((f"nashnet {kv}"[:40], lambda kv=kv: with_env(kv, lambda: nashnet_rate(N, a.steps, False, False, out))))
+                name = ("nashnet attacks MCAP " if a.record else "nashnet ") + kv
+                variants.append((name[:48], lambda kv=kv: with_env(kv, lambda: nashnet_rate(N, a.steps, a.record, a.record, out))))
             if a.insecure:
                 variants += [("nashnet insecure", lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True)),
                              ("nashnet insecure attacks", lambda: nashnet_rate(N, a.steps, True, False, out, insecure=True))]

@@ -107,6 +107,11 @@ class _Writer(threading.Thread):
     """
 
     BATCH = 4096
+    # Between drains. Each wake-up of this thread costs a context switch and the GIL on the
+    # cores the run's players need: at 1 ms it woke about once a lockstep step (A/B in
+    # bench/bench_floor.py --record). MCAP log times are when a drain took the message, so they
+    # lag by up to this much; the sender's stamp (publish time) is exact.
+    POLL_S = float(os.environ.get("NASHNET_RECORDER_POLL_S", 0.005))
 
     def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
                  idle_timeout: float | None, linger: float, *, fifo: Any = None,
@@ -225,7 +230,7 @@ class _Writer(threading.Thread):
                 break
             if n == 0:
                 self.writer.maybe_flush()
-                sleep(0.001)
+            sleep(self.POLL_S)  # the FIFO holds what arrives meanwhile (its capacity: fifo_capacity)
         self.drain_all()
 
 
