@@ -96,6 +96,42 @@ def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monit
     return {"steps_per_s": min(rates), "startup_s": res.startup_s, "total_s": total}
 
 
+def demo_runs(out: str) -> list[dict]:
+    """``nashnet demo``'s two networked runs (the bundled energy scenario, recorder on): the
+    resilient law, then the hold baseline, each timed from the call to its return (run
+    credentials, spawn, start-up, 8,000 steps, reports, shutdown)."""
+    from nashnet.core import scenario as scn
+    sc = scn.load(scn.bundled("energy"))
+    rows = []
+    for law in (sc, sc.with_changes(kind="baseline", on_loss="hold")):
+        t0 = time.perf_counter()
+        res = run(law, out_dir=out, record=True, timeout=600)
+        total = time.perf_counter() - t0
+        if not res.ok:
+            raise SystemExit(f"demo {law.law.kind}: run failed: {res.problems}")
+        rows.append({"law": law.law.kind, "steps": law.steps, "total_s": total, "startup_s": res.startup_s})
+    return rows
+
+
+def floor_timed(N: int, steps: int) -> dict:
+    """The floor tool's rate, and its whole wall time as a process (its start includes a fixed 1.5 s)."""
+    t0 = time.perf_counter()
+    rate = floor(N, steps)
+    return {"steps_per_s": rate, "total_s": time.perf_counter() - t0, "steps_s": steps / rate}
+
+
+def disropt(N: int) -> dict:
+    """DISROPT's average consensus over Open MPI (``../shared/bench/disropt_anchor.sh``, which
+    installs Open MPI and DISROPT on first use): iterations per second, one process per agent."""
+    import subprocess
+    p = subprocess.run(["bash", os.path.join(FLOOR_DIR, "disropt_anchor.sh"), str(N)], capture_output=True,
+                       text=True, timeout=900)
+    for line in p.stdout.splitlines():
+        if line.startswith("RESULT"):
+            return {"steps_per_s": float(dict(f.split("=", 1) for f in line.split()[1:])["it_per_s"])}
+    raise SystemExit(f"DISROPT anchor printed no RESULT: {p.stderr[-1000:]}")
+
+
 def with_env(kv: str, fn):
     """fn() with one environment variable set (the launcher's children inherit it)."""
     key, _, value = kv.partition("=")
@@ -138,13 +174,21 @@ def main():
                     help="also nashnet with this environment variable set for its processes (repeatable: "
                          "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))'; with --record "
                          "the variant has attacks and the recorder")
+    ap.add_argument("--disropt", action="store_true",
+                    help="also DISROPT's consensus over Open MPI (the anchor script; installs on first use)")
+    ap.add_argument("--demo", action="store_true",
+                    help="only nashnet demo's two networked runs against the floor's 8,000 steps, interleaved")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
+    if a.demo:
+        return demo_main(a)
     out = tempfile.mkdtemp(prefix="nashnet-bench-")
     rows: dict[tuple, list] = {}
     for rnd in range(a.rounds):
         for N in (int(x) for x in a.players.split(",")):
             variants = [("floor per-edge", lambda: {"steps_per_s": floor(N, a.steps)})]
+            if a.disropt:
+                variants.append(("DISROPT (Open MPI)", lambda: disropt(N)))
             if a.per_receiver:
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
             if a.before:
@@ -184,6 +228,22 @@ def main():
               + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
     if a.json:
         print(json.dumps(summary))
+
+
+def demo_main(a) -> None:
+    out = tempfile.mkdtemp(prefix="nashnet-bench-")
+    lines = []
+    for rnd in range(a.rounds):
+        f = floor_timed(5, 8000)
+        runs = demo_runs(out)
+        print(f"round {rnd + 1}: floor 8,000 steps in {f['steps_s']:.2f} s ({f['total_s']:.2f} s as a process)", flush=True)
+        for r in runs:
+            r.update(vs_floor_steps=r["total_s"] / f["steps_s"], vs_floor_process=r["total_s"] / f["total_s"])
+            lines.append(r)
+            print(f"  demo {r['law']:<9} {r['total_s']:6.2f} s (start-up {r['startup_s']:.2f} s): "
+                  f"{r['vs_floor_steps']:.2f}x the floor's steps, {r['vs_floor_process']:.2f}x its process", flush=True)
+    if a.json:
+        print(json.dumps(lines))
 
 
 if __name__ == "__main__":
