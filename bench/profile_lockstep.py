@@ -27,6 +27,7 @@ TICK = os.sysconf("SC_CLK_TCK")
 # the first matching (frame substring -> category), searched from the leaf up
 CATEGORIES = [
     ("CountingPublisher.put (", "zenoh put"), ("_unpackb", "decode"), ("decode (", "decode"),
+    ("Reader.", "decode"), ("_est_ok (", "decode"), ("EstimateWriter.", "encode"), ("assemble (", "encode"),
     ("_envelope (", "decode"), ("_check_key (", "decode"), ("decode_bundle", "decode"),
     ("packb", "encode"), ("encode (", "encode"), ("encode_bundle", "encode"),
     ("PlayerRule.step (", "step"), ("coefficients (", "step"), ("advance (", "step"),

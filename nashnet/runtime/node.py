@@ -72,8 +72,12 @@ class Node:
     def subscribe_direct(self, key: str, handler) -> None:
         """handler(key: str, payload: bytes) runs on a Zenoh thread: the hot path, with no
         hop through the event loop. The handler must lock what it shares."""
-        def on_sample(sample):
-            handler(str(sample.key_expr), sample.payload.to_bytes())
+        if "*" in key:
+            def on_sample(sample):
+                handler(str(sample.key_expr), sample.payload.to_bytes())
+        else:  # one key: no string built per sample
+            def on_sample(sample):
+                handler(key, sample.payload.to_bytes())
 
         self._subs.append(self.session.declare_subscriber(
             key, zenoh.handlers.Callback(on_sample, indirect=False)))
