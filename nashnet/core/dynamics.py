@@ -128,7 +128,9 @@ class PlayerRule:
             # a denied row has c_e = 0 under the attack law: 0 * (a finite estimate) adds nothing
             c, csum = self._coef(up.tobytes())
             src = nbr
-        e = c @ src - csum * x
+        # a product and a sum over rows, not c @ src: the simulator adds in this order, so the
+        # networked run stays bit-identical to it (a matrix product may round differently)
+        e = (c[:, None] * src).sum(axis=0) - csum * x
         e[self.own] -= self.grad(x)
         return x + law.h * e
 
