@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import threading
 import time
 
@@ -72,8 +73,13 @@ class Jammer:
         self.route = {j: [(i, (i, j), eidx[(i, j)], self.in_pub[i], self.pending_of[i], bit[(i, j)], full[i])
                           for i in rs] for j, rs in self.receivers.items()}
         self.src_of_key = {self.keys.out(j): j for j in self.receivers}
-        # relayed on the Zenoh thread itself: no event-loop hop on the hot path
-        self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
+        # No event-loop hop on the hot path. The estimates of a step arrive in a burst; a thread
+        # of ours drains them from a Zenoh FIFO back to back, 4-8 % faster than handling each on
+        # Zenoh's RX thread (NASHNET_JAMMER_RECEIVE=callback, kept for the A/B in bench_floor.py)
+        if os.environ.get("NASHNET_JAMMER_RECEIVE") == "callback":
+            self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
+        else:
+            self.node.subscribe_pumped(self.keys.out_any(), self.on_estimate)
 
     def on_estimate(self, key, payload):
         with self.lock:

@@ -82,6 +82,35 @@ class Node:
         self._subs.append(self.session.declare_subscriber(
             key, zenoh.handlers.Callback(on_sample, indirect=False)))
 
+    def subscribe_pumped(self, key: str, handler, capacity: int = 1 << 16) -> None:
+        """handler(key: str, payload: bytes) runs on one thread of ours that drains a Zenoh
+        FIFO: Zenoh's RX thread only queues (it never takes the GIL), and a burst -- the jammer
+        gets N estimates a step at once -- is handled back to back in one wake-up. A full FIFO
+        makes Zenoh wait (nothing is dropped). The handler must lock what it shares."""
+        import threading
+
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._subs.append(sub)
+        recv, try_recv, rejected = sub.handler.recv, sub.handler.try_recv, self.rejected
+
+        def pump():
+            while True:
+                try:
+                    smp = recv()  # blocks without the GIL
+                except zenoh.ZError:  # undeclared and drained: the end
+                    return
+                while smp is not None:
+                    try:
+                        handler(str(smp.key_expr), smp.payload.to_bytes())
+                    except Exception:  # noqa: BLE001 - a bug must not stop the pump: drop, count
+                        rejected.add("internal_error")
+                    try:
+                        smp = try_recv()
+                    except zenoh.ZError:
+                        return
+
+        threading.Thread(target=pump, name=f"pump {key}", daemon=True).start()
+
     def publisher(self, key: str) -> "CountingPublisher":
         """A publisher that blocks rather than drops (Zenoh's default DROP loses data) and
         counts what it sent, so every count in the final report can be checked."""
