@@ -31,9 +31,9 @@ import time
 import numpy as np
 
 from ..core import wire
-from ..core.hotpath import EstimateWriter, Reader
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
+from ..core.hotpath import EstimateWriter, Reader
 from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
 from ..runtime.node import Node, add_common_args, open_session, process_main
