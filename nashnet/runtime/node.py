@@ -10,6 +10,7 @@ import asyncio
 import json
 import os
 import sys
+import threading
 import time
 
 import zenoh
@@ -87,8 +88,6 @@ class Node:
         FIFO: Zenoh's RX thread only queues (it never takes the GIL), and a burst -- the jammer
         gets N estimates a step at once -- is handled back to back in one wake-up. A full FIFO
         makes Zenoh wait (nothing is dropped). The handler must lock what it shares."""
-        import threading
-
         sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
         self._subs.append(sub)
         recv, try_recv, rejected = sub.handler.recv, sub.handler.try_recv, self.rejected

@@ -11,9 +11,9 @@ each of these A/B). Two settings, both per process and both overridable:
   callback time in that wait. An empty ZENOH_RUNTIME counts as unset: Zenoh hangs on it.
 - ``SCHED_BATCH`` for lockstep runs (``NASHNET_SCHED=normal`` keeps the default policy). The
   kernel then lets a running callback finish instead of preempting it for every thread that
-  wakes up (a put wakes the process's own TX thread at once); a player's RX thread was preempted 1.3-1.5
-  times a step before, 0.6-0.8 after. Needs no privilege. Realtime runs keep the normal policy: their ticks
-  must wake on time.
+  wakes up (a put wakes the process's own TX thread at once); a player's RX thread was
+  preempted 1.3-1.5 times a step before, 0.6-0.8 after (bench/thread_cpu.py). Needs no
+  privilege. Realtime runs keep the normal policy: their ticks must wake on time.
 """
 from __future__ import annotations
 
