@@ -114,8 +114,9 @@ def test_intruders_change_nothing_on_an_authenticated_run(tmp_path):
 def test_the_same_intruder_is_named_on_an_insecure_run(tmp_path):
     """Nothing stops it, but it does not pass unseen: the run fails, naming what was forged
     (or, if a forged start reached a player before the real one, the player gives up saying
-    that someone else may be publishing starts)."""
-    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+    that someone else may be publishing starts). 1,000 steps: the intruder's session must have
+    found its way to the jammer (gossip) before the run is over, on a loaded machine too."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=10.0))
     res = attack_run(tmp_path, sc, [no_credentials], insecure=True)
     if isinstance(res, RuntimeError):
         assert "someone else may be publishing starts" in str(res)
