@@ -93,7 +93,8 @@ class Player:
         self.status_every = max(1, self.steps // 50)
         # every published estimate, for the report: the launcher's error curve comes from here,
         # not from a second subscriber on out/* (which doubled every put's destinations)
-        self.traj = np.zeros((self.steps, self.n))
+        self.traj: list[np.ndarray] = []
+        self.psi_bytes = None  # (psi_in, psi_out) as sent: rebuilt after either changes
         self.n_published = 0
         self.finished = None  # asyncio future, set when the last step is taken
         self.failure: str | None = None
@@ -139,11 +140,32 @@ class Player:
                     return
             rejected.accepted += 1
             k, stamp, est, jam = got
+            if k == self.k and not self.n_got and len(est) + len(jam) == self.m and self.running and self.lockstep:
+                self._take_whole(k, est, jam)  # the common case: all of this step at once
+                return
             for j in jam:
                 self._deliver(col[j], k, None, stamp)
             for j, xb, st in est:
                 self._deliver(col[j], k, xb, st)
             self._maybe_step()
+
+    def _take_whole(self, k, est, jam):  # under the lock: the current step's bundle, with every in-edge
+        col, last_k, rows, up = self.col, self.last_k, self.rows, self.up
+        for j, xb, _ in est:
+            c = col[j]
+            rows[c] = xb
+            up[c] = 1
+            self.c_received[j] += 1
+            if k > last_k[c]:
+                last_k[c] = k
+        for j in jam:
+            c = col[j]
+            self.c_notices[j] += 1
+            if k > last_k[c]:
+                last_k[c] = k
+        self.got[:] = self.all_up
+        self.n_got = self.m
+        self._finish_step()
 
     def _maybe_step(self):  # under the lock, after deliveries
         if self.n_got == self.m and self.running and self.lockstep:
@@ -192,6 +214,7 @@ class Player:
             if type(rec) is wire.Flag:
                 self.c_flags_received += 1
                 self.psi_out[rec.src - 1] = -1 if rec.psi == 1 else 0
+                self.psi_bytes = None
 
     # --- the algorithm -----------------------------------------------------------------
     def publish(self, k):
@@ -201,9 +224,12 @@ class Player:
                 self.diverged = True
                 self.node.fail(f"player {self.i}: diverged at step {k}: its estimate is no longer finite")
             return
-        self.out_pub.put(self.writer.encode(k, k * self.h, self.x, self.psi_in.tobytes(), self.psi_out.tobytes()))
+        psi = self.psi_bytes
+        if psi is None:  # psi changed since the last estimate (rarely: at an attack's edges)
+            psi = self.psi_bytes = self.psi_in.tobytes(), self.psi_out.tobytes()
+        self.out_pub.put(self.writer.encode(k, k * self.h, self.x, psi[0], psi[1]))
         self.c_sent += 1
-        self.traj[k] = self.x
+        self.traj.append(self.x)  # a step makes a new x: keeping the array is keeping its value
         self.n_published = k + 1
 
     def handshake(self, k, up):
@@ -215,6 +241,7 @@ class Player:
             want = 0 if up[c] else 1
             if self.psi_in[j - 1] != want:
                 self.psi_in[j - 1] = want
+                self.psi_bytes = None
                 self.flag_pubs[j].put(wire.Flag(run=self.keys.run, src=self.i, dst=j, k=k, psi=want).encode())
                 self.c_flags_sent += 1
 
@@ -223,7 +250,7 @@ class Player:
         if up != self.all_up:
             self.attack_steps += 1
         self.handshake(k, up)
-        xk, self.x = self.x, self.rule.step(self.x, nbr, np.frombuffer(up, bool))
+        xk, self.x = self.x, self.rule.step(self.x, nbr, up)
         if k % self.status_every == 0:  # x(k): the launcher's progress line shows its error
             self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": xk.tolist()})
 
@@ -342,7 +369,7 @@ class Player:
                 "received": s(self.c_received), "jam_notices": s(self.c_notices),
                 "lost": s(self.c_lost), "late": s(self.c_late), "receivers": self.receivers,
                 "lost_steps": s(self.lost_steps),
-                "trajectory": self.traj[:self.n_published].tobytes(),  # x(0..), n float64 a step
+                "trajectory": b"".join(x.tobytes() for x in self.traj),  # x(0..), n float64 a step
                 "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
                 "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
                 "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,

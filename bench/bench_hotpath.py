@@ -2,10 +2,12 @@
 in-neighbours' estimates in, its next estimate out) and the jammer's step (N estimates in, the
 bundles out), against the strict decode of one bundle measured in the same run as the anchor.
 
-    python bench/bench_hotpath.py [--players 5] [--rounds 7]
+    python bench/bench_hotpath.py [--players 5] [--rounds 7] [--cold MB]
 
 Warm numbers understate what a step costs in a run, where six processes share two cores and
-their caches (README, "Where a step goes"); compare them as ratios to the anchor.
+their caches (README, "Where a step goes"); compare them as ratios to the anchor. ``--cold MB``
+writes over MB of memory before each call, so that a call finds its code and data evicted from
+the caches as in a run, and reports each call's median: the closer proxy for what a run pays.
 """
 import argparse
 import asyncio
@@ -57,7 +59,26 @@ def estimate(N, j, k):
                          psi_in=np.zeros(N, np.int8), psi_out=np.zeros(N, np.int8)).encode()
 
 
-async def measure(N: int, rounds: int, per_round: int = 2000) -> dict:
+def _timed(calls, arg_list, thrash) -> float:
+    """us a call: the loop's mean warm, or with ``thrash`` (an array written over before each
+    call) the median of each call's own time."""
+    if thrash is None:
+        t = time.perf_counter()
+        for a in arg_list:
+            calls(*a)
+        return (time.perf_counter() - t) / len(arg_list) * 1e6
+    each = []
+    clock = time.perf_counter_ns
+    for a in arg_list:
+        thrash += 1.0
+        t = clock()
+        calls(*a)
+        each.append(clock() - t)
+    return float(np.median(each)) / 1e3
+
+
+async def measure(N: int, rounds: int, per_round: int = 2000, cold_mb: float = 0) -> dict:
+    thrash = np.zeros(int(cold_mb * 2**17)) if cold_mb else None
     sc = scenario(N, rounds * per_round + 10, False)
     keys, loop = Keys("bench", N), asyncio.get_running_loop()
     p = Player(_Node(keys, loop), sc, 1, "lockstep", "carrier", True, 0.1, 100, 0.1)
@@ -67,26 +88,25 @@ async def measure(N: int, rounds: int, per_round: int = 2000) -> dict:
     key = keys.inbox(1)
     bundles = [wire.Bundle.assemble("bench", 1, k, [estimate(N, j, k) for j in p.senders], [])
                for k in range(rounds * per_round)]
-    player = []
-    for r in range(rounds):
-        t = time.perf_counter()
-        for b in bundles[r * per_round:(r + 1) * per_round]:
-            p._on_bundle(key, b)
-        player.append((time.perf_counter() - t) / per_round * 1e6)
+    player = [_timed(p._on_bundle, [(key, b) for b in bundles[r * per_round:(r + 1) * per_round]], thrash)
+              for r in range(rounds)]
     assert p.k == rounds * per_round and p.node.rejected.total == 0
     jam = Jammer(_Node(keys, loop), sc, "carrier")
     jam.declare()
     jam.backlog = None
     msgs = [(keys.out(j), estimate(N, j, k)) for k in range(rounds * per_round) for j in range(1, N + 1)]
-    jammer = []
-    for r in range(rounds):
-        t = time.perf_counter()
-        for kk, b in msgs[r * per_round * N:(r + 1) * per_round * N]:
+    # a step's N estimates arrive in one burst, drained back to back: one cold start per step
+    steps = [msgs[k * N:(k + 1) * N] for k in range(rounds * per_round)]
+
+    def jammer_step(burst):
+        for kk, b in burst:
             jam.on_estimate(kk, b)
-        jammer.append((time.perf_counter() - t) / per_round * 1e6)
+    jammer = [_timed(jammer_step, [(s,) for s in steps[r * per_round:(r + 1) * per_round]], thrash)
+              for r in range(rounds)]
     assert jam.messages == len(msgs)
-    anchor = min(timeit.repeat(lambda: wire.safe_decode(bundles[0], None, run="bench", key=key, n=N, players=N),
-                               number=per_round, repeat=rounds)) / per_round * 1e6
+    strict = lambda b: wire.safe_decode(b, None, run="bench", key=key, n=N, players=N)  # noqa: E731
+    anchor = min(_timed(strict, [(b,) for b in bundles[r * per_round:(r + 1) * per_round]], thrash)
+                 for r in range(rounds))
     return {"player_us": min(player), "jammer_us": min(jammer), "strict_bundle_decode_us": anchor}
 
 
@@ -94,9 +114,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--players", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--cold", type=float, default=0, metavar="MB", help="evict the caches before each call")
     a = ap.parse_args()
-    r = asyncio.run(measure(a.players, a.rounds))
-    print(f"N = {a.players}, best of {a.rounds}: player step {r['player_us']:.1f} us, jammer step "
+    r = asyncio.run(measure(a.players, a.rounds, cold_mb=a.cold))
+    print(f"N = {a.players}, {'cold (%g MB), ' % a.cold if a.cold else ''}best of {a.rounds}: player step {r['player_us']:.1f} us, jammer step "
           f"({a.players} estimates) {r['jammer_us']:.1f} us; anchor, the strict decode of one bundle: "
           f"{r['strict_bundle_decode_us']:.1f} us (ratios {r['player_us'] / r['strict_bundle_decode_us']:.2f}, "
           f"{r['jammer_us'] / r['strict_bundle_decode_us']:.2f})")

@@ -93,6 +93,7 @@ class PlayerRule:
     grad: object  # x^i -> grad_i J_i(x^i), shape (n_i,)
     law: Law
     held: np.ndarray | None = field(default=None)
+    grad1: object = None  # x^i -> the same as a float, for scalar actions where the game has it
     _coef_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
@@ -100,7 +101,7 @@ class PlayerRule:
         """``x0``: player i's own initial estimate vector x^i(0)."""
         senders = graph.in_neighbours(i)
         rule = cls(i, senders, graph.A[i, senders].copy(), slice(game.offsets[i], game.offsets[i + 1]),
-                   game.local(i), law)
+                   game.local(i), law, grad1=game.local_scalar(i) if game.dims[i] == 1 else None)
         if x0 is not None:
             # Before anything has arrived the baseline's stand-in for a neighbour is the
             # player's own x^i(0) (no pull from that edge): no one else's private data needed.
@@ -113,11 +114,13 @@ class PlayerRule:
             return self.law.attack_gain * up.astype(float), True
         return self.law.kappa * self.weights, False
 
-    def step(self, x: np.ndarray, nbr: np.ndarray, up: np.ndarray) -> np.ndarray:
+    def step(self, x: np.ndarray, nbr: np.ndarray, up) -> np.ndarray:
         """x^i(k+1) from x^i(k), the neighbours' estimates (rows; a denied row is ignored)
-        and which in-edges delivered at step k."""
+        and which in-edges delivered at step k (bools, as an array or as bytes of 0/1)."""
         law = self.law
         if law.kind == "baseline":
+            if type(up) is bytes:
+                up = np.frombuffer(up, bool)
             if law.on_loss == "hold":
                 self.held[up] = nbr[up]
                 src = self.held
@@ -126,21 +129,30 @@ class PlayerRule:
             c, csum = self._coef(b"")
         else:
             # a denied row has c_e = 0 under the attack law: 0 * (a finite estimate) adds nothing
-            c, csum = self._coef(up.tobytes())
+            c, csum = self._coef(up if type(up) is bytes else up.tobytes())
             src = nbr
         # a product and a sum over rows, not c @ src: the simulator adds in this order, so the
-        # networked run stays bit-identical to it (a matrix product may round differently)
-        e = (c[:, None] * src).sum(axis=0) - csum * x
-        e[self.own] -= self.grad(x)
-        return x + law.h * e
+        # networked run stays bit-identical to it (a matrix product may round differently).
+        # In place, the same operations as x + h * (sum - csum * x - grad), in fewer numpy
+        # calls: a networked player runs this every step, and cold, each call costs microseconds.
+        e = (c * src).sum(axis=0)
+        e -= csum * x
+        if self.grad1 is not None:
+            e[self.own.start] -= self.grad1(x)
+        else:
+            e[self.own] -= self.grad(x)
+        e *= law.h
+        e += x
+        return e
 
     def _coef(self, key: bytes):
-        """(c, sum c) for an in-edge pattern, computed once: a networked player asks every step."""
+        """(c as a column, sum c) for an in-edge pattern, computed once: a networked player asks
+        every step."""
         cache = self._coef_cache
         hit = cache.get(key)
         if hit is None:
             c = self.coefficients(np.frombuffer(key, bool))[0] if key else self.law.kappa * self.weights
-            hit = cache[key] = (c, float(c.sum()))
+            hit = cache[key] = (c[:, None], float(c.sum()))
         return hit
 
 

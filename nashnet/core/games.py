@@ -62,6 +62,11 @@ class Game:
 
         return grad
 
+    def local_scalar(self, i: int):
+        """For a game that knows it cheaply: player i's one partial, a float, as a function of
+        x^i (scalar actions only); None otherwise. The networked step calls it every step."""
+        return None
+
     def describe(self) -> dict:
         return {"kind": self.kind, "players": self.N, "n": self.n}
 
@@ -85,14 +90,18 @@ class EnergyGame(Game):
         return np.diag(2 * self.a) + self.c * (np.ones((self.N, self.N)) + np.eye(self.N))
 
     def local(self, i: int):
-        """Player i's partial alone: the generic ``local`` evaluates all N players' and keeps
-        one (10 of a networked step's 16 us at N = 5). Same operations in the same order as
-        ``partials``, so the same bits as the simulator."""
+        g = self.local_scalar(i)
+        return lambda x: np.array([g(x)])
+
+    def local_scalar(self, i: int):
+        """Player i's partial alone (the generic ``local`` evaluates all N players' and keeps
+        one), in Python floats: the same operations in the same order as ``partials``, so the
+        same bits as the simulator, without numpy's scalar types."""
         a, b, c, d = float(self.a[i]), float(self.b[i]), self.c, self.d
 
         def grad(x):
-            own = x[i]
-            return np.array([2 * a * (own - b) + c * x.sum() + d + c * own])
+            own = float(x[i])
+            return 2 * a * (own - b) + c * float(x.sum()) + d + c * own
 
         return grad
 
@@ -123,6 +132,20 @@ class CournotGame(Game):
 
     def jacobian(self, x=None):
         return np.diag(2 * self.d) + self.f1 * (np.ones((self.N, self.N)) + np.eye(self.N))
+
+    def local(self, i: int):
+        g = self.local_scalar(i)
+        return lambda x: np.array([g(x)])
+
+    def local_scalar(self, i: int):
+        """As EnergyGame.local_scalar: ``partials``' operations in its order, in floats."""
+        b, d, f0, f1 = float(self.b[i]), float(self.d[i]), self.f0, self.f1
+
+        def grad(x):
+            own = float(x[i])
+            return b + 2 * d * own - f0 + f1 * float(x.sum()) + f1 * own
+
+        return grad
 
     def describe(self):
         return {**super().describe(), "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist(),

@@ -9,12 +9,19 @@ reads). A reader returns None whenever it is not sure; the caller then asks the 
 what the strict decoder accepts (tests/test_hotpath.py checks that on fuzzed input), and the
 strict decoder stays the one definition of "exactly right" (docs/protocol.md).
 
+Two tiers: where the run's layout allows (N < 128 players), a compiled pattern of the exact
+bytes our own writers produce (msgpack's shortest encodings, the fields in their order) reads
+a message in one C call, with no objects built but the fields' bytes; anything else -- another
+implementation's valid but differently encoded message, or garbage -- is unpacked and checked
+field by field, and if that is not sure either, it goes to the strict decoder.
+
 Why it matters: a lockstep run on a shared machine is CPU-bound, and each microsecond of Python
 in a callback costs several on the critical path once caches are cold (bench/bench_floor.py).
 """
 from __future__ import annotations
 
 import math
+import re
 import struct
 import time
 from operator import itemgetter
@@ -34,6 +41,37 @@ _est_items = itemgetter(*_EST_FIELDS)
 _bundle_items = itemgetter("v", "kind", "run", "stamp", "to", "k", "est", "jam")
 _PSI_IN_OK = b"\x00\x01"
 _PSI_OUT_OK = b"\x00\xff"
+
+
+def _bin_header(size: int) -> bytes:
+    return _packb(bytes(size))[:-size] if size else _packb(b"")
+
+
+# a non-negative int in msgpack's shortest encodings below 2**32; the group is its raw bytes
+_UINT = rb"([\x00-\x7f]|\xcc.|\xcd..|\xce....)"
+
+
+def _uint(raw: bytes) -> int:
+    return raw[0] if len(raw) == 1 else int.from_bytes(raw[1:], "big")
+
+
+_unpack_f64 = struct.Struct(">d").unpack
+_from_be = int.from_bytes
+
+
+def _layout(run: str, n: int, N: int):
+    """(estimate pattern, bundle-head prefix) of our own writers' bytes for this run, or None
+    where the run's numbers need encodings the patterns do not cover."""
+    if not 1 <= N < 128:
+        return None
+    prefix = re.escape(_packb({"v": wire.VERSION, "kind": "est", "run": run})[1:])  # the fixmap header is ours
+    est = (rb"\x8a" + prefix + re.escape(_packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("from"))
+           + rb"([\x01-\x7f])" + re.escape(_packb("k")) + _UINT + re.escape(_packb("t")) + rb"\xcb(.{8})"
+           + re.escape(_packb("x") + _bin_header(8 * n)) + rb"(.{%d})" % (8 * n)
+           + re.escape(_packb("psi_in") + _bin_header(N)) + rb"[\x00\x01]{%d}" % N
+           + re.escape(_packb("psi_out") + _bin_header(N)) + rb"[\x00\xff]{%d}" % N)
+    head = rb"\x88" + re.escape(_packb({"v": wire.VERSION, "kind": "bundle", "run": run})[1:] + _packb("stamp"))
+    return re.compile(est, re.DOTALL), head + rb"\xcf(.{8})" + re.escape(_packb("to"))
 
 
 def _finite_check(n: int):
@@ -76,6 +114,18 @@ class Reader:
         self.senders = frozenset(range(1, self.N + 1) if senders is None else senders)
         self._nx = 8 * self.n
         self._finite = _finite_check(self.n)
+        lay = _layout(self.run, self.n, self.N)
+        self._est_re = lay[0] if lay else None
+        self._head_prefix = lay[1] if lay else None
+        self._heads = {}  # receiver -> its bundle-head pattern
+
+    def _head(self, dst: int):
+        pat = self._heads.get(dst)
+        if pat is None:
+            pat = self._heads[dst] = re.compile(
+                self._head_prefix + re.escape(_packb(dst)) + re.escape(_packb("k")) + _UINT + re.escape(_packb("jam"))
+                + rb"([\x90-\x9f])([\x01-\x7f]*)" + re.escape(_packb("est")) + rb"([\x90-\x9f])", re.DOTALL)
+        return pat
 
     def _est_ok(self, e) -> bool:
         """An ``est`` map (already unpacked) is exactly right for this run."""
@@ -92,6 +142,17 @@ class Reader:
 
     def estimate(self, payload: bytes, src: int) -> int | None:
         """The step k of a valid ``est`` from player ``src`` (as its key ``out/<src>`` says)."""
+        if self._est_re is not None:
+            m = self._est_re.fullmatch(payload)
+            if m is None:
+                return self._estimate_unpacked(payload, src)
+            _, f, k, t, xb = m.groups()
+            if f[0] == src and _isfinite(_unpack_f64(t)[0]) and self._finite(xb):
+                return _uint(k)
+            return None
+        return self._estimate_unpacked(payload, src)
+
+    def _estimate_unpacked(self, payload: bytes, src: int) -> int | None:
         try:
             e = _unpackb(payload)
         except Exception:  # noqa: BLE001 - the strict decoder names it
@@ -103,6 +164,39 @@ class Reader:
     def bundle(self, payload: bytes, dst: int):
         """``(k, stamp, [(src, x bytes, stamp), ...], [jammed src, ...])`` of a valid ``bundle``
         to player ``dst`` (as its key ``in/<dst>`` says)."""
+        if self._est_re is None:
+            return self._bundle_unpacked(payload, dst)
+        h = self._head(dst).match(payload)
+        if h is None:
+            return self._bundle_unpacked(payload, dst)
+        stamp, kraw, jn, jam, en = h.groups()
+        jam = list(jam)
+        m = en[0] & 15
+        if len(jam) != jn[0] & 15 or not (m or jam):
+            return None
+        senders = self.senders
+        seen = {dst}
+        for j in jam:
+            if j in seen or j not in senders:
+                return None
+            seen.add(j)
+        est, pos, match, finite = [], h.end(), self._est_re.match, self._finite
+        for _ in range(m):
+            e = match(payload, pos)
+            if e is None:
+                return self._bundle_unpacked(payload, dst)
+            st, f, k, t, xb = e.groups()
+            src = f[0]
+            if k != kraw or src in seen or src not in senders or not (_isfinite(_unpack_f64(t)[0]) and finite(xb)):
+                return None
+            seen.add(src)
+            est.append((src, xb, _from_be(st, "big")))
+            pos = e.end()
+        if pos != len(payload):
+            return None
+        return _uint(kraw), _from_be(stamp, "big"), est, jam
+
+    def _bundle_unpacked(self, payload: bytes, dst: int):
         try:
             b = _unpackb(payload)
         except Exception:  # noqa: BLE001
