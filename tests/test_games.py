@@ -63,6 +63,18 @@ def test_local_gradient_is_own_partial():
         assert np.isclose(g.local(i)(X[i])[0], p[i])
 
 
+@pytest.mark.parametrize("game", [energy(), CournotGame(a=1, b=[3, 4, 5, 6], c=0, d=[0.5, 1, 1.5, 2], f0=40, f1=1)])
+def test_float_gradient_has_the_simulators_bits(game):
+    """A networked player's float gradient must round exactly as ``partials`` does, or the
+    networked run drifts from the simulator."""
+    X = np.random.default_rng(2).normal(size=(game.N, game.n)) * 10.0 ** np.arange(game.n)
+    p = game.partials(X)
+    for i in range(game.N):
+        g = game.local_scalar(i)(X[i])
+        assert type(g) is float and g == p[i]
+        assert game.local(i)(X[i])[0] == p[i]
+
+
 def test_solver_fails_clearly_without_a_root():
     g = PythonGame(lambda i, x: np.exp(x[i - 1]) + 1.0, 2)  # F > 0 everywhere
     with pytest.raises(ConvergenceError, match="did not converge"):

@@ -47,6 +47,22 @@ def test_reader_reads_what_the_strict_decoder_reads():
     wire.decode(other, run=RUN, key=KS.inbox(1), n=n, players=N)  # ... and it is well formed
 
 
+def test_our_own_bytes_take_the_pattern_and_others_still_get_in():
+    """Our writers' bytes are read by the compiled pattern; a valid message encoded otherwise
+    (here: k as a uint16) misses it and is still read, by unpacking."""
+    r = hotpath.Reader(RUN, n, N, senders=[4, 5])
+    assert r._est_re.fullmatch(est(4, 300)) is not None
+    b = wire.Bundle.assemble(RUN, 1, 300, [est(4, 300)], [5])
+    assert r._head(1).match(b) is not None
+    assert r.bundle(b, 1)[0] == 300 and r.estimate(est(4, 300), 4) == 300
+    wide = est(4, 5).replace(b"\xa1k\x05", b"\xa1k\xcd\x00\x05")  # k in a longer int: still ours to read
+    assert r._est_re.fullmatch(wide) is not None
+    assert r.estimate(wide, 4) == 5 == wire.decode(wide, run=RUN, key=KS.out(4), n=n, players=N).k
+    odd = msgpack.packb(msgpack.unpackb(est(4, 5)), use_single_float=True)  # t as a float32
+    assert r._est_re.fullmatch(odd) is None
+    assert r.estimate(odd, 4) == 5 == wire.decode(odd, run=RUN, key=KS.out(4), n=n, players=N).k
+
+
 @pytest.mark.parametrize("payload", [
     est(4, 1, x=np.array([0.0, np.nan, 0, 0, 0])),
     est(4, 1, x=np.array([0.0, np.inf, 0, 0, 0])),
