@@ -51,15 +51,15 @@ def test_our_own_bytes_take_the_pattern_and_others_still_get_in():
     """Our writers' bytes are read by the compiled pattern; a valid message encoded otherwise
     (here: k as a uint16) misses it and is still read, by unpacking."""
     r = hotpath.Reader(RUN, n, N, senders=[4, 5])
-    assert r._est_re.fullmatch(est(4, 300)) is not None
+    assert r._layout.estimate(4).fullmatch(est(4, 300)) is not None
     b = wire.Bundle.assemble(RUN, 1, 300, [est(4, 300)], [5])
-    assert r._head(1).match(b) is not None
+    assert r._layout.bundle_head(1).match(b) is not None
     assert r.bundle(b, 1)[0] == 300 and r.estimate(est(4, 300), 4) == 300
     wide = est(4, 5).replace(b"\xa1k\x05", b"\xa1k\xcd\x00\x05")  # k in a longer int: still ours to read
-    assert r._est_re.fullmatch(wide) is not None
+    assert r._layout.estimate(4).fullmatch(wide) is not None
     assert r.estimate(wide, 4) == 5 == wire.decode(wide, run=RUN, key=KS.out(4), n=n, players=N).k
     odd = msgpack.packb(msgpack.unpackb(est(4, 5)), use_single_float=True)  # t as a float32
-    assert r._est_re.fullmatch(odd) is None
+    assert r._layout.estimate(4).fullmatch(odd) is None
     assert r.estimate(odd, 4) == 5 == wire.decode(odd, run=RUN, key=KS.out(4), n=n, players=N).k
 
 
@@ -84,8 +84,24 @@ def test_reader_is_never_sure_of_a_bad_estimate(payload):
 
 def test_a_sum_that_overflows_is_left_to_the_strict_decoder():
     big = est(4, 1, x=np.full(n, 1.5e308))  # every value finite, their sum is not
-    assert hotpath.Reader(RUN, n, N).estimate(big, 4) is None
+    r = hotpath.Reader(RUN, n, N)
+    assert r.estimate(big, 4) == 1  # the pattern tests each value's exponent: exact
+    assert r._estimate_unpacked(big, 4) is None  # the unpacking tier sums: a false "not sure"
     assert wire.safe_decode(big, run=RUN, key=KS.out(4), n=n, players=N) is not None
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("where", range(n))
+def test_the_pattern_finds_a_non_finite_value_anywhere(bad, where):
+    x = np.arange(n, dtype=float)
+    x[where] = bad
+    r = hotpath.Reader(RUN, n, N, senders=[4, 5])
+    assert r._layout.estimate(4).fullmatch(est(4, 1, x=x)) is None
+    assert r._layout.estimate(4).fullmatch(est(4, 1, x=np.full(n, -1.7e308))) is not None
+    assert r.bundle(wire.Bundle.assemble(RUN, 1, 1, [est(4, 1, x=x)], []), 1) is None
+    t_bad = wire.Estimate(run=RUN, src=4, k=1, t=bad, x=np.zeros(n), psi_in=np.zeros(N, np.int8),
+                          psi_out=np.zeros(N, np.int8)).encode()
+    assert r.estimate(t_bad, 4) is None
 
 
 VALID = [est(4, 3), est(5, 3), wire.Bundle.assemble(RUN, 1, 3, [est(4, 3), est(5, 3)], []),

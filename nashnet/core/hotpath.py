@@ -24,6 +24,7 @@ import math
 import re
 import struct
 import time
+from itertools import repeat
 from operator import itemgetter
 
 import msgpack
@@ -47,31 +48,78 @@ def _bin_header(size: int) -> bytes:
     return _packb(bytes(size))[:-size] if size else _packb(b"")
 
 
-# a non-negative int in msgpack's shortest encodings below 2**32; the group is its raw bytes
+# A non-negative int in msgpack's encodings below 2**32; the group is its raw bytes.
 _UINT = rb"([\x00-\x7f]|\xcc.|\xcd..|\xce....)"
+# A finite float64: its exponent bits are not all ones. Big-endian (msgpack's float), and
+# little-endian (an estimate's x), where the exponent sits in the last two bytes.
+_FINITE_BE = rb"(?![\x7f\xff][\xf0-\xff]).{8}"
+_FINITE_LE = rb"(?!.{6}[\xf0-\xff][\x7f\xff]).{8}"
 
 
 def _uint(raw: bytes) -> int:
     return raw[0] if len(raw) == 1 else int.from_bytes(raw[1:], "big")
 
 
-_unpack_f64 = struct.Struct(">d").unpack
 _from_be = int.from_bytes
 
 
-def _layout(run: str, n: int, N: int):
-    """(estimate pattern, bundle-head prefix) of our own writers' bytes for this run, or None
-    where the run's numbers need encodings the patterns do not cover."""
-    if not 1 <= N < 128:
-        return None
-    prefix = re.escape(_packb({"v": wire.VERSION, "kind": "est", "run": run})[1:])  # the fixmap header is ours
-    est = (rb"\x8a" + prefix + re.escape(_packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("from"))
-           + rb"([\x01-\x7f])" + re.escape(_packb("k")) + _UINT + re.escape(_packb("t")) + rb"\xcb(.{8})"
-           + re.escape(_packb("x") + _bin_header(8 * n)) + rb"(.{%d})" % (8 * n)
-           + re.escape(_packb("psi_in") + _bin_header(N)) + rb"[\x00\x01]{%d}" % N
-           + re.escape(_packb("psi_out") + _bin_header(N)) + rb"[\x00\xff]{%d}" % N)
-    head = rb"\x88" + re.escape(_packb({"v": wire.VERSION, "kind": "bundle", "run": run})[1:] + _packb("stamp"))
-    return re.compile(est, re.DOTALL), head + rb"\xcf(.{8})" + re.escape(_packb("to"))
+def _byte_class(values) -> bytes:
+    return b"[" + b"".join(re.escape(bytes((v,))) for v in sorted(values)) + b"]"
+
+
+class _Layout:
+    """Compiled patterns of the exact bytes our own writers produce for one run: an ``est``
+    (EstimateWriter, Estimate.encode) and a ``bundle`` (Bundle.assemble). A pattern checks a
+    valid message's every field in one C call -- keys, types, lengths, psi values, that t and
+    every x are finite -- and leaves Python only what needs sets: who sent what."""
+
+    def __init__(self, run: str, n: int, N: int):
+        self.n, self.N = n, N
+        pre = re.escape(_packb({"v": wire.VERSION, "kind": "est", "run": run})[1:])  # after the map header
+        self._est_parts = (
+            rb"\x8a" + pre + re.escape(_packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("from")),
+            re.escape(_packb("k")) + _UINT + re.escape(_packb("t")) + rb"\xcb" + _FINITE_BE
+            + re.escape(_packb("x") + _bin_header(8 * n)) + rb"((?:" + _FINITE_LE + rb"){%d})" % n
+            + re.escape(_packb("psi_in") + _bin_header(N)) + rb"[\x00\x01]{%d}" % N
+            + re.escape(_packb("psi_out") + _bin_header(N)) + rb"[\x00\xff]{%d}" % N)
+        self._head = rb"\x88" + re.escape(_packb({"v": wire.VERSION, "kind": "bundle", "run": run})[1:]
+                                          + _packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("to"))
+        self._cache: dict = {}
+
+    def est(self, senders) -> bytes:
+        """One est from one of ``senders``; groups: stamp, from, k, x."""
+        return self._est_parts[0] + b"(" + _byte_class(senders) + b")" + self._est_parts[1]
+
+    def estimate(self, src: int):
+        """The whole of an est from ``src`` (as its key says); groups: stamp, from, k, x."""
+        key = ("est", src)
+        pat = self._cache.get(key)
+        if pat is None:
+            pat = self._cache[key] = re.compile(self.est((src,)), re.DOTALL)
+        return pat
+
+    def bundle_head(self, dst: int):
+        """A bundle to ``dst`` up to its est items; groups: stamp, k, jam's header, jam, est's header."""
+        key = ("head", dst)
+        pat = self._cache.get(key)
+        if pat is None:
+            pat = self._cache[key] = re.compile(
+                self._head + re.escape(_packb(dst)) + re.escape(_packb("k")) + _UINT + re.escape(_packb("jam"))
+                + rb"([\x90-\x9f])([\x01-\x7f]*)" + re.escape(_packb("est")) + rb"([\x90-\x9f])", re.DOTALL)
+        return pat
+
+    def bundle_items(self, senders: frozenset, m: int):
+        """m est items from ``senders``, to the end; groups: 4 per item, as ``est``."""
+        key = ("items", senders, m)
+        pat = self._cache.get(key)
+        if pat is None:
+            pat = self._cache[key] = re.compile(self.est(senders) * m, re.DOTALL)
+        return pat
+
+
+def _layout(run: str, n: int, N: int) -> _Layout | None:
+    """The run's patterns, or None where its numbers need encodings they do not cover."""
+    return _Layout(run, n, N) if 1 <= N < 128 and n >= 1 else None
 
 
 def _finite_check(n: int):
@@ -114,18 +162,7 @@ class Reader:
         self.senders = frozenset(range(1, self.N + 1) if senders is None else senders)
         self._nx = 8 * self.n
         self._finite = _finite_check(self.n)
-        lay = _layout(self.run, self.n, self.N)
-        self._est_re = lay[0] if lay else None
-        self._head_prefix = lay[1] if lay else None
-        self._heads = {}  # receiver -> its bundle-head pattern
-
-    def _head(self, dst: int):
-        pat = self._heads.get(dst)
-        if pat is None:
-            pat = self._heads[dst] = re.compile(
-                self._head_prefix + re.escape(_packb(dst)) + re.escape(_packb("k")) + _UINT + re.escape(_packb("jam"))
-                + rb"([\x90-\x9f])([\x01-\x7f]*)" + re.escape(_packb("est")) + rb"([\x90-\x9f])", re.DOTALL)
-        return pat
+        self._layout = _layout(self.run, self.n, self.N)
 
     def _est_ok(self, e) -> bool:
         """An ``est`` map (already unpacked) is exactly right for this run."""
@@ -142,14 +179,10 @@ class Reader:
 
     def estimate(self, payload: bytes, src: int) -> int | None:
         """The step k of a valid ``est`` from player ``src`` (as its key ``out/<src>`` says)."""
-        if self._est_re is not None:
-            m = self._est_re.fullmatch(payload)
-            if m is None:
-                return self._estimate_unpacked(payload, src)
-            _, f, k, t, xb = m.groups()
-            if f[0] == src and _isfinite(_unpack_f64(t)[0]) and self._finite(xb):
-                return _uint(k)
-            return None
+        if self._layout is not None:
+            m = self._layout.estimate(src).fullmatch(payload)
+            if m is not None:
+                return _uint(m.group(3))
         return self._estimate_unpacked(payload, src)
 
     def _estimate_unpacked(self, payload: bytes, src: int) -> int | None:
@@ -164,37 +197,26 @@ class Reader:
     def bundle(self, payload: bytes, dst: int):
         """``(k, stamp, [(src, x bytes, stamp), ...], [jammed src, ...])`` of a valid ``bundle``
         to player ``dst`` (as its key ``in/<dst>`` says)."""
-        if self._est_re is None:
-            return self._bundle_unpacked(payload, dst)
-        h = self._head(dst).match(payload)
+        lay = self._layout
+        h = None if lay is None else lay.bundle_head(dst).match(payload)
         if h is None:
             return self._bundle_unpacked(payload, dst)
         stamp, kraw, jn, jam, en = h.groups()
-        jam = list(jam)
         m = en[0] & 15
         if len(jam) != jn[0] & 15 or not (m or jam):
             return None
-        senders = self.senders
-        seen = {dst}
-        for j in jam:
-            if j in seen or j not in senders:
-                return None
-            seen.add(j)
-        est, pos, match, finite = [], h.end(), self._est_re.match, self._finite
-        for _ in range(m):
-            e = match(payload, pos)
-            if e is None:
-                return self._bundle_unpacked(payload, dst)
-            st, f, k, t, xb = e.groups()
-            src = f[0]
-            if k != kraw or src in seen or src not in senders or not (_isfinite(_unpack_f64(t)[0]) and finite(xb)):
-                return None
-            seen.add(src)
-            est.append((src, xb, _from_be(st, "big")))
-            pos = e.end()
-        if pos != len(payload):
-            return None
-        return _uint(kraw), _from_be(stamp, "big"), est, jam
+        body = lay.bundle_items(self.senders, m).fullmatch(payload, h.end())
+        if body is None:
+            return self._bundle_unpacked(payload, dst)
+        g = body.groups()
+        srcs = b"".join(g[1::4])  # each from the senders: the pattern says so
+        if g[2::4].count(kraw) != m:
+            return None  # an item of another step
+        jam = list(jam)
+        seen = {dst, *jam, *srcs}
+        if len(seen) != 1 + len(jam) + m or not self.senders.issuperset(jam):
+            return None  # a sender twice, or a jammed one not ours
+        return _uint(kraw), _from_be(stamp, "big"), list(zip(srcs, g[3::4], map(_from_be, g[::4], repeat("big")))), jam
 
     def _bundle_unpacked(self, payload: bytes, dst: int):
         try:
