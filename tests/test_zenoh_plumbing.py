@@ -22,6 +22,7 @@ from nashnet.core import wire
 from nashnet.core.keys import Keys, new_run_id
 from nashnet.runtime.barrier import (AsyncSubscriber, BarrierTimeout, declare_alive, declare_block_publisher,
                                      wait_for_roles, wait_matching)
+from nashnet.runtime import zconf
 from nashnet.runtime.zconf import add_zenoh_args, config_from_args, free_ports, loopback_config
 
 FAST = dict(scouting_delay_ms=0)  # zenoh.open returns without waiting for gossip discovery
@@ -83,6 +84,14 @@ def test_zenoh_args(tmp_path):
 def test_free_ports():
     ports = free_ports(5)
     assert len(set(ports)) == 5 and all(1024 <= p < 65536 for p in ports)
+    start = zconf._ephemeral_start()
+    if start is not None:  # below the range the kernel takes outgoing connections' ports from
+        assert all(zconf.LISTEN_PORT_FLOOR <= p < start for p in ports)
+    import socket
+    with socket.socket() as held:  # a port in use is never offered
+        held.bind(("127.0.0.1", ports[0]))
+        held.listen()
+        assert ports[0] not in free_ports(200)
 
 
 # ------------------------------------------------------------------ discovery

@@ -179,15 +179,45 @@ def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), 
     return secure(conf, creds) if creds is not None else conf
 
 
-def free_ports(n: int) -> list[int]:
-    """``n`` distinct free TCP ports on 127.0.0.1 (bind to port 0, read, close).
+EPHEMERAL_RANGE_FILE = "/proc/sys/net/ipv4/ip_local_port_range"
+LISTEN_PORT_FLOOR = 20000  # listeners are chosen from here up to the start of the ephemeral range
 
-    All sockets are held open together so the ports are distinct; another process may still
-    grab one before it is used.
-    """
-    socks: list[socket.socket] = []
+
+def _ephemeral_start() -> int | None:
     try:
-        for _ in range(n):
+        with open(EPHEMERAL_RANGE_FILE) as fh:
+            return int(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` distinct free TCP ports on 127.0.0.1, for listeners.
+
+    Taken below the kernel's ephemeral range where it is known (Linux): a port that the kernel
+    handed out for ``bind(0)`` can be handed out again at once as the source port of some
+    outgoing connection -- a run's peers open dozens -- and the listener that wanted it then
+    fails with "Address already in use" (seen once in a benchmark). Below that range only
+    another process that binds the same number by hand can take it. All candidates are bound
+    together, so the ports are distinct.
+    """
+    import random
+
+    socks: list[socket.socket] = []
+    top = _ephemeral_start()
+    try:
+        if top is not None and top - LISTEN_PORT_FLOOR >= 4 * n:
+            for port in random.sample(range(LISTEN_PORT_FLOOR, top), min(top - LISTEN_PORT_FLOOR, 64 * n)):
+                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                try:
+                    s.bind((LOOPBACK, port))
+                except OSError:
+                    s.close()
+                    continue
+                socks.append(s)
+                if len(socks) == n:
+                    break
+        while len(socks) < n:  # no range known, or (hardly) that many taken: the kernel's choice
             s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             s.bind((LOOPBACK, 0))
             socks.append(s)
@@ -195,7 +225,6 @@ def free_ports(n: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
-
 
 
 def wait_port(port: int, timeout: float = 15.0, host: str = LOOPBACK) -> None:
