@@ -182,6 +182,7 @@ async def _amain(args) -> int:
     sc = load_scenario(args.scenario)
     keys = Keys(args.run, sc.N)
     session = open_session(args, sc.runtime.mode)
+    node = None
     try:
         node = Node(session, keys, "jammer")
         jam = Jammer(node, sc, sc.runtime.detection)
@@ -217,7 +218,10 @@ async def _amain(args) -> int:
         await node.finish(data, args.json)
         return 0
     finally:
-        session.close()
+        if node is not None:
+            node.shutdown()  # the session, and the pump thread after it
+        else:
+            session.close()
 
 
 def jammer_main(args) -> int:

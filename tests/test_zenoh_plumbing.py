@@ -327,3 +327,35 @@ def test_a_participants_readable_report_leaves_out_bulk_bytes(capsys):
     assert line.startswith("player/1: ") and "steps=3" in line and "trajectory" not in line
     print_report("player/1", data, as_json=True)
     assert json.loads(capsys.readouterr().out)["trajectory"] == "<200 bytes>"
+
+
+def test_a_pumped_subscriber_drains_in_order_and_its_thread_ends_with_the_session():
+    """The jammer's receive path: a thread of ours drains a Zenoh FIFO. Shutdown must see that
+    thread out of Zenoh before the interpreter finalizes (a daemon thread still blocked in it is
+    unwound by force, and the process aborts with rc -6)."""
+    from nashnet.runtime.node import Node
+
+    p0, p1 = free_ports(2)
+    keys = Keys(new_run_id())
+
+    async def main():
+        a = open_peer(p0)
+        b = open_peer(p1, [p0])
+        got = []
+        node = Node(b, keys, "jammer")
+        try:
+            node.subscribe_pumped(keys.out_any(), lambda key, payload: got.append((key, payload)))
+            pub = declare_block_publisher(a, keys.out(3))
+            await wait_matching(pub, 5.0)
+            for i in range(50):
+                pub.put(bytes([i]))
+            assert wait_until(lambda: len(got) == 50, 5.0)
+            assert got == [(keys.out(3), bytes([i])) for i in range(50)]
+            (pump,) = node._pumps
+            assert pump.is_alive()  # blocked in the FIFO's recv, without the GIL
+        finally:
+            node.shutdown()
+            a.close()
+        assert not pump.is_alive()
+
+    asyncio.run(main())

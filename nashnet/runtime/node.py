@@ -52,6 +52,7 @@ class Node:
         self.loop = asyncio.get_running_loop()
         self.rejected = wire.RejectCounter()
         self._subs, self._pubs = [], {}
+        self._pumps: list[threading.Thread] = []  # subscribe_pumped's threads, joined by shutdown
         self._token = None
         self._start = self.loop.create_future()
         self._starts: list = []  # every start heard: a forged one must not decide for us
@@ -108,7 +109,9 @@ class Node:
                     except zenoh.ZError:
                         return
 
-        threading.Thread(target=pump, name=f"pump {key}", daemon=True).start()
+        t = threading.Thread(target=pump, name=f"pump {key}", daemon=True)
+        t.start()
+        self._pumps.append(t)
 
     def publisher(self, key: str) -> "CountingPublisher":
         """A publisher that blocks rather than drops (Zenoh's default DROP loses data) and
@@ -186,6 +189,16 @@ class Node:
     def status(self, k: int, t: float, data: dict) -> None:
         self.put(self.keys.status(self.role),
                  wire.Status(run=self.keys.run, role=self.role, k=k, t=t, data=data).encode())
+
+    def shutdown(self) -> None:
+        """Close the session, then wait for every pump thread to see it end. A thread still in
+        Zenoh when the interpreter finalizes is unwound by force on its way back to the GIL, and
+        the process aborts ("FATAL: exception not rethrown", rc -6: seen once in CI, after the
+        jammer's work was done)."""
+        self.close()
+        self.session.close()
+        for t in self._pumps:
+            t.join(5.0)
 
     def close(self) -> None:
         for s in self._subs:
