@@ -14,6 +14,10 @@ last player's step 0.
 --before DIR: A/B against another version of nashnet, interleaved in the same rounds: DIR holds
 a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
 recorder/ copied under nashnet/) that the "before" runs import through PYTHONPATH.
+
+--record --ab-env NASHNET_RECORDER_COUNT_ONLY=1: the floor of recording over Zenoh, a recorder
+that receives and counts every message and writes none of them (what any subscriber to the
+whole run costs: the second destination of every put, and receiving).
 """
 import argparse
 import json

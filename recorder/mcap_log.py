@@ -242,6 +242,9 @@ class McapLogWriter:
         self._fsync = fsync
         self._last_flush = time.time_ns()
         self.messages = 0
+        # a benchmark's floor of recording: every message counted as written, none written (the
+        # recorder's NASHNET_RECORDER_COUNT_ONLY=1; bench_floor.py --ab-env)
+        self.count_only = False
         self.flushes = 0
         self.closed = False
         for name, rec in (metadata or {}).items():
@@ -271,8 +274,10 @@ class McapLogWriter:
             publish_time = stamp_of(data)
             if publish_time is None:
                 publish_time = log_time
-        self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time, sequence=seq & 0xFFFFFFFF)
         self.messages += 1
+        if self.count_only:
+            return seq
+        self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time, sequence=seq & 0xFFFFFFFF)
         if log_time - self._last_flush >= self._flush_ns:
             self.flush()
         return seq

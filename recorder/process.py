@@ -276,6 +276,7 @@ async def run_recorder(
     report_keys = {keys.report(r): r for r in expect}
     out_path = os.fspath(out_path)
     writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync)
+    writer.count_only = os.environ.get("NASHNET_RECORDER_COUNT_ONLY") == "1"
     if receive == "fifo":
         sub = session.declare_subscriber(keys.all(), zenoh.handlers.FifoChannel(fifo_capacity))
         wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, fifo=sub.handler)
