@@ -158,3 +158,16 @@ def test_not_an_mcap_file(tmp_path):
     p.write_bytes(b"hello world, not mcap")
     log = ml.read_log(p)
     assert not log.closed_cleanly and not log.messages and "magic" in log.error
+
+
+def test_a_count_only_writer_counts_every_message_and_writes_none(tmp_path):
+    """The benchmarks' floor of recording: the counts a run's checks compare, no messages."""
+    path = tmp_path / "floor.mcap"
+    w = ml.McapLogWriter(path)
+    w.count_only = True
+    for i in range(5):
+        assert w.write("P/out/1", b"x", 10 + i) == i + 1
+    w.write("P/in/2", b"y", 20)
+    assert w.close() == {"P/out/1": 5, "P/in/2": 1}
+    with open(path, "rb") as fh:
+        assert list(make_reader(fh).iter_messages()) == []
