@@ -31,6 +31,7 @@ import base64
 import json
 import os
 import re
+import secrets
 import shutil
 import subprocess
 import tempfile
@@ -43,6 +44,7 @@ ENV = "NASHNET_CREDENTIALS"
 DIR_NAME = "credentials"
 MAX_FILE_BYTES = 64 * 1024
 _USER = re.compile(r"^(player-[1-9][0-9]{0,5}|jammer|recorder|launcher)$")
+_OPENSSL_AT_ONCE = 32  # openssl processes running together while a run's credentials are made
 _DAYS = 30  # a run's certificates outlive any run, and die with it in practice (the CA key is gone)
 
 
@@ -94,14 +96,29 @@ class RunCredentials:
         return load(self.file_for(role), role)
 
 
-def _openssl(*args: str, cwd: Path) -> None:
+def _openssl_exe() -> str:
     exe = shutil.which("openssl")
     if exe is None:
         raise CredentialsError("openssl: not found on PATH: install it (apt-get install openssl) "
                                "or run with --insecure")
-    r = subprocess.run([exe, *args], cwd=cwd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise CredentialsError(f"openssl {args[0]}: {r.stderr.strip().splitlines()[-1:]}")
+    return exe
+
+
+def _openssl_all(commands: list[list[str]], cwd: Path) -> None:
+    """Run openssl once per argument list, all at once: each is mostly a process's start-up, and
+    one after the other they were most of a run's start-up at N = 10 (bench_floor.py)."""
+    exe = _openssl_exe()
+    failed = None
+    for at in range(0, len(commands), _OPENSSL_AT_ONCE):
+        batch = commands[at:at + _OPENSSL_AT_ONCE]
+        procs = [subprocess.Popen([exe, *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                  text=True) for args in batch]
+        for args, p in zip(batch, procs):
+            err = p.communicate()[1]
+            if p.returncode != 0 and failed is None:
+                failed = f"openssl {args[0]}: {err.strip().splitlines()[-1:]}"
+        if failed:
+            raise CredentialsError(failed)
 
 
 def generate(run_dir: str | os.PathLike, n_players: int) -> RunCredentials:
@@ -113,15 +130,19 @@ def generate(run_dir: str | os.PathLike, n_players: int) -> RunCredentials:
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     with tempfile.TemporaryDirectory(dir=out) as tmp:  # the CA key never leaves this directory
         t = Path(tmp)
-        _openssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", str(_DAYS),
-                 "-subj", "/CN=nashnet-run-ca", cwd=t)
+        # the CA and every role's key and request at once (a request needs no CA), then the signing
+        _openssl_all([["req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", str(_DAYS),
+                       "-subj", "/CN=nashnet-run-ca"]]
+                     + [["req", *ec, "-keyout", f"{u}.key", "-out", f"{u}.csr", "-subj", f"/CN={u}"] for u in users], t)
         (t / "ext.cnf").write_text("basicConstraints=CA:FALSE\nextendedKeyUsage=serverAuth,clientAuth\n"
                                    "subjectAltName=DNS:nashnet\n")
         ca = (t / "ca.pem").read_text()
+        # each its own serial (random, as -CAcreateserial's are): signing all at once, a shared
+        # serial file would be a race
+        _openssl_all([["x509", "-req", "-in", f"{u}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+                       "-set_serial", str(secrets.randbits(63)), "-out", f"{u}.pem", "-days", str(_DAYS),
+                       "-extfile", "ext.cnf"] for u in users], t)
         for u in users:
-            _openssl("req", *ec, "-keyout", f"{u}.key", "-out", f"{u}.csr", "-subj", f"/CN={u}", cwd=t)
-            _openssl("x509", "-req", "-in", f"{u}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-                     "-out", f"{u}.pem", "-days", str(_DAYS), "-extfile", "ext.cnf", cwd=t)
             doc = {"version": 1, "role": role_of(u), "players": n_players, "ca": ca,
                    "cert": (t / f"{u}.pem").read_text(), "key": (t / f"{u}.key").read_text()}
             fd = os.open(out / f"{u}.json", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
