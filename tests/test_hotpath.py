@@ -148,3 +148,9 @@ def test_fuzzed_fields_fast_accepts_only_what_strict_accepts(obj, data):
     else:
         d[name] = data.draw(plain)
     _agree(msgpack.packb(d))
+
+
+def test_a_reader_with_no_senders_is_never_sure_of_a_bundle():
+    r = hotpath.Reader(RUN, n, N, senders=[])
+    assert r.bundle(wire.Bundle.assemble(RUN, 1, 3, [est(4, 3)], []), 1) is None
+    assert r.bundle(wire.Bundle.assemble(RUN, 1, 3, [], [4]), 1) is None

@@ -64,6 +64,9 @@ _from_be = int.from_bytes
 
 
 def _byte_class(values) -> bytes:
+    """A pattern for one byte of ``values`` (none: a pattern that never matches)."""
+    if not values:
+        return rb"(?!)"
     return b"[" + b"".join(re.escape(bytes((v,))) for v in sorted(values)) + b"]"
 
 
@@ -74,7 +77,6 @@ class _Layout:
     every x are finite -- and leaves Python only what needs sets: who sent what."""
 
     def __init__(self, run: str, n: int, N: int):
-        self.n, self.N = n, N
         pre = re.escape(_packb({"v": wire.VERSION, "kind": "est", "run": run})[1:])  # after the map header
         self._est_parts = (
             rb"\x8a" + pre + re.escape(_packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("from")),
