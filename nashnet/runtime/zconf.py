@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import socket
 from collections.abc import Iterable
 from typing import Any
@@ -201,8 +202,6 @@ def free_ports(n: int) -> list[int]:
     another process that binds the same number by hand can take it. All candidates are bound
     together, so the ports are distinct.
     """
-    import random
-
     socks: list[socket.socket] = []
     top = _ephemeral_start()
     try:
