@@ -143,8 +143,10 @@ def test_baseline_runs_over_the_same_network(tmp_path):
 
 def test_malformed_messages_are_dropped_and_counted(tmp_path):
     """Garbage on the players' and the jammer's keys during a run: dropped, counted, and the
-    trajectory is exactly the simulator's."""
-    sc = nashnet.scenario_from_dict(energy_dict(duration=4.0))
+    trajectory is exactly the simulator's. 2,000 steps: the garbage comes from a session that
+    knows only the seed and must find the players and the jammer by gossip first; 400 steps
+    could end before it had (seen in CI, once lockstep ran at ~1,000 steps/s)."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=20.0))
     seed = zconf.free_ports(1)[0]
     run_id = "garbage-test"
     out = {}
@@ -175,8 +177,9 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
 def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
     """Every estimate of player 2 published a second time (a replay, byte for byte): the jammer
     relays each (sender, step) once, counts the copies as duplicate, every per-edge count still
-    adds up, and the run is exactly the simulator's."""
-    sc = nashnet.scenario_from_dict(energy_dict(duration=4.0))
+    adds up, and the run is exactly the simulator's. 2,000 steps, as above: the copying session
+    must first be found by player 2."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=20.0))
     seed = zconf.free_ports(1)[0]
     run_id = "duplicate-test"
     out = {}
