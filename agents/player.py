@@ -95,7 +95,6 @@ class Player:
         # not from a second subscriber on out/* (which doubled every put's destinations)
         self.traj: list[np.ndarray] = []
         self.psi_bytes = None  # (psi_in, psi_out) as sent: rebuilt after either changes
-        self.n_published = 0
         self.finished = None  # asyncio future, set when the last step is taken
         self.failure: str | None = None
         self.started_ns = None
@@ -230,7 +229,6 @@ class Player:
         self.out_pub.put(self.writer.encode(k, k * self.h, self.x, psi[0], psi[1]))
         self.c_sent += 1
         self.traj.append(self.x)  # a step makes a new x: keeping the array is keeping its value
-        self.n_published = k + 1
 
     def handshake(self, k, up):
         pattern = bytes(up)

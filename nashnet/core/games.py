@@ -54,6 +54,9 @@ class Game:
         """Player i's own partial gradient as a function of its estimate vector x^i alone.
 
         This is all a networked player needs to know of the game: its own cost."""
+        g = self.local_scalar(i) if self.dims[i] == 1 else None
+        if g is not None:
+            return lambda x: np.array([g(x)])
         sl = slice(self.offsets[i], self.offsets[i + 1])
 
         def grad(x):
@@ -88,10 +91,6 @@ class EnergyGame(Game):
 
     def jacobian(self, x=None):
         return np.diag(2 * self.a) + self.c * (np.ones((self.N, self.N)) + np.eye(self.N))
-
-    def local(self, i: int):
-        g = self.local_scalar(i)
-        return lambda x: np.array([g(x)])
 
     def local_scalar(self, i: int):
         """Player i's partial alone (the generic ``local`` evaluates all N players' and keeps
@@ -132,10 +131,6 @@ class CournotGame(Game):
 
     def jacobian(self, x=None):
         return np.diag(2 * self.d) + self.f1 * (np.ones((self.N, self.N)) + np.eye(self.N))
-
-    def local(self, i: int):
-        g = self.local_scalar(i)
-        return lambda x: np.array([g(x)])
 
     def local_scalar(self, i: int):
         """As EnergyGame.local_scalar: ``partials``' operations in its order, in floats."""
