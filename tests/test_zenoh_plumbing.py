@@ -87,11 +87,21 @@ def test_free_ports():
     start = zconf._ephemeral_start()
     if start is not None:  # below the range the kernel takes outgoing connections' ports from
         assert all(zconf.LISTEN_PORT_FLOOR <= p < start for p in ports)
+
+
+
+def test_free_ports_never_offers_a_port_in_use(monkeypatch):
     import socket
-    with socket.socket() as held:  # a port in use is never offered
-        held.bind(("127.0.0.1", ports[0]))
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
         held.listen()
-        assert ports[0] not in free_ports(200)
+        port = held.getsockname()[1]
+        # a range of eight with the held port in it: asked for two, it must pick the others
+        monkeypatch.setattr(zconf, "LISTEN_PORT_FLOOR", port)
+        monkeypatch.setattr(zconf, "_ephemeral_start", lambda: port + 8)
+        for _ in range(20):
+            got = free_ports(2)
+            assert port not in got and len(set(got)) == 2  # (were the others taken: the kernel's choice)
 
 
 # ------------------------------------------------------------------ discovery
