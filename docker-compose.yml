@@ -30,7 +30,7 @@ services:
 
   recorder:
     <<: *nashnet
-    command: ["recorder", "--out", "/runs/demo.mcap", "--players", "5", "--expect", "jammer", "-l", "tcp/recorder:7449", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["recorder", "--out", "/runs/demo.mcap", "--players", "5", "--expect", "jammer", "--feed", "tap", "-l", "tcp/recorder:7449", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_RUN: "demo"
       NASHNET_SCENARIO: "/app/scenarios/energy.toml"
@@ -41,7 +41,7 @@ services:
 
   jammer:
     <<: *nashnet
-    command: ["jammer", "--peers", "player/1,player/2,player/3,player/4,player/5,recorder", "-l", "tcp/jammer:7448", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["jammer", "--tap", "--peers", "player/1,player/2,player/3,player/4,player/5,recorder", "-l", "tcp/jammer:7448", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_RUN: "demo"
       NASHNET_SCENARIO: "/app/scenarios/energy.toml"

@@ -9,6 +9,11 @@ of i's in-neighbours are in: the forwarded estimates byte for byte, and the jamm
 One put per receiver and step instead of one per edge (realtime relays at once, a bundle of
 one). Attack on/off events go to ``jam/<i>/<j>``, per edge as before.
 
+With ``--tap`` (a recorded run) it also mirrors that hot traffic to the recorder: every message
+it took on ``out/*`` (verbatim, garbage included) and every bundle it put on ``in/*``, with its
+wall clock, go out together on ``tap/jammer`` every ``TAP_S`` seconds, so that no player's put
+and no bundle has the recorder as a second destination (docs/protocol.md, "Why a tap").
+
 Per edge it counts received (from the sender), forwarded and dropped; a malformed message
 is dropped and counted by reason, never forwarded and never fatal; a second estimate of
 the same sender and step is dropped and counted as ``duplicate``."""
@@ -28,8 +33,52 @@ from ..core.schedule import denied_at
 from ..runtime.node import Node, add_common_args, open_session, process_main
 
 
+class TapBuffer:
+    """What the jammer relayed, waiting for the next ``tap`` (all under the jammer's lock: taps
+    leave in order, and the last one before the jammer's report)."""
+
+    # A tap every 20 ms is ~20 steps of lockstep at N = 5 in one put (~100 items, ~15 KB);
+    # the recorder's MCAP log times are the jammer's clock, so the delay costs the record nothing.
+    TAP_S = float(os.environ.get("NASHNET_TAP_S", 0.02))
+    TAP_BYTES = 48 * 1024  # below Zenoh's 64 KB batch, so that a tap is rarely fragmented
+
+    def __init__(self, pub, run: str, prefix: str):
+        self.pub, self.run, self.cut = pub, run, len(prefix) + 1
+        self.items: list = []
+        self.size = 0
+        self.seq = 0
+        self.n_items = 0
+        self.open = False  # not before the start barrier has seen the recorder listening
+        self.tap_ns = int(self.TAP_S * 1e9)
+        self.last = time.time_ns()  # the wall clock the items carry: one clock read per item
+        self.suffix: dict[str, str] = {}  # key -> key relative to the prefix
+
+    def add(self, key: str, data: bytes) -> None:
+        suffix = self.suffix.get(key)
+        if suffix is None:
+            suffix = key[self.cut:]
+            if len(self.suffix) < 4096:  # garbage keys must not grow it without bound
+                self.suffix[key] = suffix
+        t = time.time_ns()
+        self.items.append([suffix, t, data])
+        self.size += len(data)
+        if self.open and (self.size >= self.TAP_BYTES or t - self.last >= self.tap_ns):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.items:
+            self.pub.put(wire.Tap.pack(self.run, self.seq, self.items))
+            self.seq += 1
+            self.n_items += len(self.items)
+            self.items, self.size = [], 0
+        self.last = time.time_ns()
+
+    def stats(self) -> dict:
+        return {"messages": self.seq, "items": self.n_items, "unsent": len(self.items)}
+
+
 class Jammer:
-    def __init__(self, node: Node, scenario, detection: str):
+    def __init__(self, node: Node, scenario, detection: str, tap: bool = False):
         self.node, self.sc, self.keys = node, scenario, node.keys
         self.N, self.n, self.h = scenario.N, scenario.game.n, scenario.law.h
         self.carrier = detection == "carrier"
@@ -57,6 +106,8 @@ class Jammer:
         # publishers resolved once: the relay is the hot path
         self.in_pub = {}
         self.jam_pub = {}
+        self.tap = TapBuffer(node.publisher(node.keys.tap()), node.keys.run, node.keys.prefix) if tap else None
+        self.in_key = {i: node.keys.inbox(i) for i in self.n_senders}
 
     def declare(self):
         for i, m in self.n_senders.items():
@@ -83,6 +134,8 @@ class Jammer:
 
     def on_estimate(self, key, payload):
         with self.lock:
+            if self.tap is not None:
+                self.tap.add(key, payload)  # as it arrived, before any check: the record is raw
             j = self.src_of_key.get(key)
             k = None if j is None else self.reader.estimate(payload, j)
             rejected = self.node.rejected
@@ -109,6 +162,8 @@ class Jammer:
         lock, so that nothing newer overtakes the backlog)."""
         with self.lock:
             backlog, self.backlog = self.backlog, None
+            if self.tap is not None:
+                self.tap.open = True
             for j, k, payload in backlog:
                 for pub, data in self.relay(j, k, payload):
                     pub.put(data)
@@ -157,7 +212,10 @@ class Jammer:
                     del pending[k]
                     flushed[i] = k
                 if p[0] or p[1]:  # timeout detection, all jammed: nothing to tell i
-                    out.append((pub, wire.Bundle.assemble(self.keys.run, i, k, p[0], p[1])))
+                    b = wire.Bundle.assemble(self.keys.run, i, k, p[0], p[1])
+                    out.append((pub, b))
+                    if self.tap is not None:
+                        self.tap.add(self.in_key[i], b)
         if k >= self.expected_steps - 1 and all(m >= self.expected_steps - 1 for m in self.max_k.values()):
             self.node.loop.call_soon_threadsafe(self.done.set)
         return out
@@ -168,7 +226,15 @@ class Jammer:
                 "dropped": ed(self.dropped), "attacks": ed(self.attacks),
                 "dropped_total": sum(self.dropped), "forwarded_total": sum(self.forwarded),
                 "rejected": self.node.rejected.as_dict(), "wall_s": wall_s,
-                "detection": "carrier" if self.carrier else "timeout"}
+                "detection": "carrier" if self.carrier else "timeout",
+                **({"tap": self.tap.stats()} if self.tap is not None else {})}
+
+    def close_tap(self) -> None:
+        """The last tap, before the report (call under the lock). What arrives later stays
+        unsent, and the recorder's count of that key falls short: the launcher says so."""
+        if self.tap is not None:
+            self.tap.flush()
+            self.tap.open = False
 
 
 def add_jammer_args(p: argparse.ArgumentParser) -> None:
@@ -176,6 +242,9 @@ def add_jammer_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--peers", default="", help="comma-separated roles to wait for (default: every player)")
     p.add_argument("--linger", type=float, default=2.0,
                    help="seconds to keep relaying after the last expected step (late messages)")
+    p.add_argument("--tap", action="store_true",
+                   help="mirror the relayed traffic to the recorder on tap/jammer (its --feed tap); "
+                        "waits for the recorder at the start")
 
 
 async def _amain(args) -> int:
@@ -185,11 +254,13 @@ async def _amain(args) -> int:
     node = None
     try:
         node = Node(session, keys, "jammer")
-        jam = Jammer(node, sc, sc.runtime.detection)
+        jam = Jammer(node, sc, sc.runtime.detection, tap=args.tap)
         jam.declare()
         node.announce()
         peers = [p for p in args.peers.split(",") if p] if args.peers else \
             [player_role(j) for j in range(1, sc.N + 1)]
+        if args.tap and "recorder" not in peers:
+            peers.append("recorder")  # a tap put before its subscription reached us would be lost
         await node.wait_start(peers, args.start_timeout, scenario=sc)
         jam.open_gate()
         t0 = time.perf_counter()
@@ -214,6 +285,7 @@ async def _amain(args) -> int:
         except asyncio.TimeoutError:
             pass
         with jam.lock:
+            jam.close_tap()
             data = jam.report_data(wall)
         await node.finish(data, args.json)
         return 0

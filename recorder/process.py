@@ -2,7 +2,11 @@
 
 Data path, built so that nothing on a Zenoh thread waits for the disk or for the GIL:
 
-* one Zenoh subscriber on ``P/**`` with a ``FifoChannel`` handler: samples wait in Rust, and
+* Zenoh subscribers with ``FifoChannel`` handlers: with ``feed="direct"`` one on ``P/**``;
+  with ``feed="tap"`` (a run whose jammer mirrors its hot traffic, ``nashnet jammer --tap``) one
+  on each key kind but ``out`` and ``in`` (:meth:`Keys.cold`), whose messages come instead
+  inside the jammer's ``tap`` batches and are written one by one, at the jammer's clock, on
+  their own topics: the MCAP is the same either way. Samples wait in Rust, and
   no Python code runs on Zenoh's threads (a Python callback appending to a deque is the
   alternative, ``receive="callback"``; it costs ~3x more CPU per message at 50k msg/s,
   because the GIL then bounces between the Zenoh thread and the writer thread);
@@ -102,8 +106,9 @@ def package_versions() -> dict[str, str]:
 class _Writer(threading.Thread):
     """Drains the received samples into the MCAP writer (and the live sink).
 
-    ``fifo``: a Zenoh ``FifoChannel`` handler, pulled with ``try_recv`` (samples wait in Rust,
+    ``fifos``: Zenoh ``FifoChannel`` handlers, pulled with ``try_recv`` (samples wait in Rust,
     no GIL is taken on the Zenoh thread); ``buf``: the deque a callback appends to.
+    ``tap_key``: messages on it are the jammer's ``tap`` batches, unpacked into their items.
     """
 
     BATCH = 4096
@@ -114,10 +119,10 @@ class _Writer(threading.Thread):
     POLL_S = float(os.environ.get("NASHNET_RECORDER_POLL_S", 0.005))
 
     def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
-                 idle_timeout: float | None, linger: float, *, fifo: Any = None,
-                 buf: collections.deque | None = None) -> None:
+                 idle_timeout: float | None, linger: float, *, fifos: Sequence[Any] = (),
+                 buf: collections.deque | None = None, keys: Keys | None = None, tap: bool = False) -> None:
         super().__init__(name="nashnet-recorder-writer", daemon=True)
-        self.fifo = fifo
+        self.fifos = list(fifos)
         self.buf = buf
         self.writer = writer
         self.report_keys = dict(report_keys)  # key -> role
@@ -135,8 +140,19 @@ class _Writer(threading.Thread):
         self.done = threading.Event()
         self.last_message = time.monotonic()
         self.lock = threading.Lock()  # drain() may also be called from the asyncio side at the end
+        self.tap_key = keys.tap() if tap and keys is not None else None
+        self.prefix = "" if keys is None else keys.prefix + "/"
+        self.run_id = None if keys is None else keys.run
+        self.taps = 0  # tap messages unpacked
+        self.tap_items = 0
+        self.tap_gaps = 0  # taps whose seq skipped ahead (one lost on the way)
+        self.tap_next = 0
+        self.tap_rejected = wire.RejectCounter()
 
     def _write(self, key: str, data: bytes, t: int, batch: list) -> None:
+        if key == self.tap_key:
+            self._unpack_tap(key, data, batch)
+            return
         st = _stamp_of(data)
         if st is None:
             self.no_stamp += 1
@@ -146,26 +162,45 @@ class _Writer(threading.Thread):
         if key in self.report_keys:
             self.reported.append(self.report_keys.pop(key))
 
+    def _unpack_tap(self, key: str, data: bytes, batch: list) -> None:
+        rec = wire.safe_decode(data, self.tap_rejected, run=self.run_id, key=key)
+        if type(rec) is not wire.Tap:
+            return  # dropped and counted; the launcher's per-key counts then say what is missing
+        self.taps += 1
+        if rec.seq != self.tap_next:
+            self.tap_gaps += rec.seq > self.tap_next
+        self.tap_next = max(self.tap_next, rec.seq + 1)
+        prefix = self.prefix
+        msgs = [(prefix + suffix, item, t) for suffix, t, item in rec.items]  # out/in only: never a report
+        self.writer.write_many(msgs)
+        batch += msgs
+        self.tap_items += len(msgs)
+
+    def tap_stats(self) -> dict:
+        return {"messages": self.taps, "items": self.tap_items, "gaps": self.tap_gaps,
+                "rejected": self.tap_rejected.as_dict()}
+
     def drain(self, limit: int | None = None) -> int:
         """Write what is waiting (at most ``limit`` messages); returns how many."""
         with self.lock:
             batch: list = []
             n = 0
             limit = self.BATCH if limit is None else limit
-            if self.fifo is not None:
-                recv = self.fifo.try_recv
+            if self.fifos:
                 now = time.time_ns
                 put = zenoh.SampleKind.PUT
-                while n < limit:
-                    try:
-                        smp = recv()
-                    except zenoh.ZError:  # undeclared and empty
-                        break
-                    if smp is None:
-                        break
-                    if smp.kind == put:
-                        self._write(str(smp.key_expr), smp.payload.to_bytes(), now(), batch)
-                    n += 1
+                for fifo in self.fifos:
+                    recv = fifo.try_recv
+                    while n < limit:
+                        try:
+                            smp = recv()
+                        except zenoh.ZError:  # undeclared and empty
+                            break
+                        if smp is None:
+                            break
+                        if smp.kind == put:
+                            self._write(str(smp.key_expr), smp.payload.to_bytes(), now(), batch)
+                        n += 1
             else:
                 buf = self.buf
                 k = min(len(buf), limit)
@@ -254,6 +289,7 @@ async def run_recorder(
     declare_token: bool = True,
     receive: str = "fifo",
     fifo_capacity: int = 1 << 18,
+    feed: str = "direct",
 ) -> RecorderResult:
     """Record everything under ``keys.all()`` into ``out_path`` until the run ends.
 
@@ -270,6 +306,10 @@ async def run_recorder(
                 back instead of dropping); ``callback``: a callback appending to a deque.
                 Measured here (bench/bench_recorder.py): fifo takes ~3x fewer CPU per message.
                 The receive time is taken when the writer takes the sample off the channel.
+    feed:       ``direct`` (default): subscribe to ``P/**``; ``tap``: the run's jammer mirrors
+                ``out/*`` and ``in/*`` on ``tap/jammer`` (``nashnet jammer --tap``), so subscribe
+                to every other key kind and to the tap (:meth:`Keys.cold`). Measured here
+                (bench/bench_floor.py --record): see the README, "cost of recording".
     """
     t0 = time.monotonic()
     expect = [check_role(r) for r in expect]
@@ -277,9 +317,15 @@ async def run_recorder(
     out_path = os.fspath(out_path)
     writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync)
     writer.count_only = os.environ.get("NASHNET_RECORDER_COUNT_ONLY") == "1"
+    if feed not in ("direct", "tap"):
+        writer.close()
+        raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
+    exprs = keys.cold() if feed == "tap" else [keys.all()]
+    mode = dict(keys=keys, tap=feed == "tap")
     if receive == "fifo":
-        sub = session.declare_subscriber(keys.all(), zenoh.handlers.FifoChannel(fifo_capacity))
-        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, fifo=sub.handler)
+        subs = [session.declare_subscriber(e, zenoh.handlers.FifoChannel(fifo_capacity)) for e in exprs]
+        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger,
+                     fifos=[s.handler for s in subs], **mode)
     elif receive == "callback":
         buf: collections.deque = collections.deque()
         append = buf.append
@@ -290,8 +336,8 @@ async def run_recorder(
             if sample.kind == put:
                 append((str(sample.key_expr), sample.payload.to_bytes(), now()))
 
-        sub = session.declare_subscriber(keys.all(), zenoh.handlers.Callback(on_sample, indirect=False))
-        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf)
+        subs = [session.declare_subscriber(e, zenoh.handlers.Callback(on_sample, indirect=False)) for e in exprs]
+        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf, **mode)
     else:
         writer.close()
         raise ValueError(f"receive must be 'fifo' or 'callback', not {receive!r}")
@@ -325,6 +371,8 @@ async def run_recorder(
         "no_stamp": wt.no_stamp,
         "max_backlog": wt.max_backlog,
         "error": None if wt.error is None else repr(wt.error),
+        "feed": feed,
+        **({"tap": wt.tap_stats()} if feed == "tap" else {}),
     }
     if publish_report:
         report = wire.Report(keys.run, ROLE, data).encode()
@@ -338,10 +386,11 @@ async def run_recorder(
         while time.monotonic() < deadline and writer.counts.get(own, 0) == 0:
             wt.drain_all()
             await asyncio.sleep(0.005)
-    try:
-        sub.undeclare()
-    except Exception:
-        pass
+    for sub in subs:
+        try:
+            sub.undeclare()
+        except Exception:
+            pass
     wt.drain_all()
     live_stats = None
     if rerun_sink is not None:
@@ -415,6 +464,10 @@ def add_recorder_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
                         help="close a chunk at least this often (default 0.5 s)")
     parser.add_argument("--receive", choices=["fifo", "callback"], default="fifo",
                         help="how samples reach the writer thread (default fifo: a Zenoh FifoChannel)")
+    parser.add_argument("--feed", choices=["direct", "tap"], default="direct",
+                        help="direct (default): subscribe to the whole run; tap: take out/* and in/* from the "
+                             "jammer's mirror (start the jammer with --tap), which spares every hot put a "
+                             "second destination")
     parser.add_argument("--fsync", action="store_true", help="fsync at every flush (survive power loss too)")
     return parser
 
@@ -531,7 +584,8 @@ def recorder_main(args: argparse.Namespace) -> int:
         try:
             return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
                                       timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
-                                      flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive)
+                                      flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
+                                      feed=args.feed)
         finally:
             session.close()
 

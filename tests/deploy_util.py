@@ -200,6 +200,11 @@ def check_attach_run(sc, out: dict[str, dict], run_id: str) -> None:
     for role in roles[:-1]:
         sent.update(reports[role]["published"])
     assert sent, "no participant said what it published"
+    # the jammer's taps carried out/* and in/* to the recorder: they are the transport, not the record
+    taps = sent.pop(f"{P}/tap/jammer", None)
+    assert (taps is None) == (rec["data"]["feed"] == "direct"), "a jammer's --tap goes with a recorder's --feed tap"
+    if taps is not None:
+        assert taps == rec["data"]["tap"]["messages"] > 0 and rec["data"]["tap"]["gaps"] == 0
     for key, n in sent.items():
         assert got[key] == n, key
     flags = sum(n for k, n in got.items() if "/flag/" in k)

@@ -36,8 +36,8 @@ def start_participants(procs: Procs, sc, scen, run_id: str, seed: int, mcap=None
     players = [player_role(i) for i in range(1, N + 1)]
     if mcap is not None:
         procs.start("recorder", [*NASHNET, "recorder", *common, "--out", str(mcap), "--players", str(N),
-                                 "--expect", "jammer", "--timeout", "60", *zflags(rec_port)])
-    procs.start("jammer", [*NASHNET, "jammer", *common, "--peers",
+                                 "--expect", "jammer", "--feed", "tap", "--timeout", "60", *zflags(rec_port)])
+    procs.start("jammer", [*NASHNET, "jammer", *common, *(["--tap"] if mcap is not None else []), "--peers",
                            ",".join(players + (["recorder"] if mcap is not None else [])), *zflags(jam_port)])
     for i, port in zip(range(1, N + 1), player_ports):
         procs.start(player_role(i), [*NASHNET, "player", *common, "--id", str(i),

@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import nashnet
 from nashnet.core import wire
 from nashnet.recorder.mcap_log import read_log
@@ -23,7 +25,11 @@ def sent_per_key(reports):
     return sent
 
 
-def test_recorder_holds_every_message_at_full_lockstep_speed(tmp_path):
+@pytest.mark.parametrize("feed", ["tap", "direct"])
+def test_recorder_holds_every_message_at_full_lockstep_speed(tmp_path, monkeypatch, feed):
+    """The same record whether the recorder takes the hot traffic from the jammer's taps (the
+    default) or subscribes to it itself (NASHNET_RECORD_FEED=direct)."""
+    monkeypatch.setenv("NASHNET_RECORD_FEED", feed)
     sc = nashnet.scenario_from_dict(energy_dict(duration=8.0, attack=False))
     res = run(sc, out_dir=tmp_path, record=True, timeout=120)
     assert res.ok, res.problems
@@ -31,9 +37,18 @@ def test_recorder_holds_every_message_at_full_lockstep_speed(tmp_path):
     assert log.closed_cleanly
     got = collections.Counter(m[0] for m in log.messages)
     sent = sent_per_key(res.reports)
+    prefix = f"nashnet/{res.run}"
+    rec, jam = res.reports["recorder"], res.reports["jammer"]
+    assert rec["feed"] == feed
+    if feed == "tap":  # the taps are the transport: their items are in the MCAP, they are not
+        taps = sent.pop(f"{prefix}/tap/jammer")
+        assert taps == jam["tap"]["messages"] == rec["tap"]["messages"] > 0
+        assert rec["tap"]["gaps"] == 0 and rec["tap"]["rejected"]["total"] == 0
+        assert rec["tap"]["items"] == jam["tap"]["items"] == 2 * 5 * sc.steps and jam["tap"]["unsent"] == 0
+    else:
+        assert "tap" not in jam and f"{prefix}/tap/jammer" not in sent
     for key, n in sent.items():
         assert got[key] == n, key
-    prefix = f"nashnet/{res.run}"
     for j in range(1, 6):
         assert got[f"{prefix}/out/{j}"] == sc.steps
     for i in range(1, 6):  # one bundle a receiver and step, holding every in-edge's estimate
@@ -45,7 +60,8 @@ def test_recorder_holds_every_message_at_full_lockstep_speed(tmp_path):
             assert not rec.jam  # no attack
             per_edge.update((rec.dst, e.src) for e in rec.est)
     assert per_edge == {tuple(e): sc.steps for e in sc.edge_index()}
-    # publish time is the sender's stamp, log time the receive time, sequences count up per channel
+    # publish time is the sender's stamp, log time the receive time (the jammer's, for what came in
+    # a tap), sequences count up per channel
     seqs = collections.defaultdict(list)
     for topic, log_time, publish_time, seq, _ in log.messages:
         assert publish_time <= log_time + 5_000_000_000

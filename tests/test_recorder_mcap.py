@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 import msgpack
 import numpy as np
@@ -171,3 +172,55 @@ def test_a_count_only_writer_counts_every_message_and_writes_none(tmp_path):
     assert w.close() == {"P/out/1": 5, "P/in/2": 1}
     with open(path, "rb") as fh:
         assert list(make_reader(fh).iter_messages()) == []
+
+
+def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path):
+    """The batch path for the jammer's taps puts its records straight into python-mcap's open
+    chunk: the file must be the one ``write`` makes, byte for byte (within one chunk), and read
+    back the same across chunks, with python-mcap's own summary agreeing."""
+    now = time.time_ns()  # the flush interval counts from the writer's wall clock
+    msgs = [(key, data, t - 1_800_000_000_000_000_000 + now) for key, data, t, _ in _messages(steps=40)]
+    msgs += [(K.inbox(2), b"\xc1undecodable", msgs[-1][2] + 1)]  # no stamp: publish time = log time
+    md = ml.run_metadata(run=RUN)
+    one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
+    hour = dict(flush_interval=3600)  # chunks end at the same messages, not at clock ticks
+    half = len(msgs) // 2
+    with ml.McapLogWriter(one, md, **hour) as w:
+        for batch in (msgs[:half], msgs[half:]):
+            for topic in dict.fromkeys(m[0] for m in batch):  # write_many declares a batch's new channels first
+                w.channel_id(topic)
+            for m in batch:
+                w.write(*m)
+    with ml.McapLogWriter(many, md, **hour) as w:
+        assert w._fast is not None, "python-mcap's internals changed: write_many falls back to write"
+        assert w.write_many(msgs[:half]) + w.write_many(iter(msgs[half:])) == len(msgs)
+        assert w.write_many([]) == 0
+    # every record, the summary and its offsets: identical
+    assert one.read_bytes() == many.read_bytes()
+
+    # many chunks (a small chunk size), new channels in mid-stream, out-of-order log times
+    small = dict(chunk_size=2048)
+    rng = np.random.default_rng(3)
+    order = rng.permutation(len(msgs))
+    shuffled = [(msgs[i][0], msgs[i][1], msgs[int(i)][2] + int(rng.integers(0, 5000))) for i in order]
+    with ml.McapLogWriter(one, md, **small) as w:
+        for m in shuffled:
+            w.write(*m)
+    with ml.McapLogWriter(many, md, **small) as w:
+        for lo in range(0, len(shuffled), 37):
+            w.write_many(shuffled[lo:lo + 37])
+    a, b = ml.read_log(one), ml.read_log(many)
+    assert a.closed_cleanly and b.closed_cleanly
+    assert [tuple(m) for m in a.messages] == [tuple(m) for m in b.messages]
+    assert a.counts == b.counts
+    with open(many, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary.statistics.message_count == len(msgs)
+    assert summary.statistics.message_start_time == min(m[2] for m in shuffled)
+    assert summary.statistics.message_end_time == max(m[2] for m in shuffled)
+    assert sum(summary.statistics.channel_message_counts.values()) == len(msgs)
+    assert len(summary.chunk_indexes) > 3
+    with open(many, "rb") as fh:  # the seeking reader, by the chunks' message indexes, in log-time order
+        got = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(fh).iter_messages(log_time_order=True)]
+    assert sorted(got, key=lambda r: r[1]) == got and len(got) == len(msgs)
+    assert sorted(got) == sorted((k, t, d) for k, d, t in shuffled)

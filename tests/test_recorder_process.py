@@ -212,3 +212,75 @@ def test_stop_event_closes_the_file_cleanly(tmp_path):
     assert res.stopped_by == "stop" and res.missing == ["player/1"] and res.total == 0
     log = ml.read_log(out)
     assert log.closed_cleanly and log.metadata["counts"] == {}
+
+
+def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly(tmp_path):
+    """feed="tap": the jammer's batches become messages on their own topics at the jammer's
+    clock; a put straight on out/* or in/* never reaches the recorder (that is the point: no
+    second destination for a hot put); a malformed tap is dropped and counted, a skipped seq
+    is counted as a gap; the cold keys are recorded as before."""
+    import numpy as np
+
+    run = "rec-tap"
+    keys = Keys(run)
+    p1, p2 = free_ports(2)
+    out = tmp_path / "tap.mcap"
+    t0 = 1_800_000_000_000_000_000
+
+    def est(j, k):
+        return wire.Estimate(run, j, k, k * 0.01, np.full(2, float(k)), np.zeros(2, np.int8), np.zeros(2, np.int8)).encode()
+
+    taps = []  # (seq, items)
+    for seq in (0, 1, 3):  # 2 never comes: a gap
+        items = []
+        for k in range(seq * 10, seq * 10 + 10):
+            items += [["out/1", t0 + 100 * k, est(1, k)], ["out/2", t0 + 100 * k + 1, est(2, k)],
+                      ["in/1", t0 + 100 * k + 2, wire.Bundle.assemble(run, 1, k, [est(2, k)], [])]]
+        items.append(["out/9x", t0 + 100 * seq * 10 + 5, b"\x93garbage as it arrived"])
+        taps.append((seq, items))
+
+    async def go():
+        s_rec = zenoh.open(loopback_config(p1, []))
+        s_pub = zenoh.open(loopback_config(p2, [p1]))
+        try:
+            ready = asyncio.Event()
+            task = asyncio.create_task(run_recorder(s_rec, keys, ["player/1", "jammer"], out, {}, None, ready=ready,
+                                                    timeout=20, feed="tap"))
+            await ready.wait()
+            await wait_for_roles(s_pub, keys, ["recorder"], 10)
+            pubs = {k: declare_block_publisher(s_pub, k) for k in (keys.tap(), keys.out(1), keys.inbox(2),
+                                                                   keys.report("player/1"), keys.report("jammer"),
+                                                                   keys.jam(1, 2))}
+            for k in (keys.tap(), keys.report("jammer")):
+                await wait_matching(pubs[k], 10)
+            for k in range(50):  # hot keys straight: not subscribed, never recorded
+                pubs[keys.out(1)].put(est(1, k))
+                pubs[keys.inbox(2)].put(b"\x93noise")
+            pubs[keys.jam(1, 2)].put(wire.AttackEvent(run, (1, 2), True, 3, 0.03).encode())
+            for seq, items in taps:
+                pubs[keys.tap()].put(wire.Tap.pack(run, seq, items))
+            pubs[keys.tap()].put(b"\x93not a tap")
+            pubs[keys.tap()].put(wire.Tap.pack(run, 9, [["flag/1/2", 1, b"x"]]))  # out and in only
+            pubs[keys.report("player/1")].put(wire.Report(run, "player/1", {}).encode())
+            pubs[keys.report("jammer")].put(wire.Report(run, "jammer", {}).encode())
+            return await task
+        finally:
+            s_pub.close()
+            s_rec.close()
+
+    res = asyncio.run(go())
+    assert res.stopped_by == "reports" and res.missing == []
+    tap = res.data["tap"]
+    assert tap["messages"] == 3 and tap["gaps"] == 1
+    assert tap["items"] == sum(len(items) for _, items in taps)
+    assert tap["rejected"]["total"] == 2 and tap["rejected"]["reasons"] == {"bad_msgpack": 1, "bad_field:items": 1}
+    log = ml.read_log(out)
+    want = sorted((keys.prefix + "/" + s, t, d) for _, items in taps for s, t, d in items)
+    got = sorted((m.topic, m.log_time, m.data) for m in log.messages
+                 if "/out/" in m.topic or "/in/" in m.topic)
+    assert got == want  # every item, at the jammer's clock; nothing put on out/in directly
+    assert keys.tap() not in log.counts  # a tap is the transport, its items are the record
+    assert log.counts[keys.jam(1, 2)] == 1 and log.counts[keys.report("jammer")] == 1
+    junk = [m for m in log.messages if m.data == b"\x93garbage as it arrived"]
+    assert len(junk) == 3 and all(m.publish_time == m.log_time for m in junk)  # no stamp: the log time
+    assert res.counts == log.counts

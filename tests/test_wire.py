@@ -15,7 +15,7 @@ from nashnet.core import keys as K
 from nashnet.core import wire as W
 from nashnet.core.keys import KeyParseError, Keys, parse_key
 from nashnet.core.wire import (AttackEvent, Bundle, Estimate, Flag, RejectCounter, Report, Start,
-                               Status, WireError, decode, safe_decode)
+                               Status, Tap, WireError, decode, safe_decode)
 
 RUN = "test-run_1"
 KS = Keys(RUN)
@@ -42,6 +42,8 @@ def samples() -> list[tuple[object, str]]:
         (Report(RUN, role="jammer", data={"dropped": 12, "edges": [[1, 2]]}, stamp=5), KS.report("jammer")),
         (Start(RUN, epoch_ns=1_700_000_000_000_000_000, data={"scenario": "x", "blob": b"\x00"}, stamp=6),
          KS.start()),
+        (Tap(RUN, seq=3, items=(("out/3", 10, est().encode()), ("in/1", 11, b"\x93garbage is kept")), stamp=7),
+         KS.tap()),
     ]
 
 
@@ -123,6 +125,7 @@ def mutate(rec, **changes) -> bytes:
 
 _DEL = object()
 EST = est()
+TAP = Tap(RUN, 0, (("out/3", 1, EST.encode()),))
 F64 = np.dtype("<f8")
 
 
@@ -216,6 +219,20 @@ F64 = np.dtype("<f8")
     (mutate(Report(RUN, "jammer"), data={"a": [[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]}),
      {}, "bad_field:data"),
     (mutate(Start(RUN, 0), epoch_ns=-5), {}, "bad_field:epoch_ns"),
+    (TAP.encode(), {"key": "nashnet/" + RUN + "/tap/player/1"}, "bad_key"),  # only the jammer taps
+    (TAP.encode(), {"key": KS.out(3)}, "wrong_key"),
+    (mutate(TAP, items=[]), {}, "bad_field:items"),
+    (mutate(TAP, items={}), {}, "bad_field:items"),
+    (mutate(TAP, items=[["out/1", 1]]), {}, "bad_field:items"),
+    (mutate(TAP, items=[["out/1", 1, b"x", 0]]), {}, "bad_field:items"),
+    (mutate(TAP, items=[["flag/1/2", 1, b"x"]]), {}, "bad_field:items"),  # out and in only
+    (mutate(TAP, items=[["out/*", 1, b"x"]]), {}, "bad_field:items"),  # a concrete key
+    (mutate(TAP, items=[["out/1/2", 1, b"x"]]), {}, "bad_field:items"),
+    (mutate(TAP, items=[["out/1", -1, b"x"]]), {}, "bad_field:items"),
+    (mutate(TAP, items=[["out/1", True, b"x"]]), {}, "bad_field:items"),
+    (mutate(TAP, items=[["out/1", 1, "x"]]), {}, "bad_field:items"),  # bytes, not str
+    (mutate(TAP, seq=-1), {}, "bad_field:seq"),
+    (mutate(TAP, seq=_DEL), {}, "missing_field:seq"),
     ("not bytes", {}, "not_bytes"),
     (None, {}, "not_bytes"),
 ])
@@ -347,7 +364,11 @@ def test_keys_layout():
     assert k.status("jammer") == "nashnet/r1/status/jammer"
     assert k.report("recorder") == "nashnet/r1/report/recorder"
     assert k.start() == "nashnet/r1/ctl/start"
+    assert k.tap() == "nashnet/r1/tap/jammer"
     assert k.all() == "nashnet/r1/**"
+    # a tap-fed recorder hears every key kind but the hot two
+    assert sorted(c.split("/")[2] for c in k.cold()) == sorted(set(K.KEY_KINDS) - {"out", "in", "alive", "start"}
+                                                                | {"ctl"})
     assert k.flags_to(1) == "nashnet/r1/flag/*/1"
     assert k.out_any() == "nashnet/r1/out/*" and k.alive_any() == "nashnet/r1/alive/**"
 
@@ -357,6 +378,7 @@ def test_keys_parse_round_trip():
     cases = [
         (k.out(2), ("out", {"j": 2})),
         (k.inbox(2), ("in", {"i": 2})),
+        (k.tap(), ("tap", {"role": "jammer"})),
         (k.flag(3, 10), ("flag", {"i": 3, "j": 10})),
         (k.jam(2, 1), ("jam", {"i": 2, "j": 1})),
         (k.alive("player/4"), ("alive", {"role": "player/4"})),

@@ -178,15 +178,16 @@ def compose_dict(sc, scenario_arg: str, *, run: str = "demo", router: str = "nas
                             "interval": "1s", "timeout": "2s", "retries": 60}})
         del services["router"]["depends_on"]
     everyone = [player_role(i) for i in range(1, N + 1)]
+    # with a jammer, it mirrors the hot traffic to the recorder in batches (docs/protocol.md, "Why a tap")
     services["recorder"] = nashnet(["recorder", "--out", f"/runs/{run}.mcap", "--players", str(N),
-                                    *(["--expect", "jammer"] if rt.jammer else []),
+                                    *(["--expect", "jammer", "--feed", "tap"] if rt.jammer else []),
                                     *zflags("recorder", PORT["recorder"])], role="recorder",
                                    environment=env, volumes=["./runs:/runs", *mounts],
                                    depends={} if credentials else None)
     if credentials:
         del services["recorder"]["depends_on"]
     if rt.jammer:
-        services["jammer"] = nashnet(["jammer", "--peers", ",".join(everyone + ["recorder"]),
+        services["jammer"] = nashnet(["jammer", "--tap", "--peers", ",".join(everyone + ["recorder"]),
                                       *zflags("jammer", PORT["jammer"])], role="jammer", environment=env,
                                      volumes=mounts)
     for i in range(1, N + 1):

@@ -15,6 +15,7 @@ method                         key                        kind returned by ``par
 ``status(role)``               ``P/status/<role>``        ``"status"``  {role}
 ``report(role)``               ``P/report/<role>``        ``"report"``  {role}
 ``start()``                    ``P/ctl/start``            ``"start"``   {}
+``tap()``                      ``P/tap/jammer``           ``"tap"``     {role}
 ``all()``                      ``P/**``                   (wildcard)
 =============================  =========================  ==========================
 
@@ -47,7 +48,7 @@ __all__ = [
 
 PREFIX = "nashnet"
 ROLES = ("jammer", "recorder", "launcher")  # plus player/<i>
-KEY_KINDS = ("out", "in", "flag", "jam", "alive", "status", "report", "start")
+KEY_KINDS = ("out", "in", "flag", "jam", "alive", "status", "report", "start", "tap")
 
 _RUN_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _NUM_RE = re.compile(r"[1-9][0-9]{0,8}")  # canonical decimal, no leading zero
@@ -147,6 +148,8 @@ def _parse_cached(key: str) -> tuple[str, str, int, int, str | None]:
             return run, kind, 0, 0, role
     elif kind == "ctl" and rest == ["start"]:
         return run, "start", 0, 0, None
+    elif kind == "tap" and rest == ["jammer"]:  # only the relay of the hot traffic mirrors it
+        return run, "tap", 0, 0, "jammer"
     raise KeyParseError(f"not a nashnet key: {key!r}")
 
 
@@ -236,6 +239,11 @@ class Keys:
     def start(self) -> str:
         return f"{self.prefix}/ctl/start"
 
+    def tap(self) -> str:
+        """``P/tap/jammer``: the jammer's mirror of the hot traffic (``out/*``, ``in/*``) for the
+        recorder, many messages in one (docs/protocol.md, "Why a tap")."""
+        return f"{self.prefix}/tap/jammer"
+
     # -- wildcards (for subscribers)
     def all(self) -> str:
         """``P/**``: everything of this run (the recorder's subscription)."""
@@ -248,6 +256,12 @@ class Keys:
     def flags_to(self, j: int) -> str:
         """``P/flag/*/<j>``: every flag addressed to sender j."""
         return f"{self.prefix}/flag/*/{self._p(j)}"
+
+    def cold(self) -> list[str]:
+        """What a recorder fed by the tap subscribes to: every key kind but ``out`` and ``in``
+        (whose messages reach it inside ``tap``), so that no hot put has it as a second
+        destination."""
+        return [f"{self.prefix}/{k}/**" for k in ("flag", "jam", "status", "report", "ctl", "tap")]
 
     def alive_any(self) -> str:
         return f"{self.prefix}/alive/**"

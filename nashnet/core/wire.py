@@ -15,6 +15,7 @@ AttackEvent     attack    edge [i, j], on, k, t
 Status          status    from (role), k, t, data
 Report          report    from (role), data
 Start           start     epoch_ns, data
+Tap             tap       seq, items (list of [key suffix, log time ns, message bytes])
 ==============  ========  ==========================================================
 
 Decoding is strict and raises :class:`WireError` whose ``reason`` is a short code from
@@ -28,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import operator
+import re
 import struct
 import time
 from collections import Counter
@@ -54,6 +56,7 @@ __all__ = [
     "Status",
     "Report",
     "Start",
+    "Tap",
     "Record",
     "KINDS",
     "encode",
@@ -611,8 +614,64 @@ class Start:
         return None
 
 
-Record = Union[Estimate, Bundle, Flag, AttackEvent, Status, Report, Start]
-KINDS: dict[str, type] = {c.KIND: c for c in (Estimate, Bundle, Flag, AttackEvent, Status, Report, Start)}
+# a tap item's key, relative to the run's prefix: what the jammer subscribes to or puts on
+_TAP_SUFFIX = re.compile(r"(?:out|in)/[^/*$?#]{1,64}")
+
+
+@dataclass(frozen=True, slots=True)
+class Tap:
+    """``tap``: a batch of the hot traffic that the jammer relayed, mirrored for the recorder.
+
+    ``items`` are ``(suffix, t, data)``: the key relative to the run's prefix (``out/<j>`` as it
+    arrived, garbage included; ``in/<i>`` as the jammer put it), the jammer's wall clock when it
+    took or sent the message (the MCAP log time) and the message's bytes, verbatim. ``seq``
+    counts the jammer's taps from 0, so a gap is visible."""
+
+    KIND: ClassVar[str] = "tap"
+    _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("seq", "items")
+    _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+
+    run: str
+    seq: int
+    items: tuple = ()
+    stamp: int = field(default_factory=time.time_ns)
+
+    def encode(self) -> bytes:
+        return Tap.pack(self.run, self.seq, self.items, self.stamp)
+
+    @staticmethod
+    def pack(run: str, seq: int, items: Any, stamp: int | None = None) -> bytes:
+        """The jammer's encoder: ``items`` as built (a list of [suffix, t, data] lists), no record."""
+        return _packb({"v": VERSION, "kind": "tap", "run": run,
+                       "stamp": time.time_ns() if stamp is None else _index(stamp),
+                       "seq": _index(seq), "items": items})
+
+    @classmethod
+    def decode(cls, obj: Any, *, n: int | None = None, players: int | None = None) -> "Tap":
+        run, stamp = _envelope(obj, cls)
+        seq = _int(obj, "seq")
+        items = obj["items"]
+        if type(items) is not list or not items:
+            raise WireError("bad_field:items")
+        out = []
+        match = _TAP_SUFFIX.fullmatch
+        for it in items:
+            if type(it) is not list or len(it) != 3:
+                raise WireError("bad_field:items")
+            suffix, t, data = it
+            if type(suffix) is not str or match(suffix) is None or type(t) is not int or t < 0 \
+                    or type(data) is not bytes:
+                raise WireError("bad_field:items")
+            out.append((suffix, t, data))
+        return cls(run, seq, tuple(out), stamp)
+
+    @property
+    def sender(self) -> str:
+        return "jammer"
+
+
+Record = Union[Estimate, Bundle, Flag, AttackEvent, Status, Report, Start, Tap]
+KINDS: dict[str, type] = {c.KIND: c for c in (Estimate, Bundle, Flag, AttackEvent, Status, Report, Start, Tap)}
 
 # which record kinds may arrive on which key kind (docs/protocol.md key table)
 _KEY_KINDS: dict[str, tuple[str, ...]] = {
@@ -623,6 +682,7 @@ _KEY_KINDS: dict[str, tuple[str, ...]] = {
     "status": ("status",),
     "report": ("report",),
     "start": ("start",),
+    "tap": ("tap",),
     "alive": (),
 }
 
@@ -662,6 +722,8 @@ def _check_key(rec: Record, key: str) -> None:
         ok = rec.edge == (i, j)
     elif kind in ("status", "report"):
         ok = rec.role == role
+    elif kind == "tap":
+        ok = role == "jammer"
     else:
         ok = True
     if not ok:
@@ -799,6 +861,12 @@ def _build_schema() -> dict:
         "status": {"from": role, "k": uint, "t": num, "data": data},
         "report": {"from": role, "data": data},
         "start": {"epoch_ns": uint, "data": data},
+        "tap": {"seq": dict(uint, description="the jammer's taps, counted from 0"),
+                "items": {"type": "array", "minItems": 1,
+                          "items": {"type": "array", "minItems": 3, "maxItems": 3,
+                                    "prefixItems": [{"type": "string", "pattern": r"^(out|in)/[^/*$?#]{1,64}$"},
+                                                    uint, {"type": "string", "contentEncoding": "msgpack-bin"}]},
+                          "description": "[key suffix, log time ns, message bytes]: hot traffic the jammer relayed"}},
     }
     defs = {}
     for kind, props in kinds.items():

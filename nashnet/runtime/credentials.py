@@ -16,7 +16,7 @@ certificate, its certificate and its private key, and is all a participant needs
 The ACL (:func:`acl_config`) is ``default_permission: deny`` on ingress with allows per role;
 an ACL acts only on the node that holds it, so every participant holds the same rules:
 
-- only the jammer may put on ``in/**`` and ``jam/**``;
+- only the jammer may put on ``in/**``, ``jam/**`` and ``tap/jammer``;
 - only player i on ``out/<i>`` and ``flag/<i>/*``;
 - only the launcher on ``ctl/**``;
 - each role only its own ``status/``, ``report/`` and ``alive/`` keys.
@@ -212,7 +212,7 @@ def own_keys(role: str) -> tuple[list[str], list[str]]:
         i = role.split("/")[1]
         own += [f"{p}/out/{i}", f"{p}/flag/{i}/*"]
     elif role == "jammer":
-        own += [f"{p}/in/**", f"{p}/jam/**"]
+        own += [f"{p}/in/**", f"{p}/jam/**", f"{p}/tap/jammer"]
     elif role == "launcher":
         own += [f"{p}/ctl/**"]
     return own, [f"{p}/alive/{role}"]

@@ -278,17 +278,22 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         port_of = dict(zip(all_roles, ports[1:]))
+        # a recorded run's jammer mirrors the hot traffic to the recorder in batches (one put per
+        # 20 ms instead of a second destination for every put); NASHNET_RECORD_FEED=direct: the A/B
+        tap = record and rt.jammer and os.environ.get("NASHNET_RECORD_FEED", "tap") == "tap"
         if attach:
             pass  # the participants were started elsewhere
         elif record:
             argv = base + ["recorder", *common, "--out", str(mcap_path), "--rerun", rerun,
+                           "--feed", "tap" if tap else "direct",
                            *[a for r in roles for a in ("--expect", r)], *zargs(port_of["recorder"])]
             children.spawn("recorder", argv, env)
         # who waits for whom before step 0: everyone it sends to must be known to it
         rec_role = ["recorder"] if record else []
         if rt.jammer and not attach:
             peers = ",".join([player_role(i) for i in range(1, N + 1)] + rec_role)
-            children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *zargs(port_of["jammer"])], env)
+            children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *(["--tap"] if tap else []),
+                                             *zargs(port_of["jammer"])], env)
         for i in range(1, N + 1) if not attach else ():
             nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
             peers = ",".join((["jammer"] if rt.jammer else []) + rec_role + [player_role(j + 1) for j in nb])
@@ -384,9 +389,16 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     return res
 
 
-def _check_recorded(recorded: dict, reports: dict, start_count: int) -> list[str]:
+def _check_recorded(recorded: dict, reports: dict, start_count: int, tap: dict | None = None) -> list[str]:
     """The MCAP holds exactly what was sent on each key: every participant's own count of
-    what it published (its report's ``published``) against the recorder's count per key."""
+    what it published (its report's ``published``) against the recorder's count per key.
+    ``tap``: the recorder's count of the jammer's taps (not written as such: their items are),
+    checked against the jammer's count of the taps it put."""
+    recorded = dict(recorded)
+    if tap is not None:
+        for key in (reports.get("jammer") or {}).get("published", {}):
+            if key.endswith("/tap/jammer"):
+                recorded[key] = tap.get("messages", 0)
     sent: dict[str, int] = {}
     for role, rep in reports.items():
         if role != "recorder":
@@ -469,7 +481,7 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
         messages["recorded"] = None if rec is None else rec.get("total")
         if rec is not None:
             messages["recorded_est"] = rec.get("est_out")
-            problems += _check_recorded(rec.get("counts", {}), reports, start_count)
+            problems += _check_recorded(rec.get("counts", {}), reports, start_count, rec.get("tap"))
     algorithm = sc.law.kind if sc.law.kind == "resilient" else f"baseline/{sc.law.on_loss}"
     return RunResult(scenario=sc.name, algorithm=algorithm, run=run_id, ne=sc.x_star.tolist(),
                      final_estimates=finals, relative_error=final_err, time_to_tol=ttt, steps=steps, tol=tol,
