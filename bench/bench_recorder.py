@@ -111,13 +111,25 @@ def writer_alone(tmp: str, n: int = 200_000) -> dict:
     msgs = [(keys.out(1 + i % 5), wire.Estimate("w", 1 + i % 5, i // 5, i * 0.01, np.arange(5.0) + i, z, z).encode())
             for i in range(n)]
     path = os.path.join(tmp, "writer.mcap")
-    t0 = time.perf_counter()
-    with McapLogWriter(path) as w:
-        now = time.time_ns
-        for k, d in msgs:
-            w.write(k, d, now())
-    dt = time.perf_counter() - t0
-    return {"messages": n, "seconds": round(dt, 3), "msgs_per_s": round(n / dt), "bytes": os.path.getsize(path)}
+    out = {"messages": n}
+    # one message at a time (write, as the direct feed does), and in batches of 200 (write_many, as
+    # a jammer's tap of ~20 lockstep steps arrives), interleaved twice
+    for rnd in range(2):
+        for how in ("write", "write_many"):
+            t0 = time.perf_counter()
+            with McapLogWriter(path) as w:
+                now = time.time_ns
+                if how == "write":
+                    for k, d in msgs:
+                        w.write(k, d, now())
+                else:
+                    for lo in range(0, n, 200):
+                        t = now()
+                        w.write_many([(k, d, t) for k, d in msgs[lo:lo + 200]])
+            dt = time.perf_counter() - t0
+            out.setdefault(how, []).append({"seconds": round(dt, 3), "msgs_per_s": round(n / dt)})
+    out["bytes"] = os.path.getsize(path)
+    return out
 
 
 def main() -> int:
@@ -161,7 +173,9 @@ def main() -> int:
         return 0
     w = results["writer_alone"]
     print(f"load average before: {load}; recorder start-up+shut-down CPU {b0} s (live: {b1} s), subtracted below")
-    print(f"McapLogWriter alone: {w['msgs_per_s']:,} msg/s ({w['messages']:,} messages in {w['seconds']} s)")
+    for how in ("write", "write_many"):
+        print(f"McapLogWriter alone, {how}: " + " / ".join(f"{r['msgs_per_s']:,}" for r in w[how])
+              + f" msg/s ({w['messages']:,} messages)")
     for name, r in runs:
         print(f"{name}:")
         print(f"  sent {r['sent']:,}, recorded {r['recorded']:,}, lost {r['lost']}; publisher {r['publisher_rate']:,} msg/s, "

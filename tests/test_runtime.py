@@ -117,8 +117,11 @@ def test_realtime_converges_and_reports_jitter(tmp_path):
     d = energy_dict(duration=60.0, attack=True, mode="realtime", rate_hz=300)
     d["algorithm"]["step"] = 0.02
     sc = nashnet.scenario_from_dict(d)
-    res = run(sc, out_dir=tmp_path, record=False, timeout=120)
+    res = run(sc, out_dir=tmp_path, record=True, timeout=120)  # recorded: the jammer taps one relay at a time
     rt = res.to_dict()["realtime"]
+    assert not [p for p in res.problems if "recorded" in p or "recorder" in p], res.problems
+    rec = res.reports["recorder"]
+    assert rec["feed"] == "tap" and rec["tap"]["items"] == res.reports["jammer"]["tap"]["items"] > sc.steps
     if any("could not keep 300 Hz" in p for p in res.problems):
         # a machine too loaded for the rate: the run says so and fails, never passes as normal
         assert not res.ok and sum(r["ticks_late"] for r in rt.values()) > 0.01 * sc.steps
