@@ -12,6 +12,7 @@ steps/s x the window).
 import argparse
 import collections
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -90,6 +91,9 @@ def main():
     ap.add_argument("--steps", type=int, default=12000)
     ap.add_argument("--rate", type=int, default=100, help="py-spy samples per second")
     a = ap.parse_args()
+    spy = shutil.which("py-spy") or shutil.which("py-spy", path=os.path.dirname(sys.executable))
+    if spy is None:  # before any run starts: nothing to stop half-way
+        sys.exit("profile_lockstep: py-spy not found on PATH or beside this Python: pip install py-spy")
     tmp = tempfile.mkdtemp(prefix="nashnet-prof-")
     sc = scenario(a.players, a.steps, a.attack)
     box = {}
@@ -111,7 +115,7 @@ def main():
     spies, logs = {}, {}
     for p, role in pids.items():
         out = os.path.join(tmp, f"{role.replace('/', '-')}.raw")
-        spies[p] = (subprocess.Popen(["py-spy", "record", "-r", str(a.rate), "-d", str(int(a.seconds)),
+        spies[p] = (subprocess.Popen([spy, "record", "-r", str(a.rate), "-d", str(int(a.seconds)),
                                       "-f", "raw", "-o", out, "--pid", str(p), "--nonblocking"],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), out)
     for p, (sp, out) in spies.items():

@@ -129,3 +129,27 @@ def test_attach_notices_a_participant_that_dies(tmp_path):
     err = procs.stderr("coordinator")
     assert "player/3 went away (its liveliness token was dropped) before it reported" in err, err
     assert waited < 15, waited  # not the 60 s --timeout
+
+
+def test_a_jammer_and_recorder_started_with_mismatched_tap_flags_are_named():
+    """Hand-made deployments: --tap on the jammer goes with --feed tap on the recorder. Either
+    one alone is said, with the fix, beside the per-key counts that then fall short."""
+    from nashnet.runtime.launcher import _check_recorded
+
+    P = "nashnet/r"
+    players = {"player/1": {"published": {f"{P}/out/1": 10}}}
+    # the recorder waits for taps that never come
+    probs = _check_recorded({}, {**players, "jammer": {"published": {f"{P}/in/1": 10}}}, 0,
+                            tap={"messages": 0})
+    assert "start it with --tap" in probs[0]
+    assert f"{P}/out/1: sent 10, recorded 0" in probs and f"{P}/in/1: sent 10, recorded 0" in probs
+    # the jammer taps, the recorder also subscribed to everything
+    jam = {"published": {f"{P}/in/1": 10, f"{P}/tap/jammer": 2}}
+    rec = {f"{P}/out/1": 10, f"{P}/in/1": 10, f"{P}/tap/jammer": 2}
+    probs = _check_recorded(rec, {**players, "jammer": jam}, 0)
+    assert len(probs) == 1 and "both with, or both without" in probs[0]
+    # matched: nothing to say, and a lost tap is a count that falls short
+    tapped = {f"{P}/out/1": 10, f"{P}/in/1": 10}
+    assert _check_recorded(tapped, {**players, "jammer": jam}, 0, tap={"messages": 2}) == []
+    assert _check_recorded(tapped, {**players, "jammer": jam}, 0, tap={"messages": 1}) == [
+        f"{P}/tap/jammer: sent 2, recorded 1"]

@@ -394,17 +394,22 @@ def _check_recorded(recorded: dict, reports: dict, start_count: int, tap: dict |
     what it published (its report's ``published``) against the recorder's count per key.
     ``tap``: the recorder's count of the jammer's taps (not written as such: their items are),
     checked against the jammer's count of the taps it put."""
-    recorded = dict(recorded)
+    recorded, problems = dict(recorded), []
+    jammer_taps = [k for k in (reports.get("jammer") or {}).get("published", {}) if k.endswith("/tap/jammer")]
     if tap is not None:
-        for key in (reports.get("jammer") or {}).get("published", {}):
-            if key.endswith("/tap/jammer"):
-                recorded[key] = tap.get("messages", 0)
+        if not jammer_taps and "jammer" in reports:
+            problems.append("the recorder took out/* and in/* from the jammer's tap (--feed tap), but the jammer "
+                            "did not tap: start it with --tap, or the recorder without --feed tap")
+        for key in jammer_taps:
+            recorded[key] = tap.get("messages", 0)
+    elif jammer_taps:
+        problems.append("the jammer tapped (--tap) but the recorder subscribed to everything (no --feed tap), so "
+                        "the MCAP holds the taps beside the messages in them: start both with, or both without")
     sent: dict[str, int] = {}
     for role, rep in reports.items():
         if role != "recorder":
             for key, n in rep.get("published", {}).items():
                 sent[key] = sent.get(key, 0) + n
-    problems = []
     for key in sorted(set(sent) | set(recorded)):
         kind = key.split("/")[2] if key.count("/") >= 2 else ""
         if kind == "report" or key.endswith("/status/recorder"):
