@@ -48,6 +48,7 @@ class TapBuffer:
         self.size = 0
         self.seq = 0
         self.n_items = 0
+        self.skipped = 0  # messages on keys a tap cannot carry (never one of ours)
         self.open = False  # not before the start barrier has seen the recorder listening
         self.tap_ns = int(self.TAP_S * 1e9)
         self.last = time.time_ns()  # the wall clock the items carry: one clock read per item
@@ -57,6 +58,9 @@ class TapBuffer:
         suffix = self.suffix.get(key)
         if suffix is None:
             suffix = key[self.cut:]
+            if not wire.tap_suffix_ok(suffix):  # a key no tap may carry (only a forger's): counted, not sent
+                self.skipped += 1
+                return
             if len(self.suffix) < 4096:  # garbage keys must not grow it without bound
                 self.suffix[key] = suffix
         t = time.time_ns()
@@ -74,7 +78,7 @@ class TapBuffer:
         self.last = time.time_ns()
 
     def stats(self) -> dict:
-        return {"messages": self.seq, "items": self.n_items, "unsent": len(self.items)}
+        return {"messages": self.seq, "items": self.n_items, "unsent": len(self.items), "skipped": self.skipped}
 
 
 class Jammer:

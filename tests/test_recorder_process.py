@@ -284,3 +284,40 @@ def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly
     junk = [m for m in log.messages if m.data == b"\x93garbage as it arrived"]
     assert len(junk) == 3 and all(m.publish_time == m.log_time for m in junk)  # no stamp: the log time
     assert res.counts == log.counts
+
+
+def test_the_jammers_tap_buffer_batches_in_order_and_leaves_out_what_no_tap_can_carry():
+    """The jammer's side of the tap, on its own (its puts collected in a list): nothing leaves
+    before the start gate opens; then a tap leaves when 20 ms have passed or 48 KB are waiting,
+    with seq counting up and every item verbatim; a key no tap may carry is counted, not sent
+    (one odd key must not make the recorder reject a whole tap)."""
+    from nashnet.attacker.jammer import TapBuffer
+
+    class Sink:
+        def __init__(self):
+            self.sent = []
+
+        def put(self, data):
+            self.sent.append(data)
+
+    keys = Keys("tb")
+    sink = Sink()
+    tb = TapBuffer(sink, keys.run, keys.prefix)
+    tb.add(keys.out(1), b"before the gate")
+    time.sleep(0.03)
+    tb.add(keys.out(2), b"still before")
+    assert sink.sent == []  # the recorder may not be listening yet
+    tb.open = True
+    tb.add(keys.inbox(1), b"x" * 10)  # 20 ms have passed since the buffer began: all three go
+    tb.add(f"{keys.prefix}/out/" + "y" * 300, b"a forger's key")  # too long for a tap: skipped
+    for i in range(60):  # 60 KB at once: at least one tap leaves for its size
+        tb.add(keys.out(3), bytes(1024))
+    tb.flush()
+    taps = [wire.decode(d, run=keys.run, key=keys.tap()) for d in sink.sent]
+    assert [t.seq for t in taps] == list(range(len(taps))) and len(taps) >= 3
+    items = [it for t in taps for it in t.items]
+    assert [(s, d) for s, _, d in items[:3]] == [("out/1", b"before the gate"), ("out/2", b"still before"),
+                                                 ("in/1", b"x" * 10)]
+    assert len(items) == 63 and all(s == "out/3" for s, _, _ in items[3:])
+    assert [t for _, t, _ in items] == sorted(t for _, t, _ in items)  # the jammer's clock, in order
+    assert tb.stats() == {"messages": len(taps), "items": 63, "unsent": 0, "skipped": 1}

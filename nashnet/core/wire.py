@@ -615,7 +615,13 @@ class Start:
 
 
 # a tap item's key, relative to the run's prefix: what the jammer subscribes to or puts on
-_TAP_SUFFIX = re.compile(r"(?:out|in)/[^/*$?#]{1,64}")
+_TAP_SUFFIX = re.compile(r"(?:out|in)/[^/*$?#]{1,256}")
+
+
+def tap_suffix_ok(suffix: str) -> bool:
+    """Whether a key suffix may travel in a ``tap`` (the jammer leaves out, and counts, any other:
+    one odd key must not make the recorder reject the whole tap)."""
+    return _TAP_SUFFIX.fullmatch(suffix) is not None
 
 
 @dataclass(frozen=True, slots=True)
@@ -864,7 +870,7 @@ def _build_schema() -> dict:
         "tap": {"seq": dict(uint, description="the jammer's taps, counted from 0"),
                 "items": {"type": "array", "minItems": 1,
                           "items": {"type": "array", "minItems": 3, "maxItems": 3,
-                                    "prefixItems": [{"type": "string", "pattern": r"^(out|in)/[^/*$?#]{1,64}$"},
+                                    "prefixItems": [{"type": "string", "pattern": r"^(out|in)/[^/*$?#]{1,256}$"},
                                                     uint, {"type": "string", "contentEncoding": "msgpack-bin"}]},
                           "description": "[key suffix, log time ns, message bytes]: hot traffic the jammer relayed"}},
     }
