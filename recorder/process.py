@@ -108,8 +108,8 @@ class _Writer(threading.Thread):
 
     ``fifos``: Zenoh ``FifoChannel`` handlers, pulled with ``try_recv`` (samples wait in Rust,
     no GIL is taken on the Zenoh thread); ``buf``: the deque a callback appends to.
-    ``tap_key``: messages on it are the jammer's ``tap`` batches, unpacked into their items.
-    """
+    ``tap`` (with ``keys``): messages on ``keys.tap()`` are the jammer's batches, unpacked into
+    their items, each written on its own topic (:meth:`McapLogWriter.write_many`)."""
 
     BATCH = 4096
     # Between drains. Each wake-up of this thread costs a context switch and the GIL on the
