@@ -98,7 +98,7 @@ _MSG_RECORD = struct.Struct("<BQHIQQ")  # MCAP message record: opcode, length, c
 
 
 def _fast_path(writer: Writer, chunk_size: int) -> tuple | None:
-    """(chunk builder, statistics, its buffer, chunk size) of python-mcap's ``Writer`` if they
+    """(chunk builder, statistics, the chunk's record builder, chunk size) of python-mcap's ``Writer`` if they
     are what :meth:`McapLogWriter.write_many` was written against, else None."""
     chunk = getattr(writer, "_Writer__chunk_builder", None)
     stats = getattr(writer, "_Writer__statistics", None)
@@ -308,7 +308,8 @@ class McapLogWriter:
         stamp, else the log time), as :meth:`write` would one by one; returns how many.
 
         The same bytes on disk as :meth:`write` (tests/test_recorder_mcap.py compares the files),
-        at ~a third of its CPU: python-mcap builds a record object and makes six small writes per
+        at ~40 % of its CPU (bench/bench_recorder.py: 407,000-435,000 against 166,000-168,000 msg/s
+        here): python-mcap builds a record object and makes six small writes per
         message, which made its ``add_message`` the recorder's largest cost once the jammer's
         taps came in batches. The records go straight into python-mcap's open chunk, with its
         message index and statistics kept as ``add_message`` keeps them; with a python-mcap
