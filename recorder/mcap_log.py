@@ -267,7 +267,9 @@ class McapLogWriter:
         self.count_only = False
         self.flushes = 0
         self.closed = False
-        self._fast = _fast_path(self._writer, chunk_size)
+        # NASHNET_MCAP_BATCH=0: write_many goes message by message through write (the A/B of
+        # bench_floor.py --record --ab-env)
+        self._fast = None if os.environ.get("NASHNET_MCAP_BATCH") == "0" else _fast_path(self._writer, chunk_size)
         for name, rec in (metadata or {}).items():
             self.write_metadata(name, rec)
         for a in attachments:

@@ -224,3 +224,15 @@ def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path):
         got = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(fh).iter_messages(log_time_order=True)]
     assert sorted(got, key=lambda r: r[1]) == got and len(got) == len(msgs)
     assert sorted(got) == sorted((k, t, d) for k, d, t in shuffled)
+
+
+def test_write_many_without_the_batch_path_is_write_one_by_one(tmp_path, monkeypatch):
+    """NASHNET_MCAP_BATCH=0 (the benchmarks' A/B), or a python-mcap whose internals differ:
+    write_many goes through write, and the file is the same."""
+    monkeypatch.setenv("NASHNET_MCAP_BATCH", "0")
+    msgs = [(key, data, t) for key, data, t, _ in _messages(steps=20)]
+    with ml.McapLogWriter(tmp_path / "slow.mcap") as w:
+        assert w._fast is None
+        assert w.write_many(iter(msgs)) == len(msgs)
+    log = ml.read_log(tmp_path / "slow.mcap")
+    assert [(m.topic, m.data, m.log_time) for m in log.messages] == msgs
