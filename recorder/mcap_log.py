@@ -369,7 +369,9 @@ class McapLogWriter:
         self.messages += n
         if chunk.count > chunk_size:
             self._writer._Writer__maybe_finalize_chunk()
-        if hi - self._last_flush >= self._flush_ns:
+        # by this host's clock, not the items' log times: those are the jammer's, and a jammer on
+        # another host whose clock is off would otherwise flush every batch, or never
+        if time.time_ns() - self._last_flush >= self._flush_ns:
             self.flush()
         return n
 

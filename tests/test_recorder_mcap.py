@@ -236,3 +236,20 @@ def test_write_many_without_the_batch_path_is_write_one_by_one(tmp_path, monkeyp
         assert w.write_many(iter(msgs)) == len(msgs)
     log = ml.read_log(tmp_path / "slow.mcap")
     assert [(m.topic, m.data, m.log_time) for m in log.messages] == msgs
+
+
+def test_write_many_flushes_by_this_hosts_clock_not_by_the_items_log_times(tmp_path):
+    """A tap's log times are the jammer's clock: one an hour ahead (or behind) of the recorder's
+    must neither flush every batch nor stop the periodic flush."""
+    msgs = [(key, data, t) for key, data, t, _ in _messages(steps=10)]
+    for skew in (3600 * 10**9, -3600 * 10**9):
+        with ml.McapLogWriter(tmp_path / "skew.mcap", flush_interval=0.05) as w:
+            f0 = w.flushes
+            now = time.time_ns()
+            for b in range(4):  # four batches at once: no flush due
+                w.write_many([(k, d, now + skew + b) for k, d, _ in msgs])
+            assert w.flushes == f0
+            time.sleep(0.06)
+            w.write_many([(k, d, now + skew) for k, d, _ in msgs])  # 60 ms later: one flush
+            assert w.flushes == f0 + 1
+        assert ml.read_log(tmp_path / "skew.mcap").closed_cleanly
