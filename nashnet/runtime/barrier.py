@@ -76,55 +76,80 @@ async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str
 
     A token that disappears before all are present no longer counts. Raises
     :class:`BarrierTimeout` (a TimeoutError naming the missing roles) after ``timeout`` s.
+
+    The subscriber's events alone can be wrong: measured here (zenoh 1.10), a token undeclared
+    just as the subscriber is declared can come in its history and its DELETE never follow. So
+    a fresh liveliness query settles every token that has had no event since the query went
+    out: while waiting (every ``_REQUERY_S``) and once more before returning.
     """
     loop = asyncio.get_running_loop()
     want = {keys.alive(r): r for r in roles}  # validates the roles
-    present: set[str] = set()
-    seen_live: set[str] = set()  # keys with a subscriber event: newer than any get reply
-    done: asyncio.Future = loop.create_future()
     if not want:
         return set()
-
-    def check() -> None:
-        if len(present) == len(want) and not done.done():
-            done.set_result(None)
+    present: set[str] = set()
+    last_event: dict[str, float] = {}  # key -> loop time of its last subscriber event
+    changed = asyncio.Event()
 
     def on_event(key: str, alive: bool) -> None:  # on the loop
         role = want.get(key)
         if role is None:
             return
-        seen_live.add(key)
+        last_event[key] = loop.time()
         if alive:
             present.add(role)
         else:
             present.discard(role)
-        check()
-
-    def on_snapshot(key: str) -> None:  # on the loop
-        role = want.get(key)
-        if role is not None and key not in seen_live:
-            present.add(role)
-            check()
+        changed.set()
 
     def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread
         _safe_call(loop, on_event, str(sample.key_expr), sample.kind == _PUT)
 
-    def on_reply(reply: zenoh.Reply) -> None:  # zenoh thread
-        sample = reply.ok
-        if sample is not None:
-            _safe_call(loop, on_snapshot, str(sample.key_expr))
-
     lv = session.liveliness()
+
+    async def settle(wait: float) -> None:
+        """Query the tokens; each wanted key with no event since the query is what it says."""
+        asked, seen, over = loop.time(), set(), loop.create_future()
+
+        def on_reply(reply: zenoh.Reply) -> None:  # zenoh thread
+            sample = reply.ok
+            if sample is not None:
+                _safe_call(loop, seen.add, str(sample.key_expr))
+
+        def on_end() -> None:  # zenoh thread, after the last reply
+            _safe_call(loop, lambda: over.done() or over.set_result(None))
+
+        lv.get(keys.alive_any(), _Callback(on_reply, on_end, indirect=False), timeout=max(0.1, min(wait, 10.0)))
+        try:
+            await asyncio.wait_for(over, wait + 0.5)
+        except TimeoutError:
+            return  # no answer in time: nothing learnt
+        for key, role in want.items():
+            if last_event.get(key, -1.0) < asked:
+                (present.add if key in seen else present.discard)(role)
+
     sub = lv.declare_subscriber(keys.alive_any(), _Callback(on_sample, indirect=False), history=True)
     try:
-        lv.get(keys.alive_any(), _Callback(on_reply, indirect=False), timeout=max(0.1, min(timeout, 10.0)))
-        try:
-            await asyncio.wait_for(done, timeout)
-        except TimeoutError:
-            raise BarrierTimeout(set(want.values()) - present, timeout, keys.run) from None
-        return set(present)
+        deadline = loop.time() + timeout
+        await settle(max(0.1, min(timeout, 10.0)))
+        while True:
+            left = deadline - loop.time()
+            if len(present) == len(want):
+                await settle(max(0.1, min(left, 2.0)))  # confirm: a stale history event must not start a run
+                if len(present) == len(want):
+                    return set(present)
+                left = deadline - loop.time()
+            if left <= 0:
+                raise BarrierTimeout(set(want.values()) - present, timeout, keys.run)
+            changed.clear()
+            try:
+                await asyncio.wait_for(changed.wait(), min(_REQUERY_S, left))
+            except TimeoutError:
+                await settle(max(0.1, min(deadline - loop.time(), 2.0)))
     finally:
         sub.undeclare()
+
+
+_REQUERY_S = 0.25  # while waiting, how often the tokens are queried afresh
 
 
 class AsyncSubscriber:
