@@ -130,7 +130,7 @@ async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str
     sub = lv.declare_subscriber(keys.alive_any(), _Callback(on_sample, indirect=False), history=True)
     try:
         deadline = loop.time() + timeout
-        await settle(max(0.1, min(timeout, 10.0)))
+        await settle(max(0.1, min(timeout, 2.0)))  # a query nobody finishes must not hold the barrier
         while True:
             left = deadline - loop.time()
             if len(present) == len(want):
