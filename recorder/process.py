@@ -321,11 +321,11 @@ async def run_recorder(
         writer.close()
         raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
     exprs = keys.cold() if feed == "tap" else [keys.all()]
-    mode = dict(keys=keys, tap=feed == "tap")
+    feed_kw = dict(keys=keys, tap=feed == "tap")
     if receive == "fifo":
         subs = [session.declare_subscriber(e, zenoh.handlers.FifoChannel(fifo_capacity)) for e in exprs]
         wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger,
-                     fifos=[s.handler for s in subs], **mode)
+                     fifos=[s.handler for s in subs], **feed_kw)
     elif receive == "callback":
         buf: collections.deque = collections.deque()
         append = buf.append
@@ -337,7 +337,7 @@ async def run_recorder(
                 append((str(sample.key_expr), sample.payload.to_bytes(), now()))
 
         subs = [session.declare_subscriber(e, zenoh.handlers.Callback(on_sample, indirect=False)) for e in exprs]
-        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf, **mode)
+        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf, **feed_kw)
     else:
         writer.close()
         raise ValueError(f"receive must be 'fifo' or 'callback', not {receive!r}")

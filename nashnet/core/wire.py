@@ -870,7 +870,7 @@ def _build_schema() -> dict:
         "tap": {"seq": dict(uint, description="the jammer's taps, counted from 0"),
                 "items": {"type": "array", "minItems": 1,
                           "items": {"type": "array", "minItems": 3, "maxItems": 3,
-                                    "prefixItems": [{"type": "string", "pattern": r"^(out|in)/[^/*$?#]{1,256}$"},
+                                    "prefixItems": [{"type": "string", "pattern": f"^{_TAP_SUFFIX.pattern}$"},
                                                     uint, {"type": "string", "contentEncoding": "msgpack-bin"}]},
                           "description": "[key suffix, log time ns, message bytes]: hot traffic the jammer relayed"}},
     }
