@@ -9,7 +9,12 @@ the way the floor measures them (from its step 0 to its last step); start-up is 
 last player's step 0.
 
     python bench/bench_floor.py [--players 5,10] [--steps 3000] [--rounds 2] [--record] [--json]
-                                [--before DIR]
+                                [--before DIR] [--per-receiver] [--tls-floor] [--disropt]
+
+--per-receiver --tls-floor --disropt: the bare things beside the anchor. The floor with the
+jammer's bundling (one put per receiver and step, as nashnet relays) and the floor over mutual
+TLS (nashnet's default transport, ``floor_tls.py``) bound what any implementation of this process
+model can reach; with --disropt every row also gets its ratio to DISROPT's rate of the same round.
 
 --before DIR: A/B against another version of nashnet, interleaved in the same rounds: DIR holds
 a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
@@ -36,12 +41,13 @@ from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
 
-def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3) -> float:
+def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool = False) -> float:
     """The floor tool in its own process group, with a timeout: under heavy load a first put
-    can beat a subscription to the relay, and the bare topology (no barrier) then waits forever."""
+    can beat a subscription to the relay, and the bare topology (no barrier) then waits forever.
+    tls: the same tool over nashnet's default transport, mutual TLS (floor_tls.py)."""
     import signal
     import subprocess
-    tool = os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
+    tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
     for _ in range(tries):
         p = subprocess.Popen([sys.executable, tool, "--players", str(N), "--steps", str(steps), "--relay", relay,
                               "--json"], stdout=subprocess.PIPE, text=True, start_new_session=True)
@@ -173,6 +179,9 @@ def main():
     ap.add_argument("--record", action="store_true", help="also N with attacks and the MCAP recorder")
     ap.add_argument("--per-receiver", action="store_true", help="also the floor with per-receiver bundling")
     ap.add_argument("--insecure", action="store_true", help="also nashnet without TLS/ACL (as the floor)")
+    ap.add_argument("--tls-floor", action="store_true",
+                    help="also the floor over mutual TLS, nashnet's default transport (floor_tls.py; "
+                         "per-receiver too with --per-receiver)")
     ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
     ap.add_argument("--ab-env", metavar="KEY=VALUE", action="append", default=[],
                     help="also nashnet with this environment variable set for its processes (repeatable: "
@@ -195,6 +204,11 @@ def main():
                 variants.append(("DISROPT (Open MPI)", lambda: disropt(N)))
             if a.per_receiver:
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
+            if a.tls_floor:
+                variants.append(("floor per-edge mTLS", lambda: {"steps_per_s": floor(N, a.steps, tls=True)}))
+                if a.per_receiver:
+                    variants.append(("floor per-receiver mTLS",
+                                     lambda: {"steps_per_s": floor(N, a.steps, "per-receiver", tls=True)}))
             if a.before:
                 variants += [("before", lambda: nashnet_before(a.before, N, a.steps, False, False)),
                              ("before attacks", lambda: nashnet_before(a.before, N, a.steps, True, False))]
@@ -217,18 +231,22 @@ def main():
                 rows.setdefault((N, name), []).append(r)
                 extra = f"  start-up {r['startup_s']:.2f} s" if r.get("startup_s") is not None else ""
                 print(f"round {rnd + 1} N={N:<3} {name:<24} {r['steps_per_s']:>7.0f} steps/s{extra}", flush=True)
-    print(f"\nsteps/s (each round), ratio to the per-edge floor of the same round; {a.steps} steps")
+    print(f"\nsteps/s (each round), ratio to the per-edge floor of the same round"
+          + (" and to DISROPT's" if a.disropt else "") + f"; {a.steps} steps")
     summary = []
     for (N, name), rs in rows.items():
-        fl = rows[(N, "floor per-edge")]
-        ratios = [r["steps_per_s"] / f["steps_per_s"] for r, f in zip(rs, fl)]
+        per_round = lambda base: [r["steps_per_s"] / b["steps_per_s"] for r, b in zip(rs, rows[(N, base)])]  # noqa: E731
+        ratios = per_round("floor per-edge")
+        vs_disropt = per_round("DISROPT (Open MPI)") if a.disropt else None
         su = [r["startup_s"] for r in rs if r.get("startup_s") is not None]
         s = {"N": N, "variant": name, "steps_per_s": [round(r["steps_per_s"]) for r in rs],
              "vs_floor": [round(x, 2) for x in ratios],
+             **({"vs_disropt": [round(x, 2) for x in vs_disropt]} if vs_disropt else {}),
              "startup_s": [round(x, 2) for x in su] or None}
         summary.append(s)
         print(f"N={N:<3} {name:<24} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
               f"x floor {' / '.join(f'{x:.2f}' for x in ratios)}"
+              + (f"   x DISROPT {' / '.join(f'{x:.2f}' for x in vs_disropt)}" if vs_disropt else "")
               + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
     if a.json:
         print(json.dumps(summary))

@@ -1,0 +1,92 @@
+"""The bare lockstep floor with the transport nashnet runs on by default: mutual TLS.
+
+``../shared/bench/zenoh_lockstep_floor.py`` runs nashnet's process topology with no algorithm
+over plain TCP. nashnet's default links are mutual TLS with a per-run CA (nashnet.runtime.
+credentials), and that costs CPU on every message event. This runs the same tool's relay and
+players, unchanged, with each process's links made ``tls/`` and logged in with that role's
+certificate (the relay as ``jammer``, player i as ``player-i``), so that the floor is measured
+with the transport the default run must have. No ACL: its rules name nashnet's keys, and what
+it costs is a lookup per message on the receiving node, not a message event.
+
+    python bench/floor_tls.py [--players 5] [--steps 3000] [--relay per-edge|per-receiver] [--json]
+
+Used by ``bench_floor.py --tls-floor``. Prints the slowest player's steps/s, like the tool.
+"""
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
+sys.path.insert(0, FLOOR_DIR)
+
+import zenoh_lockstep_floor as bare  # noqa: E402
+
+from nashnet.runtime import credentials  # noqa: E402
+
+
+def _secure(creds_dir: str, role: str) -> None:
+    """Make every config the tool builds in this process a mutual-TLS one, as ``role``."""
+    creds = credentials.load(os.path.join(creds_dir, f"{credentials.user_of(role)}.json"), role)
+    plain = bare.config
+
+    def config(listen=None, connect=None):
+        tls = lambda es: [e.replace("tcp/", "tls/", 1) for e in es] if es else es  # noqa: E731
+        c = plain(tls(listen), tls(connect))
+        c.insert_json5("transport/link/tls", json.dumps(creds.tls()))
+        return c
+    bare.config = config
+
+
+def relay(creds_dir, *args):
+    _secure(creds_dir, "jammer")
+    bare.relay(*args)
+
+
+def player(creds_dir, port, i, *args):
+    _secure(creds_dir, f"player/{i}")
+    bare.player(port, i, *args)
+
+
+def measure(N=5, steps=3000, relay_kind="per-edge") -> dict:
+    """The tool's ``measure``, with the processes logged in over mTLS (per-run credentials)."""
+    edges = bare.edges_of("ring_chords", N)
+    port, per_receiver = bare.free_port(), relay_kind == "per-receiver"
+    creds_dir = str(credentials.generate(tempfile.mkdtemp(prefix="nashnet-floor-tls-"), N).dir)
+    ctx = mp.get_context("spawn")
+    ready, results = ctx.Event(), ctx.Queue()
+    r = ctx.Process(target=relay, args=(creds_dir, port, N, edges, steps, per_receiver, ready))
+    r.start()
+    ready.wait(30)
+    ps = [ctx.Process(target=player, args=(creds_dir, port, i, N, edges, steps, "callback", per_receiver, results))
+          for i in range(1, N + 1)]
+    for p in ps:
+        p.start()
+    rates = [results.get(timeout=600) for _ in ps]
+    for p in ps:
+        p.join(30)
+    r.join(10)
+    if r.is_alive():
+        r.terminate()
+    return {"players": N, "edges": len(edges), "steps": steps, "relay": relay_kind, "transport": "mtls",
+            "steps_per_s": round(min(rates), 1)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--players", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--relay", choices=("per-edge", "per-receiver"), default="per-edge")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    res = measure(a.players, a.steps, a.relay)
+    print(json.dumps(res) if a.json else
+          f"floor over mTLS: N={res['players']} ({res['edges']} edges), relay {res['relay']}: "
+          f"{res['steps_per_s']:.0f} steps/s")
+
+
+if __name__ == "__main__":
+    main()
