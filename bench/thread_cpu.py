@@ -7,6 +7,9 @@ Each thread's line reads ``name:CPU ms/step/voluntary/nonvoluntary switches per 
 threads are rx-*, tx-*, net-*, acc-*; ``python`` is a Python thread (the main thread, the jammer's
 pump, the recorder's writer). A/B a setting by running this twice with it in the environment
 (e.g. NASHNET_SCHED=normal, NASHNET_JAMMER_RECEIVE=callback), interleaved: these machines drift.
+The counters are sampled every 0.5 s through the run; the window is the middle 80 % of the time in
+which every player was stepping (nashnet: the players' own step-0 and end clocks; the floor: its
+last player's exit, less its steps at its rate), so start-up and the start barrier stay out of it.
 """
 import argparse
 import json
@@ -27,7 +30,11 @@ from profile_lockstep import TICK, children_of  # noqa: E402
 def threads_of(pid: int) -> dict[str, tuple[str, float, int, int]]:
     """tid -> (name, CPU seconds, voluntary, nonvoluntary context switches)."""
     out = {}
-    for t in os.listdir(f"/proc/{pid}/task"):
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:  # the process is gone (the run's end)
+        return out
+    for t in tids:
         try:
             with open(f"/proc/{pid}/task/{t}/stat") as fh:
                 s = fh.read()
@@ -41,11 +48,30 @@ def threads_of(pid: int) -> dict[str, tuple[str, float, int, int]]:
     return out
 
 
-def window(pids: dict[int, str], seconds: float):
-    s0 = {p: threads_of(p) for p in pids}
-    t0 = time.perf_counter()
-    time.sleep(seconds)
-    return s0, {p: threads_of(p) for p in pids}, time.perf_counter() - t0
+SAMPLE_S = 0.5
+
+
+def sample(pids: dict[int, str], running) -> list[tuple[int, dict]]:
+    """(wall clock ns, every thread's counters) every SAMPLE_S while ``running()``: the window is
+    chosen afterwards, when the run says when it stepped (a fixed delay after spawn had, on a slow
+    day, measured the start barrier's idle wait instead of the steps)."""
+    out = []
+    while running():
+        out.append((time.time_ns(), {p: threads_of(p) for p in pids}))
+        time.sleep(SAMPLE_S)
+    return out
+
+
+def window(samples, start_ns: int, end_ns: int):
+    """The samples' first and last snapshot inside the middle 80 % of [start_ns, end_ns]."""
+    span = end_ns - start_ns
+    lo, hi = start_ns + span // 10, end_ns - span // 10
+    inside = [(t, snap) for t, snap in samples if lo <= t <= hi]
+    if len(inside) < 2 or inside[-1][0] - inside[0][0] < 1e9:
+        raise SystemExit(f"the run stepped for {span / 1e9:.1f} s: too short for a window of 1 s or more "
+                         "inside it, give more --steps")
+    (t0, s0), (t1, s1) = inside[0], inside[-1]
+    return s0, s1, (t1 - t0) / 1e9
 
 
 def report(pids, s0, s1, dt, rate) -> None:
@@ -72,17 +98,22 @@ def main():
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--insecure", action="store_true")
     ap.add_argument("--floor", nargs="?", const="per-receiver", choices=("per-edge", "per-receiver"))
-    ap.add_argument("--settle", type=float, default=2.0)
-    ap.add_argument("--seconds", type=float, default=4.0)
     a = ap.parse_args()
     if a.floor:
         p = subprocess.Popen([sys.executable, os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py"), "--players",
                               str(a.players), "--steps", str(a.steps), "--relay", a.floor, "--json"],
                              stdout=subprocess.PIPE, text=True)
-        time.sleep(a.settle + 1.5)  # the floor tool waits 1.5 s before its step 0
-        pids = {k: ("relay" if n == 0 else f"player/{n}") for n, k in enumerate(sorted(children_of_any(p.pid)))}
-        s0, s1, dt = window(pids, a.seconds)
+        for _ in range(600):
+            kids = children_of_any(p.pid)
+            if len(kids) == a.players + 1:
+                break
+            time.sleep(0.1)
+        pids = {k: ("relay" if n == 0 else f"player/{n}") for n, k in enumerate(sorted(kids))}
+        samples = sample(pids, lambda: all(os.path.exists(f"/proc/{k}/task") for k in kids))
         rate = json.loads(p.communicate()[0].strip().splitlines()[-1])["steps_per_s"]
+        # the tool gives no clock: its players end 0.3 s after their last step
+        end_ns = samples[-1][0] - int(0.3e9)
+        s0, s1, dt = window(samples, end_ns - int(a.steps / rate * 1e9), end_ns)
     else:
         from nashnet.runtime.launcher import run
         box = {}
@@ -95,13 +126,16 @@ def main():
             if sum(r.startswith("player/") for r in pids.values()) == a.players:
                 break
             time.sleep(0.1)
-        time.sleep(a.settle)
-        s0, s1, dt = window(pids, a.seconds)
-        th.join()
+        samples = sample(pids, th.is_alive)
         res = box["res"]
         if not res.ok:
             raise SystemExit(f"the run failed: {res.problems}")
-        rate = min(r["steps_per_s"] for role, r in res.reports.items() if role.startswith("player/"))
+        players = [r for role, r in res.reports.items() if role.startswith("player/")]
+        rate = min(r["steps_per_s"] for r in players)
+        # every player stepping: from the last one's step 0 to the first one's end (wall clock)
+        start_ns = max(r["started_ns"] for r in players)
+        end_ns = min(r["started_ns"] + int(r["wall_s"] * 1e9) for r in players)
+        s0, s1, dt = window(samples, start_ns, end_ns)
     report(pids, s0, s1, dt, rate)
 
 
