@@ -108,6 +108,7 @@ def main():
     time.sleep(a.settle)  # past start-up, stepping
     pids = {os.getpid(): "launcher", **kids}
     c0 = {p: cpu_s(p) for p in pids}
+    w0_ns = time.time_ns()
     t0 = time.perf_counter()
     time.sleep(a.seconds)
     c1 = {p: cpu_s(p) for p in pids}
@@ -120,6 +121,8 @@ def main():
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), out)
     for p, (sp, out) in spies.items():
         sp.wait(a.seconds + 60)
+    w1_ns = time.time_ns()
+    for p, (sp, out) in spies.items():
         try:
             logs[p] = categorise(open(out).read())
         except OSError:
@@ -129,10 +132,18 @@ def main():
     if res is None or not res.ok:
         raise SystemExit(f"the run failed: {res and res.problems}")
     # the run's rate (slowest player, step 0 to last) stands in for the rate in the window
-    rate = min(r["steps_per_s"] for role, r in res.reports.items() if role.startswith("player/"))
-    if a.settle + 2 * a.seconds > 0.9 * a.steps / rate:
-        print(f"warning: the windows ({a.settle + 2 * a.seconds:.0f} s) are not well inside the run "
-              f"({a.steps / rate:.0f} s): raise --steps", file=sys.stderr)
+    players = [r for role, r in res.reports.items() if role.startswith("player/")]
+    rate = min(r["steps_per_s"] for r in players)
+    # both windows must lie where every player was stepping, by the players' own clocks: a fixed
+    # --settle can fall in start-up (or the start barrier's idle wait) on a slow day
+    first_ns = max(r["started_ns"] for r in players)
+    last_ns = min(r["started_ns"] + int(r["wall_s"] * 1e9) for r in players)
+    if w0_ns < first_ns:
+        raise SystemExit(f"profile_lockstep: the windows began {(first_ns - w0_ns) / 1e9:.1f} s before the last "
+                         f"player's step 0: raise --settle (now {a.settle:g} s)")
+    if w1_ns > last_ns:
+        raise SystemExit(f"profile_lockstep: the windows ended {(w1_ns - last_ns) / 1e9:.1f} s after the first "
+                         f"player's last step: raise --steps (now {a.steps})")
     cats = ["decode", "encode", "step", "counting", "status", "zenoh put", "callback", "error curve",
             "mcap write", "idle/other"]
     steps_in = rate * dt if rate else None
