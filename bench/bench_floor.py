@@ -245,11 +245,17 @@ def main():
              "startup_s": [round(x, 2) for x in su] or None}
         summary.append(s)
         print(f"N={N:<3} {name:<24} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
-              f"x floor {' / '.join(f'{x:.2f}' for x in ratios)}"
-              + (f"   x DISROPT {' / '.join(f'{x:.2f}' for x in vs_disropt)}" if vs_disropt else "")
+              f"x floor {_ratios(ratios)}" + (f"   x DISROPT {_ratios(vs_disropt)}" if vs_disropt else "")
               + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
     if a.json:
         print(json.dumps(summary))
+
+
+def _ratios(xs: list[float]) -> str:
+    """Per-round ratios, and their median from three rounds on (a round can be hit by the
+    machine's drift: the median says more than any one of them)."""
+    text = " / ".join(f"{x:.2f}" for x in xs)
+    return text + (f" (median {statistics.median(xs):.2f})" if len(xs) >= 3 else "")
 
 
 def demo_main(a) -> None:
