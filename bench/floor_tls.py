@@ -5,8 +5,8 @@ over plain TCP. nashnet's default links are mutual TLS with a per-run CA (nashne
 credentials), and that costs CPU on every message event. This runs the same tool's relay and
 players, unchanged, with each process's links made ``tls/`` and logged in with that role's
 certificate (the relay as ``jammer``, player i as ``player-i``), so that the floor is measured
-with the transport the default run must have. No ACL: its rules name nashnet's keys, and what
-it costs is a lookup per message on the receiving node, not a message event.
+with the transport the default run must have. No ACL: its rules name nashnet's keys (and in an
+A/B of nashnet with and without it, README "Results", it cost nothing this machine resolves).
 
     python bench/floor_tls.py [--players 5] [--steps 3000] [--relay per-edge|per-receiver] [--json]
 
