@@ -265,6 +265,7 @@ class McapLogWriter:
         # a benchmark's floor of recording: every message counted as written, none written (the
         # recorder's NASHNET_RECORDER_COUNT_ONLY=1; bench_floor.py --ab-env)
         self.count_only = False
+        self.unstamped = 0  # messages with no decodable stamp: their publish time is the log time
         self.flushes = 0
         self.closed = False
         # NASHNET_MCAP_BATCH=0: write_many goes message by message through write (the A/B of
@@ -297,6 +298,7 @@ class McapLogWriter:
             publish_time = stamp_of(data)
             if publish_time is None:
                 publish_time = log_time
+                self.unstamped += 1
         self.messages += 1
         if self.count_only:
             return seq
@@ -334,7 +336,7 @@ class McapLogWriter:
         pack, seqs, indices = _MSG_RECORD.pack, self._seq, chunk.message_indices
         counts = stats.channel_message_counts
         write, tell = rec._buffer.write, rec._buffer.tell  # the chunk's buffer: a new one each chunk
-        n = 0
+        n = unstamped = 0
         lo = hi = None
         for topic, data, t in items:
             cid = channels[topic]
@@ -343,6 +345,7 @@ class McapLogWriter:
             pt = stamp_of(data)
             if pt is None:
                 pt = t
+                unstamped += 1
             idx = indices.get(cid)
             if idx is None:
                 idx = indices[cid] = MessageIndex(channel_id=cid, records=[])
@@ -367,6 +370,7 @@ class McapLogWriter:
         stats.message_end_time = max(stats.message_end_time, hi)
         stats.message_count += n
         self.messages += n
+        self.unstamped += unstamped
         if chunk.count > chunk_size:
             self._writer._Writer__maybe_finalize_chunk()
         # by this host's clock, not the items' log times: those are the jammer's, and a jammer on

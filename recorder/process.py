@@ -45,7 +45,6 @@ from nashnet.core import wire
 from nashnet.core.keys import Keys, check_role
 
 from .mcap_log import LogAttachment, McapLogWriter, run_metadata
-from .mcap_log import stamp_of as _stamp_of
 
 __all__ = [
     "RecorderResult",
@@ -135,7 +134,6 @@ class _Writer(threading.Thread):
         self.finish_event = threading.Event()  # stop now (after draining)
         self.stopped_by = ""
         self.max_backlog = 0
-        self.no_stamp = 0
         self.error: BaseException | None = None
         self.done = threading.Event()
         self.last_message = time.monotonic()
@@ -153,11 +151,7 @@ class _Writer(threading.Thread):
         if key == self.tap_key:
             self._unpack_tap(key, data, batch)
             return
-        st = _stamp_of(data)
-        if st is None:
-            self.no_stamp += 1
-            st = t
-        self.writer.write(key, data, t, st)
+        self.writer.write(key, data, t)  # publish time: the message's stamp (the writer counts those without)
         batch.append((key, data, t))
         if key in self.report_keys:
             self.reported.append(self.report_keys.pop(key))
@@ -368,7 +362,7 @@ async def run_recorder(
         "path": os.path.abspath(out_path),
         "stopped_by": wt.stopped_by,
         "missing_reports": missing,
-        "no_stamp": wt.no_stamp,
+        "no_stamp": writer.unstamped,
         "max_backlog": wt.max_backlog,
         "error": None if wt.error is None else repr(wt.error),
         "feed": feed,
@@ -414,7 +408,7 @@ async def run_recorder(
         reported=list(wt.reported),
         missing=missing,
         stopped_by=wt.stopped_by,
-        no_stamp=wt.no_stamp,
+        no_stamp=writer.unstamped,
         max_backlog=wt.max_backlog,
         seconds=time.monotonic() - t0,
         file_size=size,

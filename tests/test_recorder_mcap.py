@@ -191,10 +191,12 @@ def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path):
                 w.channel_id(topic)
             for m in batch:
                 w.write(*m)
+        assert w.unstamped == 1
     with ml.McapLogWriter(many, md, **hour) as w:
         assert w._fast is not None, "python-mcap's internals changed: write_many falls back to write"
         assert w.write_many(msgs[:half]) + w.write_many(iter(msgs[half:])) == len(msgs)
         assert w.write_many([]) == 0
+        assert w.unstamped == 1  # counted on the batch path as by write
     # every record, the summary and its offsets: identical
     assert one.read_bytes() == many.read_bytes()
 

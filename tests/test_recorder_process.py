@@ -283,6 +283,7 @@ def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly
     assert log.counts[keys.jam(1, 2)] == 1 and log.counts[keys.report("jammer")] == 1
     junk = [m for m in log.messages if m.data == b"\x93garbage as it arrived"]
     assert len(junk) == 3 and all(m.publish_time == m.log_time for m in junk)  # no stamp: the log time
+    assert res.no_stamp == 3  # and counted, as a message on its own key would be
     assert res.counts == log.counts
 
 
