@@ -14,7 +14,6 @@ Used by ``bench_floor.py --tls-floor``. Prints the slowest player's steps/s, lik
 """
 import argparse
 import json
-import multiprocessing as mp
 import os
 import sys
 import tempfile
@@ -28,8 +27,13 @@ import zenoh_lockstep_floor as bare  # noqa: E402
 from nashnet.runtime import credentials  # noqa: E402
 
 
-def _secure(creds_dir: str, role: str) -> None:
+CREDS_ENV = "NASHNET_FLOOR_TLS_CREDENTIALS"  # the run's credentials directory, for the spawned processes
+_relay, _player = bare.relay, bare.player  # the tool's own
+
+
+def _secure(role: str) -> None:
     """Make every config the tool builds in this process a mutual-TLS one, as ``role``."""
+    creds_dir = os.environ[CREDS_ENV]
     creds = credentials.load(os.path.join(creds_dir, f"{credentials.user_of(role)}.json"), role)
     plain = bare.config
 
@@ -41,38 +45,25 @@ def _secure(creds_dir: str, role: str) -> None:
     bare.config = config
 
 
-def relay(creds_dir, *args):
-    _secure(creds_dir, "jammer")
-    bare.relay(*args)
+def relay(*args):
+    _secure("jammer")
+    _relay(*args)
 
 
-def player(creds_dir, port, i, *args):
-    _secure(creds_dir, f"player/{i}")
-    bare.player(port, i, *args)
+def player(port, i, *args):
+    _secure(f"player/{i}")
+    _player(port, i, *args)
 
 
 def measure(N=5, steps=3000, relay_kind="per-edge") -> dict:
-    """The tool's ``measure``, with the processes logged in over mTLS (per-run credentials)."""
-    edges = bare.edges_of("ring_chords", N)
-    port, per_receiver = bare.free_port(), relay_kind == "per-receiver"
-    creds_dir = str(credentials.generate(tempfile.mkdtemp(prefix="nashnet-floor-tls-"), N).dir)
-    ctx = mp.get_context("spawn")
-    ready, results = ctx.Event(), ctx.Queue()
-    r = ctx.Process(target=relay, args=(creds_dir, port, N, edges, steps, per_receiver, ready))
-    r.start()
-    ready.wait(30)
-    ps = [ctx.Process(target=player, args=(creds_dir, port, i, N, edges, steps, "callback", per_receiver, results))
-          for i in range(1, N + 1)]
-    for p in ps:
-        p.start()
-    rates = [results.get(timeout=600) for _ in ps]
-    for p in ps:
-        p.join(30)
-    r.join(10)
-    if r.is_alive():
-        r.terminate()
-    return {"players": N, "edges": len(edges), "steps": steps, "relay": relay_kind, "transport": "mtls",
-            "steps_per_s": round(min(rates), 1)}
+    """The tool's own ``measure``, its processes logged in over mTLS (per-run credentials): its
+    targets are swapped for the wrappers above, which the spawned processes import by name."""
+    os.environ[CREDS_ENV] = str(credentials.generate(tempfile.mkdtemp(prefix="nashnet-floor-tls-"), N).dir)
+    bare.relay, bare.player = relay, player
+    try:
+        return {**bare.measure(N, steps, "ring_chords", "callback", relay_kind), "transport": "mtls"}
+    finally:
+        bare.relay, bare.player = _relay, _player
 
 
 def main():
