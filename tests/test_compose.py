@@ -295,6 +295,7 @@ def test_generator_follows_the_scenario_graph_and_mounts_a_scenario_file(tmp_pat
 def test_generator_without_a_jammer_and_with_zenohd(tmp_path, capsys, monkeypatch):
     raw = json.loads(json.dumps(energy().raw))
     raw.setdefault("runtime", {})["jammer"] = False
+    raw["attack"] = {"kind": "none"}  # with no jammer, nobody could carry out an attack
     (tmp_path / "nojam.json").write_text(json.dumps(raw))
     rc, out, err = generate(capsys, monkeypatch, "nojam.json", "--router", "zenohd", cwd=tmp_path)
     assert rc == 0, err

@@ -70,6 +70,7 @@ def test_schedule_json_and_measured_bounds(capsys):
     (lambda d: d["graph"].update(edges=[[1, 2], [2, 1], [3, 4], [4, 3], [5, 1], [1, 5]]), "graph.edges"),
     (lambda d: d["attack"].update(Ta=0.5), "attack.Ta"),
     (lambda d: d.setdefault("runtime", {}).update(mode="async"), "runtime.mode"),
+    (lambda d: d.setdefault("runtime", {}).update(jammer=False), "runtime.jammer"),  # an attack nobody carries out
     (lambda d: d["algorithm"].update(init_others=[1, 2]), "algorithm.init_others"),
     (lambda d: d.update(game={"kind": "python", "gradient": "no.such.module:f", "players": 5}), "game.gradient"),
 ])

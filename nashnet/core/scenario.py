@@ -427,6 +427,10 @@ def _from_dict(d, source, text) -> Scenario:
         staleness_ms=_num(rt, "staleness_ms", "runtime", 50.0, positive=True))
     if not isinstance(rt.get("jammer", True), bool):
         raise ScenarioError("runtime.jammer", "expected true or false")
+    if not runtime.jammer and schedule.intervals:  # the simulator would deny what no network process does
+        raise ScenarioError("runtime.jammer", f"false, but the attack schedule denies {len(schedule.intervals)} "
+                            "interval(s) and with no jammer nobody carries them out; set attack.kind = \"none\" "
+                            "or runtime.jammer = true")
     th = _table(d, "theory", "")
     _check_keys(th, "theory", "theory.")
     name = d.get("name") or (Path(source).stem if source else "scenario")
