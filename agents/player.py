@@ -84,6 +84,7 @@ class Player:
         z = lambda: {j: 0 for j in self.senders}  # noqa: E731
         self.c_received, self.c_notices, self.c_lost, self.c_late = z(), z(), z(), z()
         self.lost_steps = {j: [] for j in self.senders}  # timeout: which steps were taken as lost
+        self.lost_pending = [set() for _ in range(m)]  # ... and have not come late since (per in-edge)
         self.last_k = [-1] * m  # newest step heard from each neighbour (data or notice)
         self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
         self.jitter: list[float] = []
@@ -112,15 +113,25 @@ class Player:
         self.flag_pubs = {j: node.publisher(keys.flag(self.i, j)) for j in self.senders}
 
     def _make_handler(self, j):
+        """With no jammer: in-neighbour j's estimates straight from ``out/<j>``."""
         c = self.col[j]
         run, n, N, rejected = self.keys.run, self.n, self.N, self.node.rejected
+        read = self.reader.estimate_x
 
         def handler(key, payload):
             with self.lock:
-                rec = wire.safe_decode(payload, rejected, run=run, key=key, n=n, players=N)
-                if type(rec) is wire.Estimate:
-                    self._deliver(c, rec.k, rec.x.tobytes(), rec.stamp)
-                    self._maybe_step()
+                got = read(payload, j)
+                if got is None:  # not sure: the strict decoder decides, and counts the reason
+                    rec = wire.safe_decode(payload, rejected, count_accepted=False, run=run, key=key, n=n, players=N)
+                    if rec is None:
+                        return
+                    if type(rec) is not wire.Estimate:  # the key allows only est: never, but counted
+                        rejected.add("wrong_kind")
+                        return
+                    got = rec.k, rec.x.tobytes(), rec.stamp
+                rejected.accepted += 1
+                self._deliver(c, *got)
+                self._maybe_step()
         return handler
 
     def _on_bundle(self, key, payload):
@@ -178,6 +189,11 @@ class Player:
             # ahead, and what it sends is bounded by the run's own steps.
             self.node.rejected.add("too_far_ahead")
             return
+        if self.lockstep and (self.got[c] if k == self.k else self._had(c, k)):
+            # a second message for one in-edge and step (with no jammer, a replayed estimate
+            # reaches the player itself): dropped and counted, not taken as received
+            self.node.rejected.add("duplicate")
+            return
         j = self.senders[c]
         if k > self.last_k[c]:
             self.last_k[c] = k
@@ -197,6 +213,17 @@ class Player:
             self.ahead.setdefault(k, []).append((c, x))
         else:
             self.c_late[j] += 1  # missed its deadline: counted, not used
+
+    def _had(self, c, k):  # lockstep, k != self.k: has in-edge c's step k come already?
+        if k > self.k:
+            return any(cc == c for cc, _ in self.ahead.get(k, ()))
+        if self.carrier:  # an earlier step was taken only once all of its inputs had come
+            return True
+        pending = self.lost_pending[c]  # timeout: late is a step taken as lost, the first time it comes
+        if k in pending:
+            pending.discard(k)
+            return False
+        return True
 
     def _place(self, c, x):
         if self.got[c]:
@@ -292,6 +319,7 @@ class Player:
                     continue
                 j = self.senders[c]
                 self.c_lost[j] += 1
+                self.lost_pending[c].add(k)
                 if len(self.lost_steps[j]) < MAX_LOST_LISTED:
                     self.lost_steps[j].append(k)
             self.got[:] = bytes([1] * self.m)

@@ -36,6 +36,11 @@ def test_reader_reads_what_the_strict_decoder_reads():
     r = hotpath.Reader(RUN, n, N, senders=[4, 5])
     assert r.estimate(est(4, 9), 4) == 9
     assert r.estimate(est(4, 9), 3) is None  # not what its key says
+    b = est(4, 9)
+    strict = wire.decode(b, run=RUN, key=KS.out(4), n=n, players=N)
+    assert r.estimate_x(b, 4) == (9, strict.x.tobytes(), strict.stamp)  # the pattern's reading
+    odd = msgpack.packb(msgpack.unpackb(b), use_single_float=True)  # t as a float32: not the pattern
+    assert r.estimate_x(odd, 4) == (9, strict.x.tobytes(), strict.stamp) and r.estimate_x(odd, 3) is None
     b = wire.Bundle.assemble(RUN, 1, 9, [est(4, 9)], [5])
     k, stamp, items, jam = r.bundle(b, 1)
     strict = wire.decode(b, run=RUN, key=KS.inbox(1), n=n, players=N)
@@ -78,7 +83,7 @@ def test_our_own_bytes_take_the_pattern_and_others_still_get_in():
 ])
 def test_reader_is_never_sure_of_a_bad_estimate(payload):
     r = hotpath.Reader(RUN, n, N)
-    assert r.estimate(payload, 4) is None
+    assert r.estimate(payload, 4) is None and r.estimate_x(payload, 4) is None
     assert wire.safe_decode(payload, run=RUN, key=KS.out(4), n=n, players=N) is None
 
 
@@ -111,10 +116,11 @@ VALID = [est(4, 3), est(5, 3), wire.Bundle.assemble(RUN, 1, 3, [est(4, 3), est(5
 def _agree(buf):
     r = hotpath.Reader(RUN, n, N, senders=[4, 5])
     for j in (4, 5):
-        k = r.estimate(buf, j)
+        k, kxs = r.estimate(buf, j), r.estimate_x(buf, j)
+        assert (k is None) == (kxs is None)
         if k is not None:
             rec = wire.decode(buf, run=RUN, key=KS.out(j), n=n, players=N)  # raises if the fast path was wrong
-            assert (rec.src, rec.k) == (j, k)
+            assert (rec.src, rec.k) == (j, k) and kxs == (rec.k, rec.x.tobytes(), rec.stamp)
     got = r.bundle(buf, 1)
     if got is not None:
         rec = wire.decode(buf, run=RUN, key=KS.inbox(1), n=n, players=N)

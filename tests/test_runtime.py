@@ -219,6 +219,56 @@ def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
     assert res.reports["jammer"]["forwarded"]["1,2"] + res.reports["jammer"]["dropped"]["1,2"] == sc.steps
 
 
+def test_lockstep_without_a_jammer_reproduces_the_simulator(tmp_path):
+    """runtime.jammer = false: the players hear their in-neighbours on out/<j> directly, one hop.
+    Garbage on those keys and a byte-for-byte replay of every estimate of player 2 reach the
+    players themselves (no jammer filters them): each is dropped and counted where it lands,
+    no duplicate is taken as received, and the run is exactly the simulator's."""
+    raw = energy_dict(duration=20.0, attack=False, jammer=False)
+    sc = nashnet.scenario_from_dict(raw)
+    seed = zconf.free_ports(1)[0]
+    run_id = "nojammer-test"
+    out = {}
+    keys = Keys(run_id)
+    s = zenoh.open(zconf.loopback_config(None, [seed]))
+    replayed: list[bytes] = []
+    sub = s.declare_subscriber(keys.out(2))
+    bad = [b"", b"\xc1", b"not msgpack at all", __import__("msgpack").packb({"v": 1, "kind": "est", "run": run_id})]
+    t = threading.Thread(target=lambda: out.setdefault("res", run(
+        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
+    t.start()
+    try:
+        while t.is_alive():
+            sample = sub.try_recv()
+            if sample is None:
+                for b in bad:
+                    s.put(keys.out(1), b)
+                time.sleep(0.002)
+                continue
+            b = sample.payload.to_bytes()
+            if b not in replayed:
+                replayed.append(b)
+                s.put(keys.out(2), b, congestion_control=zenoh.CongestionControl.BLOCK)
+    finally:
+        t.join(120)
+        sub.undeclare()
+        s.close()
+    res = out["res"]
+    assert "jammer" not in res.reports
+    assert_matches_simulation(res, sc)
+    assert res.messages["sent"] == sc.N * sc.steps
+    assert res.messages["delivered"] == len(sc.graph.edges) * sc.steps  # each edge's step once, no copy
+    assert res.messages["dropped"] == res.messages["jam_notices"] == 0
+    players = {int(role.split("/")[1]): r for role, r in res.reports.items() if role.startswith("player/")}
+    for i, r in players.items():
+        assert all(v == sc.steps for v in r["received"].values()), (i, r["received"])
+    dup = sum(players[m + 1]["rejected"]["reasons"].get("duplicate", 0) for m in sc.graph.out_neighbours(1))
+    deg = len(sc.graph.out_neighbours(1))
+    assert len(replayed) > 0 and len(replayed) * deg // 2 <= dup <= len(replayed) * deg
+    garbage = sum(players[m + 1]["rejected"]["total"] for m in sc.graph.out_neighbours(0))
+    assert garbage > 0
+
+
 def _children_of_run(run_id):
     out = subprocess.run(["pgrep", "-f", run_id], capture_output=True, text=True).stdout.split()
     return [int(p) for p in out if int(p) != os.getpid()]

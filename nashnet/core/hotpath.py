@@ -188,13 +188,26 @@ class Reader:
         return self._estimate_unpacked(payload, src)
 
     def _estimate_unpacked(self, payload: bytes, src: int) -> int | None:
+        e = self._est_unpacked(payload, src)
+        return None if e is None else e["k"]
+
+    def estimate_x(self, payload: bytes, src: int):
+        """``(k, x bytes, stamp)`` of a valid ``est`` from player ``src``: what a receiver with
+        no jammer reads of its in-neighbour's estimate on ``out/<src>``."""
+        if self._layout is not None:
+            m = self._layout.estimate(src).fullmatch(payload)
+            if m is not None:
+                stamp, _, kraw, xb = m.groups()
+                return _uint(kraw), xb, _from_be(stamp, "big")
+        e = self._est_unpacked(payload, src)
+        return None if e is None else (e["k"], e["x"], e["stamp"])
+
+    def _est_unpacked(self, payload: bytes, src: int):
         try:
             e = _unpackb(payload)
         except Exception:  # noqa: BLE001 - the strict decoder names it
             return None
-        if self._est_ok(e) and e["from"] == src:
-            return e["k"]
-        return None
+        return e if self._est_ok(e) and e["from"] == src else None
 
     def bundle(self, payload: bytes, dst: int):
         """``(k, stamp, [(src, x bytes, stamp), ...], [jammed src, ...])`` of a valid ``bundle``
