@@ -9,12 +9,14 @@ the way the floor measures them (from its step 0 to its last step); start-up is 
 last player's step 0.
 
     python bench/bench_floor.py [--players 5,10] [--steps 3000] [--rounds 2] [--record] [--json]
-                                [--before DIR] [--per-receiver] [--tls-floor] [--disropt]
+                                [--before DIR] [--per-receiver] [--tls-floor] [--no-jammer] [--disropt]
 
 --per-receiver --tls-floor --disropt: the bare things beside the anchor. The floor with the
 jammer's bundling (one put per receiver and step, as nashnet relays) and the floor over mutual
 TLS (nashnet's default transport, ``floor_tls.py``) bound what any implementation of this process
 model can reach; with --disropt every row also gets its ratio to DISROPT's rate of the same round.
+--no-jammer adds the design without a man in the middle, as DISROPT has it: nashnet with
+``runtime.jammer = false`` and the floor with no relay (``floor_direct.py``).
 
 --before DIR: A/B against another version of nashnet, interleaved in the same rounds: DIR holds
 a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
@@ -44,12 +46,17 @@ from nashnet.runtime.launcher import run  # noqa: E402
 def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool = False) -> float:
     """The floor tool in its own process group, with a timeout: under heavy load a first put
     can beat a subscription to the relay, and the bare topology (no barrier) then waits forever.
-    tls: the same tool over nashnet's default transport, mutual TLS (floor_tls.py)."""
+    tls: the same tool over nashnet's default transport, mutual TLS (floor_tls.py).
+    relay "none": the same tool's players with no relay, one hop a message (floor_direct.py)."""
     import signal
     import subprocess
-    tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
+    if relay == "none":
+        tool, args = os.path.join(HERE, "floor_direct.py"), []
+    else:
+        tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
+        args = ["--relay", relay]
     for _ in range(tries):
-        p = subprocess.Popen([sys.executable, tool, "--players", str(N), "--steps", str(steps), "--relay", relay,
+        p = subprocess.Popen([sys.executable, tool, "--players", str(N), "--steps", str(steps), *args,
                               "--json"], stdout=subprocess.PIPE, text=True, start_new_session=True)
         try:
             out, _ = p.communicate(timeout=30 + steps / 20)
@@ -87,9 +94,12 @@ class OutMonitor:
 
 
 def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monitor: bool = False,
-                 insecure: bool = False) -> dict:
+                 insecure: bool = False, jammer: bool = True) -> dict:
     from nashnet.runtime import zconf
     sc = scenario(N, steps, attack)
+    if not jammer:  # runtime.jammer = false: the players hear their in-neighbours directly, one hop
+        import nashnet
+        sc = nashnet.scenario_from_dict({**sc.raw, "runtime": {**sc.raw.get("runtime", {}), "jammer": False}})
     seed = zconf.free_ports(1)[0]
     mon = OutMonitor(sc, seed) if monitor else None
     t0 = time.perf_counter()
@@ -156,10 +166,11 @@ def with_env(kv: str, fn):
             os.environ[key] = old
 
 
-def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool) -> dict:
+def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool, jammer: bool = True) -> dict:
     import subprocess
     env = {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
-    p = subprocess.run([sys.executable, os.path.abspath(__file__), "--one", f"{N},{steps},{int(attack)},{int(record)}"],
+    p = subprocess.run([sys.executable, os.path.abspath(__file__), "--one",
+                        f"{N},{steps},{int(attack)},{int(record)},{int(jammer)}"],
                        env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True, timeout=900)
     if p.returncode:
         raise SystemExit(f"before: {p.stderr[-2000:]}")
@@ -168,8 +179,9 @@ def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool) ->
 
 def main():
     if len(sys.argv) == 3 and sys.argv[1] == "--one":  # one run, for --before
-        N, steps, attack, record = (int(x) for x in sys.argv[2].split(","))
-        print(json.dumps(nashnet_rate(N, steps, bool(attack), bool(record), tempfile.mkdtemp(prefix="nashnet-bench-"))))
+        N, steps, attack, record, jammer = (int(x) for x in sys.argv[2].split(","))
+        print(json.dumps(nashnet_rate(N, steps, bool(attack), bool(record), tempfile.mkdtemp(prefix="nashnet-bench-"),
+                                      jammer=bool(jammer))))
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", metavar="DIR", help="also run the nashnet variants from this older package tree")
@@ -187,6 +199,9 @@ def main():
                     help="also nashnet with this environment variable set for its processes (repeatable: "
                          "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))'; with --record "
                          "the variant has attacks and the recorder")
+    ap.add_argument("--no-jammer", action="store_true",
+                    help="also nashnet with no jammer (runtime.jammer = false: one hop a message, as DISROPT) "
+                         "and the floor with no relay (floor_direct.py)")
     ap.add_argument("--disropt", action="store_true",
                     help="also DISROPT's consensus over Open MPI (the anchor script; installs on first use)")
     ap.add_argument("--demo", action="store_true",
@@ -204,6 +219,8 @@ def main():
                 variants.append(("DISROPT (Open MPI)", lambda: disropt(N)))
             if a.per_receiver:
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
+            if a.no_jammer:
+                variants.append(("floor no relay", lambda: {"steps_per_s": floor(N, a.steps, "none")}))
             if a.tls_floor:
                 variants.append(("floor per-edge mTLS", lambda: {"steps_per_s": floor(N, a.steps, tls=True)}))
                 if a.per_receiver:
@@ -214,6 +231,8 @@ def main():
                              ("before attacks", lambda: nashnet_before(a.before, N, a.steps, True, False))]
                 if a.record:
                     variants.append(("before attacks MCAP", lambda: nashnet_before(a.before, N, a.steps, True, True)))
+                if a.no_jammer:
+                    variants.append(("before no jammer", lambda: nashnet_before(a.before, N, a.steps, False, False, False)))
             if a.ab_monitor:
                 variants.append(("nashnet + out monitor", lambda: nashnet_rate(N, a.steps, False, False, out, True)))
             variants += [("nashnet", lambda: nashnet_rate(N, a.steps, False, False, out)),
@@ -224,6 +243,8 @@ def main():
             if a.insecure:
                 variants += [("nashnet insecure", lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True)),
                              ("nashnet insecure attacks", lambda: nashnet_rate(N, a.steps, True, False, out, insecure=True))]
+            if a.no_jammer:
+                variants.append(("nashnet no jammer", lambda: nashnet_rate(N, a.steps, False, False, out, jammer=False)))
             if a.record:
                 variants.append(("nashnet attacks MCAP", lambda: nashnet_rate(N, a.steps, True, True, out)))
             for name, fn in variants:
