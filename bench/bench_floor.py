@@ -51,7 +51,7 @@ def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool
     import signal
     import subprocess
     if relay == "none":
-        tool, args = os.path.join(HERE, "floor_direct.py"), []
+        tool, args = os.path.join(HERE, "floor_direct.py"), ["--tls"] if tls else []
     else:
         tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
         args = ["--relay", relay]
@@ -193,7 +193,7 @@ def main():
     ap.add_argument("--insecure", action="store_true", help="also nashnet without TLS/ACL (as the floor)")
     ap.add_argument("--tls-floor", action="store_true",
                     help="also the floor over mutual TLS, nashnet's default transport (floor_tls.py; "
-                         "per-receiver too with --per-receiver)")
+                         "per-receiver too with --per-receiver, with no relay with --no-jammer)")
     ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
     ap.add_argument("--ab-env", metavar="KEY=VALUE", action="append", default=[],
                     help="also nashnet with this environment variable set for its processes (repeatable: "
@@ -221,6 +221,8 @@ def main():
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
             if a.no_jammer:
                 variants.append(("floor no relay", lambda: {"steps_per_s": floor(N, a.steps, "none")}))
+                if a.tls_floor:
+                    variants.append(("floor no relay mTLS", lambda: {"steps_per_s": floor(N, a.steps, "none", tls=True)}))
             if a.tls_floor:
                 variants.append(("floor per-edge mTLS", lambda: {"steps_per_s": floor(N, a.steps, tls=True)}))
                 if a.per_receiver:
@@ -243,6 +245,9 @@ def main():
             if a.insecure:
                 variants += [("nashnet insecure", lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True)),
                              ("nashnet insecure attacks", lambda: nashnet_rate(N, a.steps, True, False, out, insecure=True))]
+                if a.no_jammer:
+                    variants.append(("nashnet insecure no jammer",
+                                     lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True, jammer=False)))
             if a.no_jammer:
                 variants.append(("nashnet no jammer", lambda: nashnet_rate(N, a.steps, False, False, out, jammer=False)))
             if a.record:

@@ -9,20 +9,24 @@ delivery per edge). The tool's relay process is replaced by a seed peer that rel
 the players find each other through it (gossip scouting) and it leaves when they have.
 It bounds what any Zenoh implementation of the players alone can reach, with no jammer.
 
-    python bench/floor_direct.py [--players 5] [--steps 3000] [--json]
+    python bench/floor_direct.py [--players 5] [--steps 3000] [--tls] [--json]
 
-Used by ``bench_floor.py --direct-floor``. Prints the slowest player's steps/s, like the tool.
+--tls: every link mutual TLS with per-run certificates, as ``floor_tls.py`` makes them (nashnet's
+default transport; the seed logs in as the jammer would).
+Used by ``bench_floor.py --no-jammer``. Prints the slowest player's steps/s, like the tool.
 """
 import argparse
 import json
 import os
 import sys
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
 sys.path.insert(0, FLOOR_DIR)
 
+import floor_tls  # noqa: E402
 import zenoh  # noqa: E402
 import zenoh_lockstep_floor as bare  # noqa: E402
 
@@ -59,6 +63,8 @@ class _Zenoh:
 def seed(port, N, edges, steps, per_receiver, ready):
     """The relay's place in the tool: a peer that listens, forwards nothing, and leaves once
     every player has been connected and gone."""
+    if os.environ.get(floor_tls.CREDS_ENV):
+        floor_tls._secure("jammer")
     s = zenoh.open(bare.config(listen=[f"tcp/127.0.0.1:{port}"]))
     ready.set()
     seen = 0
@@ -72,29 +78,38 @@ def seed(port, N, edges, steps, per_receiver, ready):
 
 
 def player(port, i, N, edges, steps, mode, per_receiver, results):
+    if os.environ.get(floor_tls.CREDS_ENV):
+        floor_tls._secure(f"player/{i}")
     bare.zenoh = _Zenoh()
     _player(port, i, N, edges, steps, mode, False, results)
 
 
-def measure(N=5, steps=3000) -> dict:
+def measure(N=5, steps=3000, tls=False) -> dict:
     """The tool's own ``measure`` with its targets swapped for the seed and the direct player,
-    which the spawned processes import by name."""
+    which the spawned processes import by name (the credentials reach them through the environment)."""
+    if tls:
+        os.environ[floor_tls.CREDS_ENV] = str(floor_tls.credentials.generate(
+            tempfile.mkdtemp(prefix="nashnet-floor-tls-"), N).dir)
     bare.relay, bare.player = seed, player
     try:
-        return {**bare.measure(N, steps, "ring_chords", "callback", "per-edge"), "relay": "none"}
+        return {**bare.measure(N, steps, "ring_chords", "callback", "per-edge"), "relay": "none",
+                "transport": "mtls" if tls else "tcp"}
     finally:
         bare.relay, bare.player = _relay, _player
+        os.environ.pop(floor_tls.CREDS_ENV, None)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--players", type=int, default=5)
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--tls", action="store_true")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    res = measure(a.players, a.steps)
+    res = measure(a.players, a.steps, a.tls)
     print(json.dumps(res) if a.json else
-          f"floor with no relay: N={res['players']} ({res['edges']} edges): {res['steps_per_s']:.0f} steps/s")
+          f"floor with no relay ({res['transport']}): N={res['players']} ({res['edges']} edges): "
+          f"{res['steps_per_s']:.0f} steps/s")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 the share of each process's samples in decode, encode, the step, counting/bookkeeping, Zenoh
 puts, and the rest of the Python-side callback. Needs py-spy (``pip install py-spy``).
 
-    python bench/profile_lockstep.py [--players 5] [--attack] [--record] [--seconds 6]
+    python bench/profile_lockstep.py [--players 5] [--attack] [--record] [--no-jammer] [--seconds 6]
 
 It runs ``nashnet.run`` (the launcher in this process) on a scenario long enough to outlast the
 windows, measures every process's CPU over a window (no profiler attached), then samples each
@@ -86,6 +86,7 @@ def main():
     ap.add_argument("--players", type=int, default=5)
     ap.add_argument("--attack", action="store_true")
     ap.add_argument("--record", action="store_true")
+    ap.add_argument("--no-jammer", action="store_true", help="runtime.jammer = false: the players hear each other directly")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--settle", type=float, default=4.0, help="seconds after the players appear")
     ap.add_argument("--steps", type=int, default=12000)
@@ -96,6 +97,9 @@ def main():
         sys.exit("profile_lockstep: py-spy not found on PATH or beside this Python: pip install py-spy")
     tmp = tempfile.mkdtemp(prefix="nashnet-prof-")
     sc = scenario(a.players, a.steps, a.attack)
+    if a.no_jammer:
+        import nashnet
+        sc = nashnet.scenario_from_dict({**sc.raw, "runtime": {**sc.raw.get("runtime", {}), "jammer": False}})
     box = {}
     th = threading.Thread(target=lambda: box.setdefault("res", run(sc, out_dir=tmp, record=a.record, timeout=900)))
     th.start()

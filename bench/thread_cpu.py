@@ -1,7 +1,11 @@
 """CPU and context switches per lockstep step, per process and per thread, from /proc: for
 nashnet (the launcher in this process) or for the floor tool's processes, measured the same way.
 
-    python bench/thread_cpu.py [--players 5] [--attack] [--record] [--insecure] [--floor [per-edge|per-receiver]]
+    python bench/thread_cpu.py [--players 5] [--attack] [--record] [--insecure] [--no-jammer]
+                               [--floor [per-edge|per-receiver|none]]
+
+--no-jammer: nashnet with runtime.jammer = false; --floor none: the floor's players with no relay
+(floor_direct.py; its seed peer takes the relay's line).
 
 Each thread's line reads ``name:CPU ms/step/voluntary/nonvoluntary switches per step``. Zenoh's
 threads are rx-*, tx-*, net-*, acc-*; ``python`` is a Python thread (the main thread, the jammer's
@@ -97,12 +101,14 @@ def main():
     ap.add_argument("--attack", action="store_true")
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--insecure", action="store_true")
-    ap.add_argument("--floor", nargs="?", const="per-receiver", choices=("per-edge", "per-receiver"))
+    ap.add_argument("--no-jammer", action="store_true")
+    ap.add_argument("--floor", nargs="?", const="per-receiver", choices=("per-edge", "per-receiver", "none"))
     a = ap.parse_args()
     if a.floor:
-        p = subprocess.Popen([sys.executable, os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py"), "--players",
-                              str(a.players), "--steps", str(a.steps), "--relay", a.floor, "--json"],
-                             stdout=subprocess.PIPE, text=True)
+        tool, relay = ((os.path.join(HERE, "floor_direct.py"), []) if a.floor == "none" else
+                       (os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py"), ["--relay", a.floor]))
+        p = subprocess.Popen([sys.executable, tool, "--players", str(a.players), "--steps", str(a.steps), *relay,
+                              "--json"], stdout=subprocess.PIPE, text=True)
         for _ in range(600):
             kids = children_of_any(p.pid)
             if len(kids) == a.players + 1:
@@ -118,6 +124,9 @@ def main():
         from nashnet.runtime.launcher import run
         box = {}
         sc = scenario(a.players, a.steps, a.attack)
+        if a.no_jammer:
+            import nashnet
+            sc = nashnet.scenario_from_dict({**sc.raw, "runtime": {**sc.raw.get("runtime", {}), "jammer": False}})
         th = threading.Thread(target=lambda: box.setdefault("res", run(
             sc, out_dir=tempfile.mkdtemp(prefix="nashnet-bench-"), record=a.record, timeout=900, insecure=a.insecure)))
         th.start()
