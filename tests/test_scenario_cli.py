@@ -288,3 +288,15 @@ def test_a_child_process_fails_like_the_cli(tmp_path):
                         "-l", "tcp/nonexistent.invalid:7447"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "-l/--listen" in p.stderr, p.stderr
     assert json.loads(p.stdout)["ok"] is False
+
+
+def test_run_without_a_jammer_says_so(tmp_path):
+    """`nashnet run` on a scenario with runtime.jammer = false: every edge's estimates delivered
+    sender to receiver, and the summary says there was no jammer rather than that it dropped none."""
+    p = tmp_path / "direct.json"
+    p.write_text(json.dumps(energy_dict(duration=2.0, attack=False, jammer=False)))
+    rc, out, err = run_cli("run", str(p), "--out", str(tmp_path / "runs"), "--no-record")
+    assert rc == 0, err
+    line = next(x for x in out.splitlines() if x.startswith("messages:"))
+    assert "(no jammer)" in line and "dropped by the jammer" not in line
+    assert "on the 6 edges 1200 = 1200 delivered" in line, line

@@ -52,8 +52,9 @@ def _print_summary(res: RunResult, laws: list | None = None) -> None:
     # one estimate a player and step goes out once and travels every out-edge of its sender
     eq = "=" if m["edge_sent"] == m["delivered"] + m["dropped"] else "!="  # != shows up in the problems too
     print(f"messages: {m['sent']} estimates published; on the {len(res.edges)} edges {m['edge_sent']} {eq} "
-          f"{m['delivered']} delivered + {m['dropped']} dropped by the jammer; "
-          f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
+          + (f"{m['delivered']} delivered + {m['dropped']} dropped by the jammer; " if "jammer" in res.reports else
+             f"{m['delivered']} delivered, sender to receiver (no jammer); ")
+          + f"late {m['late']}, lost {m['lost']}, rejected {m['rejected']}"
           + (f"; {m.get('recorded')} messages of every kind recorded" if "recorded" in m else ""))
     for role, reasons in (m.get("rejected_by") or {}).items():
         print(f"refused by {role}: " + ", ".join(f"{r} {n}" for r, n in sorted(reasons.items())))
