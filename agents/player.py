@@ -225,9 +225,7 @@ class Player:
             return False
         return True
 
-    def _place(self, c, x):
-        if self.got[c]:
-            return  # a duplicate for this step
+    def _place(self, c, x):  # a step's input, once per in-edge: _deliver has dropped and counted copies
         self.got[c] = 1
         self.n_got += 1
         if x is not None:

@@ -144,6 +144,14 @@ def test_baseline_runs_over_the_same_network(tmp_path):
     assert "baseline" in res.to_dict()
 
 
+def start_run(sc, tmp_path, run_id, seed, out):
+    """The run (insecure: the test's own session speaks on its keys) in a thread; out["res"] after join."""
+    t = threading.Thread(target=lambda: out.setdefault("res", run(
+        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
+    t.start()
+    return t
+
+
 def test_malformed_messages_are_dropped_and_counted(tmp_path):
     """Garbage on the players' and the jammer's keys during a run: dropped, counted, and the
     trajectory is exactly the simulator's. 2,000 steps: the garbage comes from a session that
@@ -153,9 +161,7 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
     seed = zconf.free_ports(1)[0]
     run_id = "garbage-test"
     out = {}
-    t = threading.Thread(target=lambda: out.setdefault("res", run(
-        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
-    t.start()
+    t = start_run(sc, tmp_path, run_id, seed, out)
     keys = Keys(run_id)
     s = zenoh.open(zconf.loopback_config(None, [seed]))
     try:
@@ -190,9 +196,7 @@ def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
     s = zenoh.open(zconf.loopback_config(None, [seed]))
     replayed: list[bytes] = []
     sub = s.declare_subscriber(keys.out(2))  # a FIFO: the copies are put from this thread
-    t = threading.Thread(target=lambda: out.setdefault("res", run(
-        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
-    t.start()
+    t = start_run(sc, tmp_path, run_id, seed, out)
     try:
         while t.is_alive():
             sample = sub.try_recv()
@@ -234,9 +238,7 @@ def test_lockstep_without_a_jammer_reproduces_the_simulator(tmp_path):
     replayed: list[bytes] = []
     sub = s.declare_subscriber(keys.out(2))
     bad = [b"", b"\xc1", b"not msgpack at all", __import__("msgpack").packb({"v": 1, "kind": "est", "run": run_id})]
-    t = threading.Thread(target=lambda: out.setdefault("res", run(
-        sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed, insecure=True)))
-    t.start()
+    t = start_run(sc, tmp_path, run_id, seed, out)
     try:
         while t.is_alive():
             sample = sub.try_recv()
