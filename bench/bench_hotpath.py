@@ -1,6 +1,7 @@
 """The lockstep hot path warm, in one process, with no Zenoh: a player's step (one bundle of its
-in-neighbours' estimates in, its next estimate out) and the jammer's step (N estimates in, the
-bundles out), against the strict decode of one bundle measured in the same run as the anchor.
+in-neighbours' estimates in, its next estimate out), the jammer's step (N estimates in, the
+bundles out) and a player's step with no jammer (one estimate in per in-edge, on its own
+callback), against the strict decode of one bundle measured in the same run as the anchor.
 
     python bench/bench_hotpath.py [--players 5] [--rounds 7] [--cold MB]
 
@@ -104,10 +105,25 @@ async def measure(N: int, rounds: int, per_round: int = 2000, cold_mb: float = 0
     jammer = [_timed(jammer_step, [(s,) for s in steps[r * per_round:(r + 1) * per_round]], thrash)
               for r in range(rounds)]
     assert jam.messages == len(msgs)
+    # with no jammer: a step's estimates from each in-neighbour on out/<j>, one callback each
+    d = Player(_Node(keys, loop), sc, 1, "lockstep", "carrier", False, 0.1, 100, 0.1)
+    d.declare()
+    d.finished, d.running = loop.create_future(), True
+    d.publish(0)
+    handlers = {j: d._make_handler(j) for j in d.senders}
+    direct_steps = [[(handlers[j], keys.out(j), estimate(N, j, k)) for j in d.senders] for k in range(rounds * per_round)]
+
+    def direct_step(burst):
+        for h, kk, b in burst:
+            h(kk, b)
+    direct = [_timed(direct_step, [(s,) for s in direct_steps[r * per_round:(r + 1) * per_round]], thrash)
+              for r in range(rounds)]
+    assert d.k == rounds * per_round and d.node.rejected.total == 0
     strict = lambda b: wire.safe_decode(b, None, run="bench", key=key, n=N, players=N)  # noqa: E731
     anchor = min(_timed(strict, [(b,) for b in bundles[r * per_round:(r + 1) * per_round]], thrash)
                  for r in range(rounds))
-    return {"player_us": min(player), "jammer_us": min(jammer), "strict_bundle_decode_us": anchor}
+    return {"player_us": min(player), "jammer_us": min(jammer), "direct_player_us": min(direct),
+            "direct_in_edges": len(d.senders), "strict_bundle_decode_us": anchor}
 
 
 def main():
@@ -118,9 +134,10 @@ def main():
     a = ap.parse_args()
     r = asyncio.run(measure(a.players, a.rounds, cold_mb=a.cold))
     print(f"N = {a.players}, {'cold (%g MB), ' % a.cold if a.cold else ''}best of {a.rounds}: player step {r['player_us']:.1f} us, jammer step "
-          f"({a.players} estimates) {r['jammer_us']:.1f} us; anchor, the strict decode of one bundle: "
-          f"{r['strict_bundle_decode_us']:.1f} us (ratios {r['player_us'] / r['strict_bundle_decode_us']:.2f}, "
-          f"{r['jammer_us'] / r['strict_bundle_decode_us']:.2f})")
+          f"({a.players} estimates) {r['jammer_us']:.1f} us, player step with no jammer "
+          f"({r['direct_in_edges']} estimates) {r['direct_player_us']:.1f} us; anchor, the strict decode of one "
+          f"bundle: {r['strict_bundle_decode_us']:.1f} us (ratios {r['player_us'] / r['strict_bundle_decode_us']:.2f}, "
+          f"{r['jammer_us'] / r['strict_bundle_decode_us']:.2f}, {r['direct_player_us'] / r['strict_bundle_decode_us']:.2f})")
 
 
 if __name__ == "__main__":
