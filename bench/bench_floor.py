@@ -43,6 +43,17 @@ from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
 
+def floor_command(N: int, steps: int, relay: str = "per-edge", tls: bool = False) -> list[str]:
+    """The floor tool's command line (it prints one JSON line): relay per-edge or per-receiver
+    (the shared tool, or floor_tls.py over mutual TLS), or "none" (floor_direct.py, [--tls])."""
+    if relay == "none":
+        tool, args = os.path.join(HERE, "floor_direct.py"), ["--tls"] if tls else []
+    else:
+        tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
+        args = ["--relay", relay]
+    return [sys.executable, tool, "--players", str(N), "--steps", str(steps), *args, "--json"]
+
+
 def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool = False) -> float:
     """The floor tool in its own process group, with a timeout: under heavy load a first put
     can beat a subscription to the relay, and the bare topology (no barrier) then waits forever.
@@ -50,14 +61,9 @@ def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool
     relay "none": the same tool's players with no relay, one hop a message (floor_direct.py)."""
     import signal
     import subprocess
-    if relay == "none":
-        tool, args = os.path.join(HERE, "floor_direct.py"), ["--tls"] if tls else []
-    else:
-        tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
-        args = ["--relay", relay]
     for _ in range(tries):
-        p = subprocess.Popen([sys.executable, tool, "--players", str(N), "--steps", str(steps), *args,
-                              "--json"], stdout=subprocess.PIPE, text=True, start_new_session=True)
+        p = subprocess.Popen(floor_command(N, steps, relay, tls), stdout=subprocess.PIPE, text=True,
+                             start_new_session=True)
         try:
             out, _ = p.communicate(timeout=30 + steps / 20)
             if p.returncode == 0:
@@ -96,10 +102,7 @@ class OutMonitor:
 def nashnet_rate(N: int, steps: int, attack: bool, record: bool, out: str, monitor: bool = False,
                  insecure: bool = False, jammer: bool = True) -> dict:
     from nashnet.runtime import zconf
-    sc = scenario(N, steps, attack)
-    if not jammer:  # runtime.jammer = false: the players hear their in-neighbours directly, one hop
-        import nashnet
-        sc = nashnet.scenario_from_dict({**sc.raw, "runtime": {**sc.raw.get("runtime", {}), "jammer": False}})
+    sc = scenario(N, steps, attack, jammer)
     seed = zconf.free_ports(1)[0]
     mon = OutMonitor(sc, seed) if monitor else None
     t0 = time.perf_counter()
@@ -257,7 +260,7 @@ def main():
                 rows.setdefault((N, name), []).append(r)
                 extra = f"  start-up {r['startup_s']:.2f} s" if r.get("startup_s") is not None else ""
                 print(f"round {rnd + 1} N={N:<3} {name:<24} {r['steps_per_s']:>7.0f} steps/s{extra}", flush=True)
-    print(f"\nsteps/s (each round), ratio to the per-edge floor of the same round"
+    print("\nsteps/s (each round), ratio to the per-edge floor of the same round"
           + (" and to DISROPT's" if a.disropt else "") + f"; {a.steps} steps")
     summary = []
     for (N, name), rs in rows.items():

@@ -15,7 +15,6 @@ import asyncio
 import os
 import sys
 import time
-import timeit
 
 import numpy as np
 

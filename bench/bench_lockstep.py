@@ -20,7 +20,9 @@ import nashnet  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
 
-def scenario(N: int, steps: int, attack: bool):
+def scenario(N: int, steps: int, attack: bool, jammer: bool = True):
+    """jammer=False: runtime.jammer = false, the players hearing their in-neighbours directly
+    (one hop a message, as DISROPT's agents); such a scenario has no attack."""
     b = [5.0 * i + 5 for i in range(1, N + 1)]
     return nashnet.scenario_from_dict({
         "name": f"bench-{N}",
@@ -29,6 +31,7 @@ def scenario(N: int, steps: int, attack: bool):
         "algorithm": {"kappa": 10, "step": 0.01, "duration": steps * 0.01},
         "attack": ({"kind": "random", "seed": 1, "N0": 1, "Tf": 2.0, "T0": 0.5, "Ta": 3.0}
                    if attack else {"kind": "none"}),
+        **({} if jammer else {"runtime": {"jammer": False}}),
     })
 
 

@@ -96,10 +96,7 @@ def main():
     if spy is None:  # before any run starts: nothing to stop half-way
         sys.exit("profile_lockstep: py-spy not found on PATH or beside this Python: pip install py-spy")
     tmp = tempfile.mkdtemp(prefix="nashnet-prof-")
-    sc = scenario(a.players, a.steps, a.attack)
-    if a.no_jammer:
-        import nashnet
-        sc = nashnet.scenario_from_dict({**sc.raw, "runtime": {**sc.raw.get("runtime", {}), "jammer": False}})
+    sc = scenario(a.players, a.steps, a.attack, jammer=not a.no_jammer)
     box = {}
     th = threading.Thread(target=lambda: box.setdefault("res", run(sc, out_dir=tmp, record=a.record, timeout=900)))
     th.start()

@@ -26,7 +26,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from bench_floor import FLOOR_DIR  # noqa: E402
+from bench_floor import floor_command  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from profile_lockstep import TICK, children_of  # noqa: E402
 
@@ -105,10 +105,7 @@ def main():
     ap.add_argument("--floor", nargs="?", const="per-receiver", choices=("per-edge", "per-receiver", "none"))
     a = ap.parse_args()
     if a.floor:
-        tool, relay = ((os.path.join(HERE, "floor_direct.py"), []) if a.floor == "none" else
-                       (os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py"), ["--relay", a.floor]))
-        p = subprocess.Popen([sys.executable, tool, "--players", str(a.players), "--steps", str(a.steps), *relay,
-                              "--json"], stdout=subprocess.PIPE, text=True)
+        p = subprocess.Popen(floor_command(a.players, a.steps, a.floor), stdout=subprocess.PIPE, text=True)
         for _ in range(600):
             kids = children_of_any(p.pid)
             if len(kids) == a.players + 1:
@@ -123,10 +120,7 @@ def main():
     else:
         from nashnet.runtime.launcher import run
         box = {}
-        sc = scenario(a.players, a.steps, a.attack)
-        if a.no_jammer:
-            import nashnet
-            sc = nashnet.scenario_from_dict({**sc.raw, "runtime": {**sc.raw.get("runtime", {}), "jammer": False}})
+        sc = scenario(a.players, a.steps, a.attack, jammer=not a.no_jammer)
         th = threading.Thread(target=lambda: box.setdefault("res", run(
             sc, out_dir=tempfile.mkdtemp(prefix="nashnet-bench-"), record=a.record, timeout=900, insecure=a.insecure)))
         th.start()
