@@ -9,14 +9,15 @@ the way the floor measures them (from its step 0 to its last step); start-up is 
 last player's step 0.
 
     python bench/bench_floor.py [--players 5,10] [--steps 3000] [--rounds 2] [--record] [--json]
-                                [--before DIR] [--per-receiver] [--tls-floor] [--no-jammer] [--disropt]
+                                [--before DIR] [--per-receiver] [--tls-floor] [--no-jammer] [--broadcast] [--disropt]
 
 --per-receiver --tls-floor --disropt: the bare things beside the anchor. The floor with the
 jammer's bundling (one put per receiver and step, as nashnet relays) and the floor over mutual
 TLS (nashnet's default transport, ``floor_tls.py``) bound what any implementation of this process
 model can reach; with --disropt every row also gets its ratio to DISROPT's rate of the same round.
 --no-jammer adds the design without a man in the middle, as DISROPT has it: nashnet with
-``runtime.jammer = false`` and the floor with no relay (``floor_direct.py``).
+``runtime.jammer = false`` and the floor with no relay (``floor_direct.py``). --broadcast adds the
+floor whose relay puts a step once for all receivers (``floor_broadcast.py``).
 
 --before DIR: A/B against another version of nashnet, interleaved in the same rounds: DIR holds
 a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
@@ -45,9 +46,12 @@ from nashnet.runtime.launcher import run  # noqa: E402
 
 def floor_command(N: int, steps: int, relay: str = "per-edge", tls: bool = False) -> list[str]:
     """The floor tool's command line (it prints one JSON line): relay per-edge or per-receiver
-    (the shared tool, or floor_tls.py over mutual TLS), or "none" (floor_direct.py, [--tls])."""
+    (the shared tool, or floor_tls.py over mutual TLS), "none" (floor_direct.py, [--tls]) or
+    "broadcast" (floor_broadcast.py)."""
     if relay == "none":
         tool, args = os.path.join(HERE, "floor_direct.py"), ["--tls"] if tls else []
+    elif relay == "broadcast":
+        tool, args = os.path.join(HERE, "floor_broadcast.py"), []
     else:
         tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
         args = ["--relay", relay]
@@ -205,6 +209,8 @@ def main():
     ap.add_argument("--no-jammer", action="store_true",
                     help="also nashnet with no jammer (runtime.jammer = false: one hop a message, as DISROPT) "
                          "and the floor with no relay (floor_direct.py)")
+    ap.add_argument("--broadcast", action="store_true",
+                    help="also the floor with a broadcasting relay: one put a step for all receivers (floor_broadcast.py)")
     ap.add_argument("--disropt", action="store_true",
                     help="also DISROPT's consensus over Open MPI (the anchor script; installs on first use)")
     ap.add_argument("--demo", action="store_true",
@@ -222,6 +228,8 @@ def main():
                 variants.append(("DISROPT (Open MPI)", lambda: disropt(N)))
             if a.per_receiver:
                 variants.append(("floor per-receiver", lambda: {"steps_per_s": floor(N, a.steps, "per-receiver")}))
+            if a.broadcast:
+                variants.append(("floor broadcast", lambda: {"steps_per_s": floor(N, a.steps, "broadcast")}))
             if a.no_jammer:
                 variants.append(("floor no relay", lambda: {"steps_per_s": floor(N, a.steps, "none")}))
                 if a.tls_floor:
