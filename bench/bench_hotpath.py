@@ -6,7 +6,7 @@ callback), against the strict decode of one bundle measured in the same run as t
     python bench/bench_hotpath.py [--players 5] [--rounds 7] [--cold MB]
 
 Warm numbers understate what a step costs in a run, where six processes share two cores and
-their caches (README, "Where a step goes"); compare them as ratios to the anchor. ``--cold MB``
+their caches (docs/performance.md, "Where a step goes"); compare them as ratios to the anchor. ``--cold MB``
 writes over MB of memory before each call, so that a call finds its code and data evicted from
 the caches as in a run, and reports each call's median: the closer proxy for what a run pays.
 """

@@ -6,7 +6,7 @@ credentials), and that costs CPU on every message event. This runs the same tool
 players, unchanged, with each process's links made ``tls/`` and logged in with that role's
 certificate (the relay as ``jammer``, player i as ``player-i``), so that the floor is measured
 with the transport the default run must have. No ACL: its rules name nashnet's keys (and in an
-A/B of nashnet with and without it, README "Results", it cost nothing this machine resolves).
+A/B of nashnet with and without it, docs/performance.md, it cost nothing this machine resolves).
 
     python bench/floor_tls.py [--players 5] [--steps 3000] [--relay per-edge|per-receiver] [--json]
 

@@ -303,7 +303,7 @@ async def run_recorder(
     feed:       ``direct`` (default): subscribe to ``P/**``; ``tap``: the run's jammer mirrors
                 ``out/*`` and ``in/*`` on ``tap/jammer`` (``nashnet jammer --tap``), so subscribe
                 to every other key kind and to the tap (:meth:`Keys.cold`). Measured here
-                (bench/bench_floor.py --record): see the README, "cost of recording".
+                (bench/bench_floor.py --record): see docs/performance.md, "cost of recording".
     """
     t0 = time.monotonic()
     expect = [check_role(r) for r in expect]
