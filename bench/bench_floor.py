@@ -10,6 +10,7 @@ last player's step 0.
 
     python bench/bench_floor.py [--players 5,10] [--steps 3000] [--rounds 2] [--record] [--json]
                                 [--before DIR] [--per-receiver] [--tls-floor] [--no-jammer] [--broadcast] [--disropt]
+                                [--plot PNG]
 
 --per-receiver --tls-floor --disropt: the bare things beside the anchor. The floor with the
 jammer's bundling (one put per receiver and step, as nashnet relays) and the floor over mutual
@@ -215,6 +216,7 @@ def main():
                     help="also DISROPT's consensus over Open MPI (the anchor script; installs on first use)")
     ap.add_argument("--demo", action="store_true",
                     help="only nashnet demo's two networked runs against the floor's 8,000 steps, interleaved")
+    ap.add_argument("--plot", metavar="PNG", help="also draw every variant's ratios, per round and median (matplotlib)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     if a.demo:
@@ -284,8 +286,44 @@ def main():
         print(f"N={N:<3} {name:<24} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
               f"x floor {_ratios(ratios)}" + (f"   x DISROPT {_ratios(vs_disropt)}" if vs_disropt else "")
               + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
+    if a.plot:
+        plot(summary, a.plot, "vs_disropt" if a.disropt else "vs_floor", a.steps)
+        print(f"figure: {a.plot}")
     if a.json:
         print(json.dumps(summary))
+
+
+def plot(summary: list[dict], path: str, field: str, steps: int) -> None:
+    """Each variant's per-round ratios (dots) and their median (bar), one panel per N, against
+    the anchor at 1: where nashnet sits between DISROPT and the bare floors."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    Ns = sorted({s["N"] for s in summary})
+    names = [n for n in dict.fromkeys(s["variant"] for s in summary)  # the anchor is the line at 1
+             if not (field == "vs_disropt" and n == "DISROPT (Open MPI)")]
+    fig, axes = plt.subplots(1, len(Ns), figsize=(5.2 * len(Ns), 0.42 * len(names) + 1.6), sharey=True, squeeze=False)
+    for ax, N in zip(axes[0], Ns):
+        for y, name in enumerate(names):
+            s = next((s for s in summary if s["N"] == N and s["variant"] == name), None)
+            if s is None:
+                continue
+            xs = s[field]
+            colour = "tab:blue" if name.startswith(("nashnet", "before")) else "tab:grey"
+            ax.barh(y, statistics.median(xs), color=colour, alpha=0.35, height=0.6)
+            ax.plot(xs, [y] * len(xs), "o", color=colour, ms=4)
+        ax.axvline(1.0, color="black", lw=0.8)
+        ax.set_title(f"N = {N}")
+        ax.set_xlabel("rate ÷ " + ("DISROPT's (Open MPI), same round" if field == "vs_disropt"
+                                    else "the per-edge floor's, same round"))
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][0].set_yticks(range(len(names)), names)
+    axes[0][0].invert_yaxis()
+    fig.suptitle(f"lockstep steps/s as ratios measured in one run ({steps} steps a run; bar: median, dots: rounds)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _ratios(xs: list[float]) -> str:
