@@ -27,10 +27,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
 sys.path.insert(0, FLOOR_DIR)
 
+import floor_tls  # noqa: E402
 import zenoh  # noqa: E402
 import zenoh_lockstep_floor as bare  # noqa: E402
 
-_relay, _player = bare.relay, bare.player  # the tool's own
+_player = bare.player  # the tool's own
 ALL = "p/in/all"
 
 
@@ -134,11 +135,8 @@ def player(port, i, N, edges, steps, mode, per_receiver, results):
 def measure(N=5, steps=3000) -> dict:
     """The tool's own ``measure`` with its targets swapped for the broadcasting relay and the
     filtered player, which the spawned processes import by name."""
-    bare.relay, bare.player = relay, player
-    try:
-        return {**bare.measure(N, steps, "ring_chords", "callback", "per-receiver"), "relay": "broadcast"}
-    finally:
-        bare.relay, bare.player = _relay, _player
+    return {**floor_tls.measure_with(relay, player, N, steps, "ring_chords", "callback", "per-receiver"),
+            "relay": "broadcast"}
 
 
 def main():

@@ -30,7 +30,7 @@ import floor_tls  # noqa: E402
 import zenoh  # noqa: E402
 import zenoh_lockstep_floor as bare  # noqa: E402
 
-_relay, _player = bare.relay, bare.player  # the tool's own
+_player = bare.player  # the tool's own
 
 
 class _Direct:
@@ -90,12 +90,10 @@ def measure(N=5, steps=3000, tls=False) -> dict:
     if tls:
         os.environ[floor_tls.CREDS_ENV] = str(floor_tls.credentials.generate(
             tempfile.mkdtemp(prefix="nashnet-floor-tls-"), N).dir)
-    bare.relay, bare.player = seed, player
     try:
-        return {**bare.measure(N, steps, "ring_chords", "callback", "per-edge"), "relay": "none",
-                "transport": "mtls" if tls else "tcp"}
+        return {**floor_tls.measure_with(seed, player, N, steps, "ring_chords", "callback", "per-edge"),
+                "relay": "none", "transport": "mtls" if tls else "tcp"}
     finally:
-        bare.relay, bare.player = _relay, _player
         os.environ.pop(floor_tls.CREDS_ENV, None)
 
 

@@ -45,6 +45,16 @@ def _secure(role: str) -> None:
     bare.config = config
 
 
+def measure_with(relay, player, *args) -> dict:
+    """The tool's own ``measure`` with its process targets swapped for ``relay`` and ``player``
+    (module-level functions: the spawned processes import them by name), then restored."""
+    bare.relay, bare.player = relay, player
+    try:
+        return bare.measure(*args)
+    finally:
+        bare.relay, bare.player = _relay, _player
+
+
 def relay(*args):
     _secure("jammer")
     _relay(*args)
@@ -59,11 +69,7 @@ def measure(N=5, steps=3000, relay_kind="per-edge") -> dict:
     """The tool's own ``measure``, its processes logged in over mTLS (per-run credentials): its
     targets are swapped for the wrappers above, which the spawned processes import by name."""
     os.environ[CREDS_ENV] = str(credentials.generate(tempfile.mkdtemp(prefix="nashnet-floor-tls-"), N).dir)
-    bare.relay, bare.player = relay, player
-    try:
-        return {**bare.measure(N, steps, "ring_chords", "callback", relay_kind), "transport": "mtls"}
-    finally:
-        bare.relay, bare.player = _relay, _player
+    return {**measure_with(relay, player, N, steps, "ring_chords", "callback", relay_kind), "transport": "mtls"}
 
 
 def main():
