@@ -35,17 +35,14 @@ _player = bare.player  # the tool's own
 ALL = "p/in/all"
 
 
-class _Payload:
+class _Sample:
+    """A sample as the tool's handler reads one: ``sample.payload.to_bytes()``."""
+
     def __init__(self, b: bytes):
-        self._b = b
+        self.payload, self._b = self, b
 
     def to_bytes(self) -> bytes:
         return self._b
-
-
-class _Sample:
-    def __init__(self, b: bytes):
-        self.payload = _Payload(b)
 
 
 class _Fn:
