@@ -2,8 +2,10 @@
 scheduling policy of every thread, Zenoh's among them, and the Zenoh runtime variable."""
 import json
 import os
+import pathlib
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -57,3 +59,46 @@ def test_realtime_and_opt_out_keep_the_default_policy_and_a_users_runtime_is_kep
     assert d["runtime"] == "(rx: (worker_threads: 2))"
     assert any(n.startswith("rx-1") for n in d["policies"]), d["policies"]  # Zenoh took the user's two
     assert probe("none", ZENOH_RUNTIME="")["runtime"] == "(rx: (worker_threads: 1))"  # empty hangs Zenoh: replaced
+
+
+def test_launched_children_share_the_launchers_session_and_lead_their_own_groups(tmp_path):
+    """A session of its own would put every child in an autogroup of its own where the kernel
+    has autogroups on, and N + 2 of them sharing two cores cost a lockstep run up to ~20 %; a
+    process group of its own is what the launcher stops, grandchildren and all."""
+    from nashnet.runtime.launcher import Children
+    kids = Children(tmp_path)
+    sleeper = [sys.executable, "-c", "import subprocess, sys, time; "
+               "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)']); print('up', flush=True); time.sleep(60)"]
+    try:
+        for role in ("player/1", "jammer"):
+            kids.spawn(role, sleeper)
+        for role, p in kids.procs.items():
+            assert p.stdout.readline().strip() == b"up", kids.tail(role)
+            assert os.getpgid(p.pid) == p.pid, role  # its own group: what stop() signals
+            assert os.getsid(p.pid) == os.getsid(0), role  # the launcher's session
+            group = pathlib.Path(f"/proc/{p.pid}/autogroup")
+            if group.exists():  # the kernel has autogroups: one for the launcher and all its children
+                assert group.read_text().split()[0] == pathlib.Path("/proc/self/autogroup").read_text().split()[0], role
+        grandchildren = [int(t) for p in kids.procs.values()
+                         for t in pathlib.Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()]
+        assert len(grandchildren) == 2
+    finally:
+        kids.stop(grace=0.5)
+        for p in kids.procs.values():
+            p.stdout.close()
+    assert all(p.poll() is not None for p in kids.procs.values())
+    assert all(_gone(g) for g in grandchildren)  # the group's kill reached them too
+
+
+def _gone(pid: int, within_s: float = 10.0) -> bool:
+    """pid has exited (reaped, or a zombie entry awaiting it) within the time given."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.05)
+    return False

@@ -1,8 +1,12 @@
 """``nashnet run`` and ``nashnet demo``: spawn every player, the jammer and the recorder as
 local processes on loopback, start them together, watch, collect, summarise, clean up.
 
-Every child runs in its own process group (``start_new_session``) and is stopped, group
-and all, whatever happens: normal end, error, Ctrl-C or SIGTERM to the launcher. Ports are
+Every child runs in its own process group (``process_group=0``) and is stopped, group
+and all, whatever happens: normal end, error, Ctrl-C or SIGTERM to the launcher. The children
+stay in the launcher's session: a new session per child (``start_new_session``) also puts each in
+a scheduler autogroup of its own where the kernel has autogroups on (most Linux distributions),
+and N + 2 autogroups sharing two cores cost a lockstep run up to ~20 % of its rate against one
+(docs/performance.md). Ports are
 free ones chosen at start, so two runs on one machine never collide.
 
 The launcher does not listen to ``out/*`` (a second destination for every put cost the
@@ -132,7 +136,7 @@ class Children:
             env[credentials.ENV] = str(self.creds.file_for(role))
         with open(log, "wb") as fh:
             self.procs[role] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL,
-                                                start_new_session=True, env=env)
+                                                process_group=0, env=env)
 
     def poll(self) -> dict[str, int | None]:
         return {r: p.poll() for r, p in self.procs.items()}
