@@ -295,7 +295,7 @@ def main():
 
 def plot(summary: list[dict], path: str, field: str, steps: int) -> None:
     """Each variant's per-round ratios (dots) and their median (bar), one panel per N, against
-    the anchor at 1: where nashnet sits between DISROPT and the bare floors."""
+    the anchor at 1: where nashnet (blue; --before orange) sits between DISROPT and the bare floors (grey)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -309,7 +309,8 @@ def plot(summary: list[dict], path: str, field: str, steps: int) -> None:
             if s is None:
                 continue
             xs = s[field]
-            colour = "tab:blue" if name.startswith(("nashnet", "before")) else "tab:grey"
+            colour = ("tab:blue" if name.startswith("nashnet") else "tab:orange" if name.startswith("before")
+                      else "tab:grey")
             ax.barh(y, statistics.median(xs), color=colour, alpha=0.35, height=0.6)
             ax.plot(xs, [y] * len(xs), "o", color=colour, ms=4)
         ax.axvline(1.0, color="black", lw=0.8)
