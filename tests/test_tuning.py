@@ -63,7 +63,7 @@ def test_realtime_and_opt_out_keep_the_default_policy_and_a_users_runtime_is_kep
 
 def test_launched_children_share_the_launchers_session_and_lead_their_own_groups(tmp_path):
     """A session of its own would put every child in an autogroup of its own where the kernel
-    has autogroups on, and N + 2 of them sharing two cores cost a lockstep run up to ~20 %; a
+    has autogroups on, and N + 2 of them sharing two cores made lockstep 1.11-1.13x slower; a
     process group of its own is what the launcher stops, grandchildren and all."""
     from nashnet.runtime.launcher import Children
     kids = Children(tmp_path)
