@@ -183,16 +183,12 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
     assert jam_rej["total"] > 0
 
 
-def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
-    """Every estimate of player 2 published a second time (a replay, byte for byte): the jammer
-    relays each (sender, step) once, counts the copies as duplicate, every per-edge count still
-    adds up, and the run is exactly the simulator's. 2,000 steps, as above: the copying session
-    must first be found by player 2."""
-    sc = nashnet.scenario_from_dict(energy_dict(duration=20.0))
+def run_replaying_player_2(sc, tmp_path, run_id, idle=lambda s, keys: None):
+    """Run sc while an outside session puts every estimate of player 2 a second time, byte for
+    byte (BLOCK: DROP could lose copies); ``idle(session, keys)`` runs whenever no estimate is
+    waiting. Returns (the run's result, the copies put)."""
     seed = zconf.free_ports(1)[0]
-    run_id = "duplicate-test"
-    out = {}
-    keys = Keys(run_id)
+    out, keys = {}, Keys(run_id)
     s = zenoh.open(zconf.loopback_config(None, [seed]))
     replayed: list[bytes] = []
     sub = s.declare_subscriber(keys.out(2))  # a FIFO: the copies are put from this thread
@@ -201,18 +197,27 @@ def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
         while t.is_alive():
             sample = sub.try_recv()
             if sample is None:
+                idle(s, keys)
                 time.sleep(0.001)
                 continue
             b = sample.payload.to_bytes()
-            if b in replayed:  # our own copy, delivered back to this session
-                continue
-            replayed.append(b)
-            s.put(keys.out(2), b, congestion_control=zenoh.CongestionControl.BLOCK)  # DROP could lose copies
+            if b not in replayed:  # else our own copy, delivered back to this session
+                replayed.append(b)
+                s.put(keys.out(2), b, congestion_control=zenoh.CongestionControl.BLOCK)
     finally:
         t.join(120)
         sub.undeclare()
         s.close()
-    res = out["res"]
+    return out["res"], replayed
+
+
+def test_duplicate_estimates_are_dropped_and_counted(tmp_path):
+    """Every estimate of player 2 published a second time (a replay, byte for byte): the jammer
+    relays each (sender, step) once, counts the copies as duplicate, every per-edge count still
+    adds up, and the run is exactly the simulator's. 2,000 steps, as above: the copying session
+    must first be found by player 2."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=20.0))
+    res, replayed = run_replaying_player_2(sc, tmp_path, "duplicate-test")
     assert_matches_simulation(res, sc)
     dup = res.reports["jammer"]["rejected"]["reasons"].get("duplicate", 0)
     assert len(replayed) > 0 and dup > 0
@@ -228,34 +233,15 @@ def test_lockstep_without_a_jammer_reproduces_the_simulator(tmp_path):
     Garbage on those keys and a byte-for-byte replay of every estimate of player 2 reach the
     players themselves (no jammer filters them): each is dropped and counted where it lands,
     no duplicate is taken as received, and the run is exactly the simulator's."""
-    raw = energy_dict(duration=20.0, attack=False, jammer=False)
-    sc = nashnet.scenario_from_dict(raw)
-    seed = zconf.free_ports(1)[0]
+    sc = nashnet.scenario_from_dict(energy_dict(duration=20.0, attack=False, jammer=False))
     run_id = "nojammer-test"
-    out = {}
-    keys = Keys(run_id)
-    s = zenoh.open(zconf.loopback_config(None, [seed]))
-    replayed: list[bytes] = []
-    sub = s.declare_subscriber(keys.out(2))
     bad = [b"", b"\xc1", b"not msgpack at all", __import__("msgpack").packb({"v": 1, "kind": "est", "run": run_id})]
-    t = start_run(sc, tmp_path, run_id, seed, out)
-    try:
-        while t.is_alive():
-            sample = sub.try_recv()
-            if sample is None:
-                for b in bad:
-                    s.put(keys.out(1), b)
-                time.sleep(0.002)
-                continue
-            b = sample.payload.to_bytes()
-            if b not in replayed:
-                replayed.append(b)
-                s.put(keys.out(2), b, congestion_control=zenoh.CongestionControl.BLOCK)
-    finally:
-        t.join(120)
-        sub.undeclare()
-        s.close()
-    res = out["res"]
+
+    def garbage(s, keys):
+        for b in bad:
+            s.put(keys.out(1), b)
+        time.sleep(0.001)
+    res, replayed = run_replaying_player_2(sc, tmp_path, run_id, idle=garbage)
     assert "jammer" not in res.reports
     assert_matches_simulation(res, sc)
     assert res.messages["sent"] == sc.N * sc.steps
