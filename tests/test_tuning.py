@@ -76,9 +76,8 @@ def test_launched_children_share_the_launchers_session_and_lead_their_own_groups
             assert p.stdout.readline().strip() == b"up", kids.tail(role)
             assert os.getpgid(p.pid) == p.pid, role  # its own group: what stop() signals
             assert os.getsid(p.pid) == os.getsid(0), role  # the launcher's session
-            group = pathlib.Path(f"/proc/{p.pid}/autogroup")
-            if group.exists():  # the kernel has autogroups: one for the launcher and all its children
-                assert group.read_text().split()[0] == pathlib.Path("/proc/self/autogroup").read_text().split()[0], role
+            if _autogroup("self") is not None:  # one autogroup for the launcher and all its children
+                assert _autogroup(p.pid) == _autogroup("self"), role
         grandchildren = [int(t) for p in kids.procs.values()
                          for t in pathlib.Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()]
         assert len(grandchildren) == 2
@@ -88,6 +87,17 @@ def test_launched_children_share_the_launchers_session_and_lead_their_own_groups
             p.stdout.close()
     assert all(p.poll() is not None for p in kids.procs.values())
     assert all(_gone(g) for g in grandchildren)  # the group's kill reached them too
+
+
+def _autogroup(pid) -> str | None:
+    """The scheduler autogroup pid runs in, or None where none applies: the kernel lacks them, or
+    the task sits in a cgroup of its own (a container), where the file reads empty and the
+    cgroup, not the session, is what shares the CPU."""
+    try:
+        fields = pathlib.Path(f"/proc/{pid}/autogroup").read_text().split()
+    except OSError:
+        return None
+    return fields[0] if fields else None
 
 
 def _gone(pid: int, within_s: float = 10.0) -> bool:
