@@ -27,12 +27,14 @@ import os
 import statistics
 import threading
 import time
+from itertools import repeat
 
 import numpy as np
 
 from ..core import wire
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
+from ..core.floatstep import float_step
 from ..core.hotpath import EstimateWriter, Reader
 from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
@@ -59,6 +61,10 @@ class Player:
         self.deadline_s, self.rate_hz, self.staleness_s = deadline_s, rate_hz, staleness_s
         self.lock = threading.Lock()
         self.x = scenario.X0[i - 1].copy()
+        # lockstep with scalar actions and small n: the step in floats (the same bits, checked by
+        # float_step), x kept as a tuple in self.xf and self.x left at x(0); otherwise numpy
+        self.fast = float_step(self.rule, game, self.n) if mode == "lockstep" else None
+        self.xf = tuple(self.x.tolist()) if self.fast is not None else None
         self.k = 0
         self.running = False  # lockstep: set at start; deliveries before it are kept
         m = len(self.senders)
@@ -136,32 +142,39 @@ class Player:
 
     def _on_bundle(self, key, payload):
         """One step's estimates and jam notices from the jammer, all of this player's in-edges."""
-        rejected, col = self.node.rejected, self.col
+        rejected, col, lockstep = self.node.rejected, self.col, self.lockstep
         with self.lock:
-            got = self.reader.bundle(payload, self.i)
+            # lockstep reads no stamps (only realtime ages its data by them)
+            got = self.reader.bundle_rows(payload, self.i) if lockstep else self.reader.bundle(payload, self.i)
             if got is None:  # not sure: the strict decoder decides, and counts the reason
                 rec = wire.safe_decode(payload, rejected, count_accepted=False, run=self.keys.run, key=key,
                                        n=self.n, players=self.N)
                 if rec is None:
                     return
-                got = rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], rec.jam
-                if any(e[0] not in col for e in got[2]) or any(j not in col for j in got[3]):
+                if any(e.src not in col for e in rec.est) or any(j not in col for j in rec.jam):
                     rejected.add("sender_mismatch")  # not from an in-neighbour: the whole bundle is dropped
                     return
+                xs = [e.x.tobytes() for e in rec.est]
+                got = ((rec.k, [e.src for e in rec.est], xs, rec.jam) if lockstep else
+                       (rec.k, rec.stamp, [(e.src, xb, e.stamp) for e, xb in zip(rec.est, xs)], rec.jam))
             rejected.accepted += 1
-            k, stamp, est, jam = got
-            if k == self.k and not self.n_got and len(est) + len(jam) == self.m and self.running and self.lockstep:
-                self._take_whole(k, est, jam)  # the common case: all of this step at once
-                return
+            if lockstep:
+                k, srcs, xs, jam = got
+                if k == self.k and not self.n_got and len(srcs) + len(jam) == self.m and self.running:
+                    self._take_whole(k, srcs, xs, jam)  # the common case: all of this step at once
+                    return
+                est, stamp = zip(srcs, xs, repeat(0)), 0
+            else:
+                k, stamp, est, jam = got
             for j in jam:
                 self._deliver(col[j], k, None, stamp)
             for j, xb, st in est:
                 self._deliver(col[j], k, xb, st)
             self._maybe_step()
 
-    def _take_whole(self, k, est, jam):  # under the lock: the current step's bundle, with every in-edge
+    def _take_whole(self, k, srcs, xs, jam):  # under the lock: the current step's bundle, with every in-edge
         col, last_k, rows, up = self.col, self.last_k, self.rows, self.up
-        for j, xb, _ in est:
+        for j, xb in zip(srcs, xs):
             c = col[j]
             rows[c] = xb
             up[c] = 1
@@ -242,7 +255,12 @@ class Player:
 
     # --- the algorithm -----------------------------------------------------------------
     def publish(self, k):
-        if not _isfinite(self.x @ self.x):  # diverged (as the simulator's error curve sees it: the
+        fast = self.fast
+        if fast is None:
+            finite = _isfinite(self.x @ self.x)
+        else:
+            finite = _isfinite(sum([v * v for v in self.xf]))
+        if not finite:  # diverged (as the simulator's error curve sees it: the
             # squared norm overflows): say so once, at once, and send nothing more
             if not self.diverged:
                 self.diverged = True
@@ -251,9 +269,10 @@ class Player:
         psi = self.psi_bytes
         if psi is None:  # psi changed since the last estimate (rarely: at an attack's edges)
             psi = self.psi_bytes = self.psi_in.tobytes(), self.psi_out.tobytes()
-        self.out_pub.put(self.writer.encode(k, k * self.h, self.x, psi[0], psi[1]))
+        xb = self.x.tobytes() if fast is None else fast.pack(*self.xf)
+        self.out_pub.put(self.writer.encode(k, k * self.h, xb, psi[0], psi[1]))
         self.c_sent += 1
-        self.traj.append(self.x)  # a step makes a new x: keeping the array is keeping its value
+        self.traj.append(xb)
 
     def handshake(self, k, up):
         pattern = bytes(up)
@@ -268,14 +287,25 @@ class Player:
                 self.flag_pubs[j].put(wire.Flag(run=self.keys.run, src=self.i, dst=j, k=k, psi=want).encode())
                 self.c_flags_sent += 1
 
-    def advance(self, k, up, nbr):
-        """up: bytes, 1 per in-edge that delivered data at step k; nbr: their estimates (rows)."""
+    def advance(self, k, up, rows):
+        """up: bytes, 1 per in-edge that delivered data at step k; rows: their estimates, as an
+        (m, n) array or (lockstep) as each row's bytes, zeros for none."""
         if up != self.all_up:
             self.attack_steps += 1
         self.handshake(k, up)
-        xk, self.x = self.x, self.rule.step(self.x, nbr, up)
+        fast = self.fast
+        if fast is not None:
+            xk = self.xf
+            self.xf = fast.step(xk, fast.unpack_rows(b"".join(rows)), up)
+        else:
+            if type(rows) is list:
+                rows = np.frombuffer(b"".join(rows)).reshape(self.m, self.n)
+            xk, self.x = self.x, self.rule.step(self.x, rows, up)
         if k % self.status_every == 0:  # x(k): the launcher's progress line shows its error
-            self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": xk.tolist()})
+            self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": list(xk) if fast else xk.tolist()})
+
+    def final(self) -> list:
+        return list(self.xf) if self.fast is not None else self.x.tolist()
 
     # lockstep ------------------------------------------------------------------------
     def _finish_step(self):  # under the lock; loops while inputs for the next step are in
@@ -283,7 +313,7 @@ class Player:
             k, m = self.k, self.m
             up, rows = bytes(self.up), self.rows
             self.got, self.up, self.rows, self.n_got = bytearray(m), bytearray(m), [self.zero_row] * m, 0
-            self.advance(k, up, np.frombuffer(b"".join(rows)).reshape(m, self.n))
+            self.advance(k, up, rows)
             self.k = k + 1
             if self.k >= self.steps:
                 self.running = False
@@ -389,11 +419,11 @@ class Player:
 
     def report_data(self, wall_s: float) -> dict:
         s = lambda d: {str(j): v for j, v in d.items()}  # noqa: E731 - msgpack map keys as text
-        data = {"player": self.i, "steps": self.k, "final": self.x.tolist(), "sent": self.c_sent,
+        data = {"player": self.i, "steps": self.k, "final": self.final(), "sent": self.c_sent,
                 "received": s(self.c_received), "jam_notices": s(self.c_notices),
                 "lost": s(self.c_lost), "late": s(self.c_late), "receivers": self.receivers,
                 "lost_steps": s(self.lost_steps),
-                "trajectory": b"".join(x.tobytes() for x in self.traj),  # x(0..), n float64 a step
+                "trajectory": b"".join(self.traj),  # x(0..), n float64 a step
                 "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
                 "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
                 "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,

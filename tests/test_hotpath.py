@@ -23,7 +23,7 @@ def test_writer_makes_the_estimate_bytes():
     w = hotpath.EstimateWriter(RUN, 3)
     x = np.array([1.5, -2.0, 0.0, 1e300, -1e-300])
     pin, pout = bytes([0, 1, 0, 0, 1]), bytes([0, 0, 255, 0, 0])
-    b = w.encode(7, 0.07, x, pin, pout)
+    b = w.encode(7, 0.07, x.tobytes(), pin, pout)
     rec = wire.decode(b, run=RUN, key=KS.out(3), n=n, players=N)
     assert (rec.src, rec.k, rec.t) == (3, 7, 0.07)
     assert rec.x.tobytes() == x.tobytes() and rec.psi_in.tobytes() == pin and rec.psi_out.tobytes() == pout
@@ -46,7 +46,10 @@ def test_reader_reads_what_the_strict_decoder_reads():
     strict = wire.decode(b, run=RUN, key=KS.inbox(1), n=n, players=N)
     assert (k, stamp, jam) == (strict.k, strict.stamp, list(strict.jam))
     assert items == [(e.src, e.x.tobytes(), e.stamp) for e in strict.est]
-    assert r.bundle(b, 2) is None  # another receiver's
+    assert r.bundle_rows(b, 1) == (9, bytes([4]), (strict.est[0].x.tobytes(),), bytes([5]))  # no stamps
+    odd = msgpack.packb(msgpack.unpackb(b), use_single_float=True)  # not our bytes: read field by field
+    assert r.bundle_rows(odd, 1) == (9, (4,), (strict.est[0].x.tobytes(),), (5,))
+    assert r.bundle(b, 2) is None and r.bundle_rows(b, 2) is None  # another receiver's
     other = wire.Bundle.assemble(RUN, 1, 9, [est(3, 9)], [])
     assert r.bundle(other, 1) is None  # 3 is not an in-neighbour: the strict path decides
     wire.decode(other, run=RUN, key=KS.inbox(1), n=n, players=N)  # ... and it is well formed
@@ -121,10 +124,14 @@ def _agree(buf):
         if k is not None:
             rec = wire.decode(buf, run=RUN, key=KS.out(j), n=n, players=N)  # raises if the fast path was wrong
             assert (rec.src, rec.k) == (j, k) and kxs == (rec.k, rec.x.tobytes(), rec.stamp)
-    got = r.bundle(buf, 1)
+    got, rows = r.bundle(buf, 1), r.bundle_rows(buf, 1)
+    assert (got is None) == (rows is None)  # lockstep's reading is sure exactly when the stamped one is
     if got is not None:
         rec = wire.decode(buf, run=RUN, key=KS.inbox(1), n=n, players=N)
         assert got == (rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], list(rec.jam))
+        k, srcs, xs, jam = rows
+        assert (k, list(srcs), list(xs), list(jam)) == (rec.k, [e.src for e in rec.est],
+                                                        [e.x.tobytes() for e in rec.est], list(rec.jam))
 
 
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -68,6 +68,15 @@ class Game:
     def local_scalar(self, i: int):
         """For a game that knows it cheaply: player i's one partial, a float, as a function of
         x^i (scalar actions only); None otherwise. The networked step calls it every step."""
+        parts = self.local_parts(i)
+        if parts is None:
+            return None
+        return lambda x: parts(float(x[i]), float(x.sum()))
+
+    def local_parts(self, i: int):
+        """For a game whose partial depends on x^i only through player i's own action and the
+        sum of all actions: that partial as a function of (x^i_i, sum_j x^i_j), in floats, with
+        ``partials``' operations in its order (the same bits as the simulator); None otherwise."""
         return None
 
     def describe(self) -> dict:
@@ -92,17 +101,12 @@ class EnergyGame(Game):
     def jacobian(self, x=None):
         return np.diag(2 * self.a) + self.c * (np.ones((self.N, self.N)) + np.eye(self.N))
 
-    def local_scalar(self, i: int):
+    def local_parts(self, i: int):
         """Player i's partial alone (the generic ``local`` evaluates all N players' and keeps
         one), in Python floats: the same operations in the same order as ``partials``, so the
         same bits as the simulator, without numpy's scalar types."""
         a, b, c, d = float(self.a[i]), float(self.b[i]), self.c, self.d
-
-        def grad(x):
-            own = float(x[i])
-            return 2 * a * (own - b) + c * float(x.sum()) + d + c * own
-
-        return grad
+        return lambda own, total: 2 * a * (own - b) + c * total + d + c * own
 
     def describe(self):
         return {**super().describe(), "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c, "d": self.d}
@@ -132,15 +136,10 @@ class CournotGame(Game):
     def jacobian(self, x=None):
         return np.diag(2 * self.d) + self.f1 * (np.ones((self.N, self.N)) + np.eye(self.N))
 
-    def local_scalar(self, i: int):
-        """As EnergyGame.local_scalar: ``partials``' operations in its order, in floats."""
+    def local_parts(self, i: int):
+        """As EnergyGame.local_parts: ``partials``' operations in its order, in floats."""
         b, d, f0, f1 = float(self.b[i]), float(self.d[i]), self.f0, self.f1
-
-        def grad(x):
-            own = float(x[i])
-            return b + 2 * d * own - f0 + f1 * float(x.sum()) + f1 * own
-
-        return grad
+        return lambda own, total: b + 2 * d * own - f0 + f1 * total + f1 * own
 
     def describe(self):
         return {**super().describe(), "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist(),

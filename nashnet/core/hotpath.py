@@ -143,15 +143,24 @@ class EstimateWriter:
         self._m = {"v": wire.VERSION, "kind": "est", "run": run, "stamp": 0, "from": int(src), "k": 0,
                    "t": 0.0, "x": b"", "psi_in": b"", "psi_out": b""}
 
-    def encode(self, k: int, t: float, x: np.ndarray, psi_in: bytes, psi_out: bytes) -> bytes:
+    def encode(self, k: int, t: float, x: bytes, psi_in: bytes, psi_out: bytes) -> bytes:
+        """x: the estimate's n float64, little-endian, as bytes."""
         m = self._m
         m["stamp"] = time.time_ns()
         m["k"] = k
         m["t"] = t
-        m["x"] = x.tobytes()
+        m["x"] = x
         m["psi_in"] = psi_in
         m["psi_out"] = psi_out
         return _packb(m)
+
+
+class _Groups:
+    """A bundle's fields as the compiled patterns matched them (raw bytes)."""
+    __slots__ = ("groups", "srcs", "kraw", "stamp", "jam")
+
+    def __init__(self, groups, srcs, kraw, stamp, jam):
+        self.groups, self.srcs, self.kraw, self.stamp, self.jam = groups, srcs, kraw, stamp, jam
 
 
 class Reader:
@@ -212,6 +221,28 @@ class Reader:
     def bundle(self, payload: bytes, dst: int):
         """``(k, stamp, [(src, x bytes, stamp), ...], [jammed src, ...])`` of a valid ``bundle``
         to player ``dst`` (as its key ``in/<dst>`` says)."""
+        got = self._bundle_groups(payload, dst)
+        if got is None or type(got) is tuple:
+            return got
+        g = got.groups
+        return (_uint(got.kraw), _from_be(got.stamp, "big"),
+                list(zip(got.srcs, g[3::4], map(_from_be, g[::4], repeat("big")))), list(got.jam))
+
+    def bundle_rows(self, payload: bytes, dst: int):
+        """``(k, senders, xs, jammed)`` of a valid ``bundle`` to ``dst``: what lockstep uses of it,
+        with no stamps read. senders and jammed are sequences of player numbers (bytes, from the
+        compiled patterns); xs the senders' estimates' bytes, in the order of senders."""
+        got = self._bundle_groups(payload, dst)
+        if got is None:
+            return None
+        if type(got) is tuple:  # read field by field: the same, from the stamped form
+            k, _, est, jam = got
+            return k, tuple(e[0] for e in est), tuple(e[1] for e in est), tuple(jam)  # any N: not bytes
+        return _uint(got.kraw), got.srcs, got.groups[3::4], got.jam
+
+    def _bundle_groups(self, payload: bytes, dst: int):
+        """A bundle read by the compiled patterns (a _Groups), the stamped tuple of one read
+        field by field (not our writers' bytes), or None when not sure."""
         lay = self._layout
         h = None if lay is None else lay.bundle_head(dst).match(payload)
         if h is None:
@@ -224,14 +255,13 @@ class Reader:
         if body is None:
             return self._bundle_unpacked(payload, dst)
         g = body.groups()
-        srcs = b"".join(g[1::4])  # each from the senders: the pattern says so
         if g[2::4].count(kraw) != m:
             return None  # an item of another step
-        jam = list(jam)
-        seen = {dst, *jam, *srcs}
-        if len(seen) != 1 + len(jam) + m or not self.senders.issuperset(jam):
-            return None  # a sender twice, or a jammed one not ours
-        return _uint(kraw), _from_be(stamp, "big"), list(zip(srcs, g[3::4], map(_from_be, g[::4], repeat("big")))), jam
+        srcs = b"".join(g[1::4])  # each from the senders: the pattern says so
+        seen = set(srcs + jam)
+        if len(seen) != m + len(jam) or dst in seen or not self.senders.issuperset(jam):
+            return None  # a sender twice, the receiver itself, or a jammed one not ours
+        return _Groups(g, srcs, kraw, stamp, jam)
 
     def _bundle_unpacked(self, payload: bytes, dst: int):
         try:
