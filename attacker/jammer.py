@@ -26,7 +26,7 @@ import threading
 import time
 
 from ..core import wire
-from ..core.hotpath import Reader
+from ..core.hotpath import BundleWriter, Reader
 from ..core.keys import Keys, player_role
 from ..core.scenario import load as load_scenario
 from ..core.schedule import denied_at
@@ -105,6 +105,7 @@ class Jammer:
         self.backlog: list | None = []
         self.lock = threading.Lock()
         self.reader = Reader(node.keys.run, self.n, self.N)
+        self.bundles = BundleWriter(node.keys.run)
         self.attacked = bool(scenario.schedule.intervals)
         self._denied_k, self._denied = None, frozenset()
         # publishers resolved once: the relay is the hot path
@@ -216,7 +217,7 @@ class Jammer:
                     del pending[k]
                     flushed[i] = k
                 if p[0] or p[1]:  # timeout detection, all jammed: nothing to tell i
-                    b = wire.Bundle.assemble(self.keys.run, i, k, p[0], p[1])
+                    b = self.bundles.encode(i, k, p[0], p[1])
                     out.append((pub, b))
                     if self.tap is not None:
                         self.tap.add(self.in_key[i], b)

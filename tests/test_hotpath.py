@@ -1,5 +1,7 @@
 """The hot path's codec against the strict one: the same bytes out, and never a message accepted
 that the strict decoder rejects (nor read differently from it)."""
+import time
+
 import msgpack
 import numpy as np
 import pytest
@@ -53,6 +55,17 @@ def test_reader_reads_what_the_strict_decoder_reads():
     other = wire.Bundle.assemble(RUN, 1, 9, [est(3, 9)], [])
     assert r.bundle(other, 1) is None  # 3 is not an in-neighbour: the strict path decides
     wire.decode(other, run=RUN, key=KS.inbox(1), n=n, players=N)  # ... and it is well formed
+
+
+@pytest.mark.parametrize("dst,k,srcs,jam", [(1, 0, [4, 5], []), (1, 9, [5], [4]), (1, 70000, [], [4, 5]),
+                                            (2, 2**40, [4], []), (3, 127, [4, 5], [])])
+def test_the_jammers_writer_makes_the_bundle_bytes(dst, k, srcs, jam):
+    raws = [est(j, k) for j in srcs]
+    w = hotpath.BundleWriter(RUN)
+    for stamp in (0, 1, 2**32, time.time_ns()):
+        assert w.encode(dst, k, raws, jam, stamp=stamp) == wire.Bundle.assemble(RUN, dst, k, raws, jam, stamp=stamp)
+    rec = wire.decode(w.encode(dst, k, raws, jam), run=RUN, key=KS.inbox(dst), n=n, players=N)
+    assert (rec.dst, rec.k, [e.src for e in rec.est], list(rec.jam)) == (dst, k, srcs, jam)
 
 
 def test_our_own_bytes_take_the_pattern_and_others_still_get_in():

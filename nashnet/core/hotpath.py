@@ -40,6 +40,9 @@ _EST_KEYS = wire.Estimate._KEYS
 _BUNDLE_KEYS = wire.Bundle._KEYS
 _est_items = itemgetter(*_EST_FIELDS)
 _bundle_items = itemgetter("v", "kind", "run", "stamp", "to", "k", "est", "jam")
+_JAM_KEY = _packb("jam")
+_EST_KEY = _packb("est")
+_array_header = wire._array_header
 _PSI_IN_OK = b"\x00\x01"
 _PSI_OUT_OK = b"\x00\xff"
 
@@ -161,6 +164,25 @@ class _Groups:
 
     def __init__(self, groups, srcs, kraw, stamp, jam):
         self.groups, self.srcs, self.kraw, self.stamp, self.jam = groups, srcs, kraw, stamp, jam
+
+
+class BundleWriter:
+    """The jammer's bundles for one run: the bytes of ``wire.Bundle.assemble(run, dst, k, est_raw,
+    jam)``, from each receiver's constant fields packed once (assemble packs a map every time)."""
+
+    __slots__ = ("_pre", "_to")
+
+    def __init__(self, run: str):
+        head = _packb({"v": wire.VERSION, "kind": "bundle", "run": run, "stamp": 0})
+        self._pre = b"\x88" + head[1:-1]  # all but the stamp's value; 8 entries in all, as assemble's
+        self._to: dict[int, bytes] = {}
+
+    def encode(self, dst: int, k: int, est_raw: list, jam: list, stamp: int | None = None) -> bytes:
+        to = self._to.get(dst)
+        if to is None:
+            to = self._to[dst] = _packb("to") + _packb(dst) + _packb("k")
+        return b"".join((self._pre, _packb(time.time_ns() if stamp is None else stamp), to, _packb(k), _JAM_KEY, _packb(jam), _EST_KEY,
+                         _array_header(len(est_raw)), *est_raw))
 
 
 class Reader:
