@@ -1,8 +1,8 @@
 """No orphans: a child of ``nashnet run`` exits within a second or so once its launcher is gone.
 
 The launcher puts its pid in ``NASHNET_PARENT_PID`` for every child it spawns. The children run
-in their own sessions (so that a Ctrl-C reaches the launcher only), which also means nothing
-stops them when the launcher is killed with SIGKILL: they would wait for a start, or step,
+in process groups of their own (so that a Ctrl-C reaches the launcher only), which also means
+nothing stops them when the launcher is killed with SIGKILL: they would wait for a start, or step,
 until their own timeouts. A daemon thread here polls ``getppid()``: when the process has been
 re-parented, the launcher died, and the child stops itself with SIGTERM (the recorder closes its
 MCAP on it; players and the jammer just end), then hard-exits if that did not work.
