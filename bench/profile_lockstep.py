@@ -28,10 +28,10 @@ TICK = os.sysconf("SC_CLK_TCK")
 # the first matching (frame substring -> category), searched from the leaf up
 CATEGORIES = [
     ("CountingPublisher.put (", "zenoh put"), ("_unpackb", "decode"), ("decode (", "decode"),
-    ("Reader.", "decode"), ("_est_ok (", "decode"), ("EstimateWriter.", "encode"), ("assemble (", "encode"),
+    ("Reader.", "decode"), ("_est_ok (", "decode"), ("EstimateWriter.", "encode"), ("BundleWriter.", "encode"), ("assemble (", "encode"),
     ("_envelope (", "decode"), ("_check_key (", "decode"), ("decode_bundle", "decode"),
     ("packb", "encode"), ("encode (", "encode"), ("encode_bundle", "encode"),
-    ("PlayerRule.step (", "step"), ("coefficients (", "step"), ("advance (", "step"),
+    ("PlayerRule.step (", "step"), ("FloatStep.", "step"), ("numpy_sum (", "step"), ("coefficients (", "step"), ("advance (", "step"),
     ("relay (", "counting"), ("_deliver (", "counting"), ("_place (", "counting"), ("handshake (", "counting"),
     ("Node.status (", "status"), ("ErrorTracker.add (", "error curve"),
     ("MCAP", "mcap write"), ("mcap", "mcap write"),

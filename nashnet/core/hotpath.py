@@ -1,5 +1,6 @@
 """The lockstep hot path's codec: the estimate a player sends every step, what the jammer reads
-of it, and the bundle a player reads back -- for one run, whose id, n and N are fixed once.
+of it, the bundle the jammer writes and a player reads back -- for one run, whose id, n and N
+are fixed once.
 
 Same bytes, same verdicts as :mod:`nashnet.core.wire`, at a fraction of the interpreter work:
 every check of a valid message is one expression instead of a helper call per field, and
@@ -75,7 +76,7 @@ def _byte_class(values) -> bytes:
 
 class _Layout:
     """Compiled patterns of the exact bytes our own writers produce for one run: an ``est``
-    (EstimateWriter, Estimate.encode) and a ``bundle`` (Bundle.assemble). A pattern checks a
+    (EstimateWriter, Estimate.encode) and a ``bundle`` (BundleWriter, Bundle.assemble). A pattern checks a
     valid message's every field in one C call -- keys, types, lengths, psi values, that t and
     every x are finite -- and leaves Python only what needs sets: who sent what."""
 
