@@ -30,18 +30,23 @@ GAMES = {
 }
 
 
+LAWS = {"resilient": Law(kappa=10, h=0.01), "baseline hold": Law(kind="baseline", kappa=10, h=0.01),
+        "baseline zero": Law(kind="baseline", kappa=10, h=0.01, on_loss="zero")}
+
+
+@pytest.mark.parametrize("law", sorted(LAWS))
 @pytest.mark.parametrize("game_kind", sorted(GAMES))
 @pytest.mark.parametrize("N,graph", [(5, ring(5)), (10, ring(10, 3)), (12, complete(12))])
-def test_float_step_has_the_numpy_steps_bits_along_a_trajectory(game_kind, N, graph):
-    """Every player, 300 steps with edges denied at random: the same bytes as PlayerRule.step."""
-    game = GAMES[game_kind](N)
-    law = Law(kappa=10, h=0.01)
+def test_float_step_has_the_numpy_steps_bits_along_a_trajectory(law, game_kind, N, graph):
+    """Every player, 300 steps with edges denied at random: the same bytes as PlayerRule.step
+    (and, for the baseline that holds, the same memory of each neighbour)."""
+    game, law = GAMES[game_kind](N), LAWS[law]
     rng = np.random.default_rng(N)
     X = rng.normal(size=(N, N)) * 20
     for i in range(N):
         rule = PlayerRule.build(game, graph, law, i, X[i])
         fs = float_step(rule, game, game.n)
-        assert fs is not None
+        assert fs is not None and np.array_equal(rule.held, np.repeat(X[i][None], len(rule.senders), 0))  # probes left it
         m = len(rule.senders)
         x, xf = X[i].copy(), tuple(X[i].tolist())
         for k in range(300):
@@ -58,8 +63,8 @@ def test_float_step_stands_aside_where_numpy_is_the_one_to_use():
     energy, graph = GAMES["energy"](N), ring(N)
     X0 = np.zeros(N)
     assert float_step(PlayerRule.build(energy, graph, Law(), 0, X0), energy, N) is not None
-    baseline = PlayerRule.build(energy, graph, Law(kind="baseline"), 0, X0)  # keeps neighbours' last values
-    assert float_step(baseline, energy, N) is None
+    no_memory = PlayerRule.build(energy, graph, Law(kind="baseline"), 0)  # holds, but nothing to start from
+    assert float_step(no_memory, energy, N) is None
     linear = LinearGame(np.eye(4) * 2, np.ones(4), dims=[2, 2])  # vector actions
     assert float_step(PlayerRule.build(linear, ring(2, 1), Law(), 0, np.zeros(4)), linear, 4) is None
 

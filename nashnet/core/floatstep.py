@@ -1,10 +1,12 @@
-"""A networked player's step in Python floats, for games with scalar actions and small n: the
-same operations in the same order as ``PlayerRule.step``, so the same bits, without numpy.
+"""A networked player's step in Python floats, for games with scalar actions and small n, under
+either law: the same operations in the same order as ``PlayerRule.step``, so the same bits,
+without numpy.
 
 Why: a lockstep player steps once per message it receives, and in a run its code runs with
 cold caches. Each numpy call then costs microseconds of dispatch and allocation; for n = 5
 the whole numpy step (rows to an array, the weighted sum, the gradient, the squared norm,
-the bytes) took 38-39 us cold against 10-11 us in floats (`bench/bench_hotpath.py --cold`).
+the bytes) took 38-39 us cold against 10-11 us in floats (a micro-benchmark of the two,
+docs/performance.md; in a run, a player's RX thread 0.18-0.19 -> 0.15 ms a step).
 
 Bit-identity with numpy is not assumed, it is checked: ``float_step`` runs both on probe
 inputs for the rule's own shape and returns None (use numpy) if any bit differs -- as it would
@@ -13,6 +15,7 @@ on a numpy whose summation differs from ``numpy_sum`` below. The contract is the
 """
 from __future__ import annotations
 
+import dataclasses
 import struct
 
 import numpy as np
@@ -56,15 +59,17 @@ class FloatStep:
     """``step(x, rows, up) -> x(k+1)``: x a tuple of n floats, rows the m * n floats of the
     in-neighbours' estimates (a denied row: anything finite, its coefficient is 0), up the
     in-edge pattern as bytes of 0/1. ``pack`` gives an estimate's bytes, ``unpack_rows`` reads
-    a step's rows from their joined bytes."""
+    a step's rows from their joined bytes. Under the baseline law with ``on_loss = "hold"`` it
+    keeps each neighbour's last estimate itself, as ``PlayerRule.held`` does for numpy."""
 
     def __init__(self, rule: PlayerRule, parts, n: int):
         self.rule, self.parts, self.n, self.m = rule, parts, n, len(rule.senders)
         self.own, self.h = rule.own.start, rule.law.h
         self.pack = struct.Struct(f"<{n}d").pack
         self.unpack_rows = struct.Struct(f"<{self.m * n}d").unpack
-        self.unpack_x = struct.Struct(f"<{n}d").unpack
         self._coef: dict[bytes, tuple] = {}
+        self.baseline = rule.law.kind == "baseline"
+        self.held = [tuple(r) for r in rule.held.tolist()] if self.baseline and rule.law.on_loss == "hold" else None
 
     def coefficients(self, up: bytes):
         hit = self._coef.get(up)
@@ -74,12 +79,27 @@ class FloatStep:
         return hit
 
     def step(self, x, rows, up: bytes):
-        c, csum = self.coefficients(up)
-        n, own = self.n, self.own
+        n, m = self.n, self.m
+        if self.baseline:  # the normal law always; a denied neighbour is held or zero
+            c, csum = self.coefficients(b"")
+            held = self.held
+            if held is not None:
+                for q in range(m):
+                    if up[q]:
+                        held[q] = rows[q * n:(q + 1) * n]
+                rows = [v for r in held for v in r]
+            elif 0 in up:
+                rows = list(rows)
+                for q in range(m):
+                    if not up[q]:
+                        rows[q * n:(q + 1) * n] = [0.0] * n
+        else:
+            c, csum = self.coefficients(up)
+        own = self.own
         # (c * src).sum(axis=0): numpy adds the rows in order
         c0 = c[0]
         e = [c0 * v for v in rows[:n]]
-        for q in range(1, self.m):
+        for q in range(1, m):
             cq, off = c[q], q * n
             for j in range(n):
                 e[j] += cq * rows[off + j]
@@ -92,25 +112,27 @@ class FloatStep:
 
 def float_step(rule: PlayerRule, game, n: int) -> FloatStep | None:
     """The float step for this rule, or None where numpy is the one to use: vector actions or
-    a game without ``local_parts``, the baseline law (it keeps a neighbour's last value), n
-    above MAX_N, no in-neighbours, or a probe whose bits differ: the gradient from the
-    simulator's ``partials``, or the step from ``rule.step``."""
+    a game without ``local_parts``, n above MAX_N, no in-neighbours, a baseline that holds with
+    no initial memory, or a probe whose bits differ: the gradient from the simulator's
+    ``partials``, or the step from ``rule.step`` (run on a copy: the baseline's memory changes)."""
     parts = game.local_parts(rule.i) if game.dims[rule.i] == 1 else None
     m = len(rule.senders)
-    if parts is None or rule.law.kind != "resilient" or n > MAX_N or m == 0:
+    hold = rule.law.kind == "baseline" and rule.law.on_loss == "hold"
+    if parts is None or n > MAX_N or m == 0 or (hold and rule.held is None):
         return None
-    fs = FloatStep(rule, parts, n)
+    ref = dataclasses.replace(rule, held=None if rule.held is None else rule.held.copy(), _coef_cache={})
+    fs = FloatStep(ref, parts, n)
     rng = np.random.default_rng(7)
-    patterns = [bytes([1] * m), bytes([0] * m), bytes([1] + [0] * (m - 1))]
-    for trial in range(12):
+    patterns = [bytes([1] * m), bytes([0] * m), bytes([1] + [0] * (m - 1)), bytes([0] + [1] * (m - 1))]
+    for trial in range(16):
         x = rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, size=n)
         nbr = rng.normal(size=(m, n)) * 10.0 ** rng.uniform(-3, 3, size=(m, n))
         up = patterns[trial % len(patterns)]
         own = float(game.partials(np.broadcast_to(x, (game.N, n)))[rule.own.start])  # the simulator's
         if parts(float(x[rule.own.start]), numpy_sum(x.tolist())) != own:
             return None
-        want = rule.step(x, nbr, up)
+        want = ref.step(x, nbr, up)
         got = fs.step(tuple(x.tolist()), tuple(nbr.ravel().tolist()), up)
         if fs.pack(*got) != want.tobytes():
             return None
-    return fs
+    return FloatStep(rule, parts, n)  # a fresh memory: the probes' is not the run's
