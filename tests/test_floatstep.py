@@ -46,7 +46,8 @@ def test_float_step_has_the_numpy_steps_bits_along_a_trajectory(law, game_kind, 
     for i in range(N):
         rule = PlayerRule.build(game, graph, law, i, X[i])
         fs = float_step(rule, game, game.n)
-        assert fs is not None and np.array_equal(rule.held, np.repeat(X[i][None], len(rule.senders), 0))  # probes left it
+        assert fs is not None
+        assert np.array_equal(rule.held, np.repeat(X[i][None], len(rule.senders), 0))  # the probes left it alone
         m = len(rule.senders)
         x, xf = X[i].copy(), tuple(X[i].tolist())
         for k in range(300):
@@ -80,4 +81,5 @@ def test_float_step_refuses_a_gradient_whose_bits_differ():
     game = Reordered([1.0] * 5, [10.0, 15, 20, 25, 30], 0.1, 10)
     rule = PlayerRule.build(game, ring(5), Law(), 0, np.zeros(5))
     assert float_step(rule, game, 5) is None
-    assert float_step(PlayerRule.build(GAMES["energy"](5), ring(5), Law(), 0, np.zeros(5)), GAMES["energy"](5), 5) is not None
+    energy = GAMES["energy"](5)
+    assert float_step(PlayerRule.build(energy, ring(5), Law(), 0, np.zeros(5)), energy, 5) is not None

@@ -182,7 +182,8 @@ class BundleWriter:
         to = self._to.get(dst)
         if to is None:
             to = self._to[dst] = _packb("to") + _packb(dst) + _packb("k")
-        return b"".join((self._pre, _packb(time.time_ns() if stamp is None else stamp), to, _packb(k), _JAM_KEY, _packb(jam), _EST_KEY,
+        stamp = time.time_ns() if stamp is None else stamp
+        return b"".join((self._pre, _packb(stamp), to, _packb(k), _JAM_KEY, _packb(jam), _EST_KEY,
                          _array_header(len(est_raw)), *est_raw))
 
 
