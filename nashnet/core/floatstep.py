@@ -5,7 +5,7 @@ without numpy.
 Why: a lockstep player steps once per message it receives, and in a run its code runs with
 cold caches. Each numpy call then costs microseconds of dispatch and allocation; for n = 5
 the whole numpy step (rows to an array, the weighted sum, the gradient, the squared norm,
-the bytes) took 38-39 us cold against 10-11 us in floats (a micro-benchmark of the two,
+the bytes) took 37.6-39.4 us cold against 9.6-10.6 us in floats (a micro-benchmark of the two,
 docs/performance.md; in a run, a player's RX thread 0.18-0.19 -> 0.15 ms a step).
 
 Bit-identity with numpy is not assumed, it is checked: ``float_step`` runs both on probe
