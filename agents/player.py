@@ -60,11 +60,11 @@ class Player:
         self.mode, self.detection, self.jammer = mode, detection, jammer
         self.deadline_s, self.rate_hz, self.staleness_s = deadline_s, rate_hz, staleness_s
         self.lock = threading.Lock()
-        self.x = scenario.X0[i - 1].copy()
         # lockstep with scalar actions and small n: the step in floats (the same bits, checked by
-        # float_step), x kept as a tuple in self.xf and self.x left at x(0); otherwise numpy
+        # float_step), x a tuple of floats; otherwise numpy, x an array
         self.fast = float_step(self.rule, game, self.n) if mode == "lockstep" else None
-        self.xf = tuple(self.x.tolist()) if self.fast is not None else None
+        x0 = scenario.X0[i - 1]
+        self.x = x0.copy() if self.fast is None else tuple(x0.tolist())
         self.k = 0
         self.running = False  # lockstep: set at start; deliveries before it are kept
         m = len(self.senders)
@@ -259,7 +259,7 @@ class Player:
         if fast is None:
             finite = _isfinite(self.x @ self.x)
         else:
-            finite = _isfinite(sum([v * v for v in self.xf]))
+            finite = _isfinite(sum([v * v for v in self.x]))
         if not finite:  # diverged (as the simulator's error curve sees it: the
             # squared norm overflows): say so once, at once, and send nothing more
             if not self.diverged:
@@ -269,7 +269,7 @@ class Player:
         psi = self.psi_bytes
         if psi is None:  # psi changed since the last estimate (rarely: at an attack's edges)
             psi = self.psi_bytes = self.psi_in.tobytes(), self.psi_out.tobytes()
-        xb = self.x.tobytes() if fast is None else fast.pack(*self.xf)
+        xb = self.x.tobytes() if fast is None else fast.pack(*self.x)
         self.out_pub.put(self.writer.encode(k, k * self.h, xb, psi[0], psi[1]))
         self.c_sent += 1
         self.traj.append(xb)
@@ -295,8 +295,8 @@ class Player:
         self.handshake(k, up)
         fast = self.fast
         if fast is not None:
-            xk = self.xf
-            self.xf = fast.step(xk, fast.unpack_rows(b"".join(rows)), up)
+            xk = self.x
+            self.x = fast.step(xk, fast.unpack_rows(b"".join(rows)), up)
         else:
             if type(rows) is list:
                 rows = np.frombuffer(b"".join(rows)).reshape(self.m, self.n)
@@ -305,7 +305,7 @@ class Player:
             self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": list(xk) if fast else xk.tolist()})
 
     def final(self) -> list:
-        return list(self.xf) if self.fast is not None else self.x.tolist()
+        return list(self.x) if self.fast is not None else self.x.tolist()
 
     # lockstep ------------------------------------------------------------------------
     def _finish_step(self):  # under the lock; loops while inputs for the next step are in
