@@ -179,6 +179,9 @@ def _write(tmp_path, d, name="bad.json"):
     (lambda d: d["algorithm"].update(duration=1e9), "algorithm.duration"),
     (lambda d: d["game"].update(kind=["energy"]), "game.kind"),
     (lambda d: d.update(game={"kind": "linear", "M": [[1, "2"], [3, 4]], "r": [0, 0]}), "game.M"),
+    # an unknown field's name is echoed: escaped and clipped, so the error stays one short line
+    (lambda d: d["game"].update({"\n": 1}), "game.'\\n'"),
+    (lambda d: d["graph"].update({"w" * 10_000: 1}), "graph.'www"),
 ])
 def test_every_bad_field_is_one_line_and_exit_2(tmp_path, capsys, mutate, field):
     d = energy_dict()
@@ -186,7 +189,7 @@ def test_every_bad_field_is_one_line_and_exit_2(tmp_path, capsys, mutate, field)
     p = _write(tmp_path, d)
     rc, lines, out = _cli_error(capsys, "simulate", str(p))
     assert rc == 2 and out == "" and len(lines) == 1, lines
-    assert str(p) in lines[0] and field in lines[0], lines[0]
+    assert str(p) in lines[0] and field in lines[0] and len(lines[0]) < 600, lines[0]
 
 
 def test_nan_and_inf_in_init_are_refused(tmp_path, capsys):

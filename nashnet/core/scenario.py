@@ -62,7 +62,8 @@ def _table(d, key, where):
 def _check_keys(tbl, allowed_key, where):
     unknown = sorted(set(tbl) - ALLOWED[allowed_key])
     if unknown:
-        raise ScenarioError(f"{where}{unknown[0]}", f"unknown field; allowed here: {', '.join(sorted(ALLOWED[allowed_key]))}")
+        name = unknown[0] if str(unknown[0]).isprintable() and len(str(unknown[0])) <= 60 else _short(unknown[0])
+        raise ScenarioError(f"{where}{name}", f"unknown field; allowed here: {', '.join(sorted(ALLOWED[allowed_key]))}")
 
 
 def _num(tbl, key, where, default=None, positive=False, nonneg=False, integer=False):
