@@ -43,22 +43,29 @@ def probe(mode: str, **env) -> dict:
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")
 def test_lockstep_process_and_its_zenoh_threads_run_batch_with_one_rx_thread():
+    from nashnet.runtime.tuning import ONE_RX_THREAD
     d = probe("lockstep")
-    assert d["delivered"] and d["runtime"] == "(rx: (worker_threads: 1))"
+    assert d["delivered"] and d["runtime"] == ONE_RX_THREAD
     zenoh_threads = {n: p for n, p in d["policies"].items() if n.startswith(("rx-", "tx-", "net-", "acc-", "app-"))}
     assert any(n.startswith("rx-") for n in zenoh_threads), d["policies"]
     # every thread started after the policy was set runs under it (numpy's, started at import, may not)
     assert set(zenoh_threads.values()) == {os.SCHED_BATCH} and d["policies"]["main"] == os.SCHED_BATCH, d["policies"]
-    assert not any(n.startswith("rx-1") for n in zenoh_threads), zenoh_threads  # one RX thread
+    # One RX worker, and the acceptor's and the network's runtimes handed over to it: a link was
+    # accepted and one connected, and no thread of theirs exists (rx-0 waits on the sockets
+    # itself). An rx-1 may: tokio names its blocking pool's threads (a connect's address lookup)
+    # as it names its workers, so the name cannot count the workers.
+    assert not any(n.startswith(("acc-", "net-")) for n in zenoh_threads), zenoh_threads
 
 
 def test_realtime_and_opt_out_keep_the_default_policy_and_a_users_runtime_is_kept():
+    from nashnet.runtime.tuning import ONE_RX_THREAD
     assert set(probe("realtime")["policies"].values()) == {os.SCHED_OTHER}
     d = probe("lockstep", NASHNET_SCHED="normal", ZENOH_RUNTIME="(rx: (worker_threads: 2))")
     assert set(d["policies"].values()) == {os.SCHED_OTHER}
     assert d["runtime"] == "(rx: (worker_threads: 2))"
     assert any(n.startswith("rx-1") for n in d["policies"]), d["policies"]  # Zenoh took the user's two
-    assert probe("none", ZENOH_RUNTIME="")["runtime"] == "(rx: (worker_threads: 1))"  # empty hangs Zenoh: replaced
+    assert any(n.startswith(("acc-", "net-")) for n in d["policies"]), d["policies"]  # and no handover
+    assert probe("none", ZENOH_RUNTIME="")["runtime"] == ONE_RX_THREAD  # empty hangs Zenoh: replaced
 
 
 def test_launched_children_share_the_launchers_session_and_lead_their_own_groups(tmp_path):

@@ -2,13 +2,20 @@
 
 A lockstep run on one machine is CPU-bound and every step crosses every process: what costs is
 not the algorithm but wake-ups, context switches and cold caches (bench/bench_floor.py measures
-each of these A/B). Two settings, both per process and both overridable:
+each of these A/B). Three settings, all per process and all overridable:
 
 - One Zenoh RX thread (``ZENOH_RUNTIME``, Zenoh's own variable; its default is two). Subscriber
   callbacks run on the RX threads, and a nashnet process does all its work there under one lock
   and the GIL: with two threads, a put (which releases the GIL) hands the GIL to the other
   thread and then waits to get it back. A py-spy sample of the jammer put a third of its
   callback time in that wait. An empty ZENOH_RUNTIME counts as unset: Zenoh hangs on it.
+- Zenoh's acceptor and network runtimes handed over to that RX runtime. A link's socket belongs
+  to the reactor of the runtime that accepted or connected it, so by default every message that
+  arrives wakes that runtime's thread (``acc-0`` or ``net-0``, about once per message in
+  bench/thread_cpu.py), which then wakes ``rx-0`` to read it: two wake-ups per message. Handed
+  over, ``rx-0`` waits on the sockets itself. Through the jammer that is 1.06-1.17x the rate in
+  the same rounds (bench_floor.py --ab-env, N = 5 and 10). Not TX: handed over too, it ran
+  at 0.85x on the floor tool (docs/performance.md).
 - ``SCHED_BATCH`` for lockstep runs (``NASHNET_SCHED=normal`` keeps the default policy). The
   kernel then lets a running callback finish instead of preempting it for every thread that
   wakes up (a put wakes the process's own TX thread at once); a player's RX thread was
@@ -20,12 +27,13 @@ from __future__ import annotations
 import os
 
 RUNTIME_ENV = "ZENOH_RUNTIME"
-ONE_RX_THREAD = "(rx: (worker_threads: 1))"
+ONE_RX_THREAD = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
 SCHED_ENV = "NASHNET_SCHED"
 
 
 def one_rx_thread() -> None:
-    """One Zenoh RX thread for this process, unless ZENOH_RUNTIME already says otherwise."""
+    """One Zenoh RX thread for this process, which also waits on its sockets, unless
+    ZENOH_RUNTIME already says otherwise."""
     if not os.environ.get(RUNTIME_ENV):
         os.environ[RUNTIME_ENV] = ONE_RX_THREAD
 
