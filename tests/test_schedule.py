@@ -141,6 +141,52 @@ def test_tightest_bounds_are_tight(gaps, durs, N0, T0, seed):
         assert np.any(m > T0 + L / (Ta * (1 + 1e-6)))
 
 
+def _tightest_by_all_windows(ivs, N0, T0):
+    """Tf* and Ta* over every window, O(n^2): the reference for the O(n)-a-pass search."""
+    S, E = sc._merged(ivs)
+    Tf = math.inf
+    for k in range(math.floor(N0) + 1, len(S) + 1):
+        Tf = min(Tf, float((S[k - 1:] - S[:len(S) - k + 1]).min()) / (k - N0))
+    c = np.concatenate([[0.0], np.cumsum(E - S)])
+    Ta = math.inf
+    for i in range(len(S)):
+        for j in range(i, len(S)):
+            L = E[j] - S[i]
+            m = min(c[j + 1] - c[i], L)
+            if m > T0 + 1e-12 * max(1.0, L):
+                Ta = min(Ta, float(L / (m - T0)))
+    return Tf, Ta
+
+
+@FAST
+@given(gaps=st.lists(st.floats(0, 3), min_size=1, max_size=40),
+       durs=st.lists(st.floats(0.001, 2), min_size=40, max_size=40),
+       N0=st.sampled_from([0.5, 1.0, 1.5, 2.0, 3.0, 7.0]), T0=st.floats(0, 3), grid=st.booleans())
+def test_tightest_bounds_equal_the_minimum_over_all_windows(gaps, durs, N0, T0, grid):
+    t, ivs = 0.0, []
+    for g, d in zip(gaps, durs):
+        if grid:  # ties: many windows with the same ratio
+            g, d = round(g, 1), max(round(d, 1), 0.1)
+        t += g
+        ivs.append((t, d))
+        t += d
+    Tf, Ta = _tightest_by_all_windows(ivs, N0, T0)
+    for got, want in ((sc.tightest_Tf(ivs, N0), Tf), (sc.tightest_Ta(ivs, T0), Ta)):
+        assert got == want or got == pytest.approx(want, rel=1e-12, abs=0), (got, want)
+
+
+def test_tightest_bounds_of_a_long_random_schedule_hold_its_parameters():
+    """10^4 attacks: the generator and the search are linear per attack (they were quadratic,
+    and a long run's schedule took minutes); the bounds it was made with still hold."""
+    s = sc.random(EDGES, 3, N0=2, Tf=0.5, T0=0.2, Ta=3.0, horizon=5000.0)
+    spans = [(iv.start, iv.duration) for iv in s.intervals]
+    assert len(sc.merge(spans)) > 5000
+    assert sc.tightest_Tf(spans, 2) >= 0.5 and sc.tightest_Ta(spans, 0.2) >= 3.0
+    first = spans[:300]  # a prefix, by all windows
+    Tf, Ta = _tightest_by_all_windows(first, 2, 0.2)
+    assert sc.tightest_Tf(first, 2) == pytest.approx(Tf, rel=1e-12) and sc.tightest_Ta(first, 0.2) == pytest.approx(Ta, rel=1e-12)
+
+
 # --------------------------------------------------------------------------- random schedules
 
 @FAST

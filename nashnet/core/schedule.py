@@ -289,31 +289,39 @@ def random(edges, seed, N0, Tf, T0, Ta, horizon, *, attacked=None, min_duration=
     except (TypeError, ValueError):
         raise ScenarioError("attack.seed", f"must be a non-negative integer, got {seed!r}") from None
 
-    S = np.empty(0)  # network attack starts
-    Dur = np.empty(0)  # and durations
+    # Each bound's worst window over the earlier starts, kept as a running extreme so that an
+    # attack costs O(1), not a pass over all earlier ones (a long run has 10^5 of them). With
+    # C_i the attacked time before attack i and C all of it, window [S_i, s) holds M - i + 1
+    # starts and C - C_i + (the new one's) attacked time.
+    S: list[float] = []  # network attack starts
+    Dur: list[float] = []  # and durations
+    hi_f = hi_d = -math.inf  # max over i of S_i - Tf i, and of S_i - Ta C_i
+    lo_r = math.inf  # min over i of C_i - S_i / Ta
+    C = 0.0
     quiet_until = 0.0
     while True:
         M = len(S)
-        tail = np.cumsum(Dur[::-1])[::-1]  # tail[i] = attacked time of attacks i..M-1
-        k = M - np.arange(M) + 1  # starts in [S[i], s_new] counting the new one
-        # Definition 1 over windows [S[i], s_new + 0): k <= N0 + (s_new - S[i]) / Tf
-        by_freq = float(np.max(S + Tf * (k - N0))) if M else 0.0
-        # Definition 2 over windows [S[i], s_new + d): tail[i] + d <= T0 + (s_new + d - S[i]) / Ta,
+        # Definition 1 over windows [S[i], s_new + 0): M - i + 1 <= N0 + (s_new - S[i]) / Tf
+        by_freq = hi_f + Tf * (M + 1 - N0) if M else 0.0
+        # Definition 2 over windows [S[i], s_new + d): C - C_i + d <= T0 + (s_new + d - S[i]) / Ta,
         # solved for the first s_new that leaves room for d = dmin
-        by_dur = float(np.max(S + Ta * (tail + dmin * (1 - 1 / Ta) - T0))) if M else 0.0
+        by_dur = hi_d + Ta * (C + dmin * (1 - 1 / Ta) - T0) if M else 0.0
         lo = max(quiet_until, by_freq, by_dur)
         s = lo * (1 + _MARGIN) + _MARGIN + (rng.exponential(gmean) if gmean > 0 else 0.0)
         if s >= horizon:
             break
-        room = (T0 + (s - S) / Ta - tail) / (1 - 1 / Ta)
-        dmax = min(cap, float(room.min()) if M else cap) * (1 - _MARGIN)
+        room = (T0 + s / Ta - C + lo_r) / (1 - 1 / Ta)
+        dmax = min(cap, room if M else cap) * (1 - _MARGIN)
         d = rng.uniform(min(max(dmin, 0.5 * dmax), dmax), dmax)
         d = min(d, horizon - s)  # nothing after the run matters; shrinking keeps the bounds
-        S, Dur = np.append(S, s), np.append(Dur, d)
+        hi_f, hi_d, lo_r = max(hi_f, s - Tf * M), max(hi_d, s - Ta * C), min(lo_r, C - s / Ta)
+        S.append(s)
+        Dur.append(d)
+        C += d
         quiet_until = s + d + gmin
 
     out = []
-    for s, d in zip(S.tolist(), Dur.tolist()):
+    for s, d in zip(S, Dur):
         pick = rng.choice(len(attacked), size=int(rng.integers(1, len(attacked) + 1)), replace=False)
         out.extend(Interval(attacked[p], s, d) for p in sorted(pick))
     sched = Schedule(tuple(out), edges, horizon)
@@ -455,13 +463,19 @@ def tightest_Tf(intervals, N0: float) -> float:
     A window holding the k consecutive starts s_i..s_j is shortest as [s_i, s_j + 0), so
     Tf* = min over k > N0 of (s_j - s_i)/(k - N0); the bound holds with Tf* (the infimum is
     approached, not exceeded) and fails for any larger Tf. inf when no window can hold more
-    than N0 starts; 0 when N0 < 1 and there is an attack (no Tf works)."""
+    than N0 starts; 0 when N0 < 1 and there is an attack (no Tf works).
+
+    The minimum over all O(n^2) windows is found in O(n) per round by Dinkelbach's method
+    (_min_ratio), so that a long run's hundreds of thousands of attacks take milliseconds."""
     N0 = _num(N0, "attack.N0", gt=0)
     S, _ = _merged(intervals)
-    best = math.inf
-    for k in range(math.floor(N0) + 1, len(S) + 1):
-        best = min(best, float((S[k - 1:] - S[:len(S) - k + 1]).min()) / (k - N0))
-    return best
+    K = math.floor(N0) + 1  # the fewest starts a window must hold to count
+    if K > len(S):
+        return math.inf
+    idx = np.arange(len(S), dtype=float)
+    # ratio (S[j] - S[i]) / (j - i + 1 - N0) over i <= j - (K - 1)
+    return _min_ratio(S, idx + (1 - N0), S, idx, K - 1,
+                      lambda i, j: float(S[j] - S[i]) / (j - i + 1 - N0), lambda i, j: True)
 
 
 def tightest_Ta(intervals, T0: float) -> float:
@@ -471,18 +485,64 @@ def tightest_Ta(intervals, T0: float) -> float:
     likewise to an attack end, only raises measure/length, so the worst windows are
     [s_i, e_j): Ta* = min over i <= j with m_ij > T0 of (e_j - s_i)/(m_ij - T0), attained
     with equality. inf when no window holds more than T0 of attack (up to round-off).
-    Always >= 1, since no window holds more attack than its length."""
+    Always >= 1, since no window holds more attack than its length. O(n) per round of
+    Dinkelbach's method, as tightest_Tf."""
     T0 = _num(T0, "attack.T0", ge=0)
     S, E = _merged(intervals)
+    if not len(S):
+        return math.inf
     c = np.concatenate([[0.0], np.cumsum(E - S)])  # c[j+1] - c[i] = attacked time of i..j
+
+    def over(i, j):  # m == T0 up to round-off never binds
+        L = E[j] - S[i]
+        return min(c[j + 1] - c[i], L) > T0 + 1e-12 * max(1.0, L)
+
+    def ratio(i, j):
+        L = E[j] - S[i]
+        return float(L / (min(c[j + 1] - c[i], L) - T0))  # round-off in the sums must not beat L
+
+    # ratio (E[j] - S[i]) / ((c[j+1] - T0) - c[i]) over i <= j
+    return _min_ratio(E, c[1:] - T0, S, c[:-1], 0, ratio, over)
+
+
+def _min_ratio(a, b, p, q, gap: int, ratio, admissible) -> float:
+    """min over i <= j - gap of (a[j] - p[i]) / (b[j] - q[i]), over the pairs whose denominator
+    is positive and that ``admissible(i, j)`` accepts, by Dinkelbach's method: for the best
+    ratio r so far, the pair that minimises (a[j] - p[i]) - r (b[j] - q[i]) is found in one
+    pass (a running max of p - r q), and if its ratio is below r it becomes the next r. The
+    ratios fall strictly, so it ends, at the minimum, in a handful of passes; inf if no pair is
+    admissible. ``ratio(i, j)`` is the caller's own formula, so the value is the caller's bits.
+
+    Starting point: the pair of the largest denominator (i = 0, j = last), else the best of the
+    tightest pairs (j = i + gap); a pair of denominator <= 0 never has a ratio below a
+    positive r, so no pass picks one."""
+    n = len(a)
     best = math.inf
-    for off in range(len(S)):  # j = i + off
-        i = np.arange(len(S) - off)
-        L = E[i + off] - S[i]
-        m = np.minimum(c[i + off + 1] - c[i], L)  # round-off in the sums must not beat L
-        over = m > T0 + 1e-12 * np.maximum(1.0, L)  # m == T0 up to round-off never binds
-        if over.any():
-            best = min(best, float((L[over] / (m[over] - T0)).min()))
+    for i, j in ((0, n - 1), *((int(i), int(i) + gap) for i in
+                               np.flatnonzero(b[gap:] - q[:n - gap] > 0)[:64])):
+        if admissible(i, j) and b[j] - q[i] > 0:
+            best = min(best, ratio(i, j))
+    if math.isinf(best):
+        i = np.arange(n - gap)
+        den = b[i + gap] - q[i]
+        ok = [k for k in np.flatnonzero(den > 0).tolist() if admissible(k, k + gap)]
+        if not ok:
+            return math.inf
+        best = min(ratio(k, k + gap) for k in ok)
+    for _ in range(10_000):  # never reached: each pass lowers r to another pair's ratio
+        r = best
+        run = np.maximum.accumulate(p - r * q)  # run[t] = max over i <= t of p[i] - r q[i]
+        val = (a[gap:] - r * b[gap:]) - run[:n - gap]  # over j = gap..n-1, i <= j - gap
+        j = int(np.argmin(val)) + gap
+        if not val[j - gap] < 0:
+            break
+        i = int(np.argmax(p[:j - gap + 1] - r * q[:j - gap + 1]))
+        if not (admissible(i, j) and b[j] - q[i] > 0):
+            break
+        cand = ratio(i, j)
+        if not cand < r:
+            break
+        best = cand
     return best
 
 
