@@ -277,13 +277,24 @@ def test_stopping_the_launcher_stops_every_child(tmp_path, sig):
             time.sleep(0.2)
         assert len(_children_of_run(run_id)) >= 7, "players and jammer did not start"
         time.sleep(1.0)
+        p.send_signal(signal.SIGUSR1)  # a stack dump, and nothing else: it keeps running
+        time.sleep(0.5)
+        assert p.poll() is None, "SIGUSR1 stopped the launcher"
         p.send_signal(sig)
-        p.wait(30)
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:  # say what it waits on: its threads' stacks (SIGUSR1)
+            p.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
+            os.killpg(p.pid, signal.SIGKILL)
+            err = p.communicate(timeout=10)[1].decode(errors="replace")
+            pytest.fail(f"the launcher did not exit within 30 s of {sig.name}; its stderr:\n{err[-6000:]}")
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and _children_of_run(run_id):
             time.sleep(0.2)
         assert _children_of_run(run_id) == []
         assert p.returncode != 0
+        assert "most recent call first" in p.communicate(timeout=10)[1].decode(errors="replace")
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)

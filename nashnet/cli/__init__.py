@@ -3,7 +3,9 @@ or exactly one JSON object on stdout with --json. Scenario errors are one line, 
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
+import signal
 import sys
 
 from ..core.errors import ConvergenceError, ScenarioError
@@ -198,9 +200,21 @@ def _error(args, message: str, code: int) -> int:
 
 
 def main(argv=None) -> int:
+    _stack_dumps()
     parser = build_parser()
     args = parser.parse_args(argv)
     return dispatch(args.fn, args)
+
+
+def _stack_dumps() -> None:
+    """``kill -USR1 <pid>`` prints every thread's Python stack to stderr and carries on: what a
+    process that does not exit is waiting on (the tests ask a launcher that way before they
+    kill it)."""
+    if hasattr(signal, "SIGUSR1"):
+        try:
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
+        except (ValueError, RuntimeError, OSError):  # no usable stderr: nothing to print to
+            pass
 
 
 def dispatch(fn, args) -> int:
