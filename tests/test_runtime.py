@@ -268,9 +268,12 @@ def test_stopping_the_launcher_stops_every_child(tmp_path, sig):
     import json
     scen.write_text(json.dumps(energy_dict(duration=600.0)))
     run_id = f"stoptest-{sig.name.lower()}"
+    # SIGINT at its default, whatever ours is: a shell script's background job (`.ci/run &`)
+    # starts with SIGINT ignored, an ignored signal stays ignored across exec, and a launcher
+    # that inherits that rightly ignores Ctrl-C as any background job does (it hung here so)
     p = subprocess.Popen([sys.executable, "-m", "nashnet", "run", str(scen), "--no-record", "--run", run_id,
                           "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(_children_of_run(run_id)) < 7:
