@@ -513,22 +513,17 @@ def _min_ratio(a, b, p, q, gap: int, ratio, admissible) -> float:
     ratios fall strictly, so it ends, at the minimum, in a handful of passes; inf if no pair is
     admissible. ``ratio(i, j)`` is the caller's own formula, so the value is the caller's bits.
 
-    Starting point: the pair of the largest denominator (i = 0, j = last), else the best of the
-    tightest pairs (j = i + gap); a pair of denominator <= 0 never has a ratio below a
-    positive r, so no pass picks one."""
+    Starting point: the widest window (i = 0, j = last); where round-off makes it not count,
+    the best of the tightest ones (j = i + gap). A pair of denominator <= 0 never has a ratio
+    below a positive r, so no pass picks one."""
     n = len(a)
-    best = math.inf
-    for i, j in ((0, n - 1), *((int(i), int(i) + gap) for i in
-                               np.flatnonzero(b[gap:] - q[:n - gap] > 0)[:64])):
-        if admissible(i, j) and b[j] - q[i] > 0:
-            best = min(best, ratio(i, j))
-    if math.isinf(best):
-        i = np.arange(n - gap)
-        den = b[i + gap] - q[i]
-        ok = [k for k in np.flatnonzero(den > 0).tolist() if admissible(k, k + gap)]
+    if admissible(0, n - 1) and b[n - 1] - q[0] > 0:
+        best = ratio(0, n - 1)
+    else:
+        ok = [i for i in np.flatnonzero(b[gap:] - q[:n - gap] > 0).tolist() if admissible(i, i + gap)]
         if not ok:
             return math.inf
-        best = min(ratio(k, k + gap) for k in ok)
+        best = min(ratio(i, i + gap) for i in ok)
     for _ in range(10_000):  # never reached: each pass lowers r to another pair's ratio
         r = best
         run = np.maximum.accumulate(p - r * q)  # run[t] = max over i <= t of p[i] - r q[i]
