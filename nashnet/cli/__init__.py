@@ -127,7 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def scen(sp):
-        sp.add_argument("scenario", help="scenario .toml/.json, or a bundled name: energy, cournot, nonquadratic")
+        from ..core.scenario import bundled_names
+
+        sp.add_argument("scenario", help=f"scenario .toml/.json, or a bundled name: {', '.join(bundled_names())}")
         sp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
 
     s = sub.add_parser("simulate", help="reference simulation, in-process")

@@ -28,8 +28,10 @@ PORT = {"router": 7447, "jammer": 7448, "recorder": 7449, "coordinator": 7450}  
 
 
 def add_compose_args(p) -> None:
+    from ..core.scenario import bundled_names
+
     p.add_argument("scenario", help="scenario .toml/.json (mounted into the containers), or a bundled "
-                                    "name: energy, cournot, nonquadratic (in the image)")
+                                    f"name (in the image): {', '.join(bundled_names())}")
     p.add_argument("--run", default="demo", help="run id shared by every service (default demo)")
     p.add_argument("--router", choices=["nashnet", "zenohd"], default="nashnet",
                    help="the router service: `nashnet router` from the nashnet image (default; nothing to "

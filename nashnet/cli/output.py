@@ -12,7 +12,7 @@ from ..core.jsonable import jsonable
 
 
 def scenario_arg(arg: str):
-    """A path, or the name of a bundled scenario (energy, cournot, nonquadratic)."""
+    """A path, or the name of a bundled scenario (``core.scenario.bundled_names()``)."""
     from ..core import scenario as sc
 
     p = Path(arg)

@@ -471,10 +471,17 @@ def loads(text: str, source: str = "scenario", fmt: str = "toml") -> Scenario:
     return from_dict(d, source=str(p) if source != "scenario" else None, text=text)
 
 
+_BUNDLED_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def bundled_names() -> list[str]:
+    """The names of the scenarios shipped with the package (nashnet/scenarios/*.toml), sorted."""
+    return sorted(q.stem for q in _BUNDLED_DIR.glob("*.toml"))
+
+
 def bundled(name: str = "energy") -> Path:
     """Path of a scenario shipped with the package (nashnet/scenarios/NAME.toml)."""
-    p = Path(__file__).resolve().parent.parent / "scenarios" / f"{name}.toml"
+    p = _BUNDLED_DIR / f"{name}.toml"
     if not p.exists():
-        have = sorted(q.stem for q in p.parent.glob("*.toml"))
-        raise ScenarioError("scenario", f"no bundled scenario {name!r}; bundled: {', '.join(have)}")
+        raise ScenarioError("scenario", f"no bundled scenario {name!r}; bundled: {', '.join(bundled_names())}")
     return p
