@@ -115,7 +115,7 @@ def test_compose_file_shape(compose):
         for vol in svc.get("volumes", []):
             host, container = vol.split(":")[:2]
             assert host.startswith("./") and container.startswith("/"), vol
-    assert images == {"nashnet:0.1.0"}  # built once, one image for every service
+    assert images == {cc.IMAGE}  # built once (nashnet:<nashnet.__version__>), one image for every service
     order = start_order(compose)  # no cycle, no undefined name
     assert order[0] == "router" and order[-1] == "coordinator"
     assert set(depends_on(services["coordinator"])) == set(services) - {"coordinator"}

@@ -39,7 +39,7 @@ from deploy_util import NASHNET, REPO, RUNS_IN_IMAGE, base_env, check_attach_run
 yaml = pytest.importorskip("yaml", reason="needs PyYAML (the test extra: pip install -e '.[test]')")
 
 BASE_IMAGE = "local/python:3.11"  # docker/base-image.sh's: Debian bookworm's python3, nothing pulled
-IMAGE = "nashnet:0.1.0"
+IMAGE = f"nashnet:{nashnet.__version__}"  # what docker-compose.yml names (nashnet compose)
 LOCK = Path("/tmp/nashnet-docker-test.lock")
 TIMINGS: dict[str, float] = {}
 

@@ -127,3 +127,16 @@ def test_compose_help_names_every_bundled_scenario():
     flat = re.sub(r"-\s+", "-", re.sub(r"\s+", " ", out))  # argparse wraps, also after a hyphen
     missing = [n for n in names if n not in flat]
     assert not missing, f"nashnet compose --help does not name {missing}:\n{out}"
+
+
+def test_the_version_is_written_in_one_place():
+    import tomllib
+
+    import nashnet
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())
+    assert "version" not in project["project"] and "version" in project["project"]["dynamic"]
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "nashnet.__version__"}
+    out = subprocess.run([sys.executable, "-m", "nashnet", "--version"], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.strip()
+    assert out == f"nashnet {nashnet.__version__}"

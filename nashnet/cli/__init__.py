@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 
+from .. import __version__
 from ..core.errors import ConvergenceError, ScenarioError
 from .output import Progress, emit_json, scenario_arg as _scenario, table, _fmt
 
@@ -123,7 +124,7 @@ def cmd_recorder(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nashnet", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version="nashnet 0.1.0")
+    p.add_argument("--version", action="version", version=f"nashnet {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def scen(sp):
