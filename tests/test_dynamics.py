@@ -9,10 +9,10 @@ from nashnet.core.graph import Graph
 PAPER = [[2, 1], [3, 2], [4, 3], [5, 4], [1, 5], [1, 2]]
 
 
-def setup(kind="resilient", on_loss="hold"):
+def setup(kind="resilient", on_loss="hold", switching="global"):
     game = EnergyGame([1] * 5, [10, 15, 20, 25, 30], 0.1, 10)
     graph = Graph.from_edges(PAPER)
-    law = Law(kind=kind, kappa=10, h=0.01, on_loss=on_loss)
+    law = Law(kind=kind, kappa=10, h=0.01, on_loss=on_loss, switching=switching)
     X0 = initial_estimates(game, [-2, -4, -6, -8, -10], [15, 10, 5, 0])
     return game, graph, law, X0, solve_ne(game).x
 
@@ -24,7 +24,8 @@ def test_initial_values_follow_the_paper():
 
 
 def per_player(game, graph, law, denied, X0):
-    """The networked semantics: each player steps with only its own rule and what arrived."""
+    """The networked semantics: each player steps with only its own rule, what arrived and
+    the announced network attack state (some edge denied at step k)."""
     rules = [PlayerRule.build(game, graph, law, i, X0[i]) for i in range(game.N)]
     col = {tuple(e): c for c, e in enumerate(graph.edges.tolist())}
     X = X0.copy()
@@ -32,14 +33,15 @@ def per_player(game, graph, law, denied, X0):
         Xn = np.empty_like(X)
         for i, r in enumerate(rules):
             up = np.array([not d[col[(i, j)]] for j in r.senders])
-            Xn[i] = r.step(X[i], X[r.senders], up)
+            Xn[i] = r.step(X[i], X[r.senders], up, bool(d.any()))
         X = Xn
     return X
 
 
-@pytest.mark.parametrize("kind,on_loss", [("resilient", "hold"), ("baseline", "hold"), ("baseline", "zero")])
-def test_vectorised_simulator_equals_per_player_updates(kind, on_loss):
-    game, graph, law, X0, xs = setup(kind, on_loss)
+@pytest.mark.parametrize("kind,on_loss,switching", [("resilient", "hold", "global"), ("resilient", "hold", "local"),
+                                                    ("baseline", "hold", "global"), ("baseline", "zero", "global")])
+def test_vectorised_simulator_equals_per_player_updates(kind, on_loss, switching):
+    game, graph, law, X0, xs = setup(kind, on_loss, switching)
     rng = np.random.default_rng(7)
     denied = rng.random((400, len(graph.edges))) < 0.3
     sim = simulate_arrays(game, graph, law, denied, X0, xs)
@@ -48,7 +50,9 @@ def test_vectorised_simulator_equals_per_player_updates(kind, on_loss):
 
 
 def test_one_step_by_hand_normal_and_attack_law():
-    game, graph, law, X0, xs = setup()
+    """The local switch: only player 1, whose in-edge is denied, uses the attack law (the
+    global switch is checked against an independent reimplementation in test_switching.py)."""
+    game, graph, law, X0, xs = setup(switching="local")
     denied = np.zeros((1, 6), bool)
     col = {tuple(e): c for c, e in enumerate((graph.edges + 1).tolist())}
     denied[0, col[(1, 5)]] = True  # player 1 loses its channel from 5

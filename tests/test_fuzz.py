@@ -98,7 +98,7 @@ def test_maps_of_wrong_fields_never_escape_the_decoder(obj, kind, key):
 SECTIONS = {"game": ["kind", "a", "b", "c", "d", "M", "r", "dims", "players", "gradient", "f0", "f1"],
             "graph": ["edges", "weights", "kind", "n", "seed", "chords"],
             "algorithm": ["kind", "kappa", "step", "duration", "init_own", "init_others", "init",
-                          "attack_gain", "on_loss"],
+                          "attack_gain", "on_loss", "switching"],
             "attack": ["kind", "seed", "edges", "N0", "Tf", "T0", "Ta", "intervals", "period", "duty", "phase"],
             "runtime": ["mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms"]}
 

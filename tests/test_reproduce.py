@@ -51,12 +51,12 @@ def test_batched_periodic_loop_equals_the_simulator(kind, on_loss):
         assert abs(err[b] - ref.relative_error) <= 1e-12 * ref.relative_error
 
 
-@pytest.mark.parametrize("kind,on_loss", LAWS)
-def test_batched_loop_equals_the_simulator_on_random_per_edge_schedules(kind, on_loss):
+@pytest.mark.parametrize("kind,on_loss,switching", [(k, o, "global") for k, o in LAWS] + [("resilient", "hold", "local")])
+def test_batched_loop_equals_the_simulator_on_random_per_edge_schedules(kind, on_loss, switching):
     scs = []
     for seed in (1, 2, 3):
         d = energy_dict(duration=10.0)
-        d["algorithm"].update(kind=kind, on_loss=on_loss)
+        d["algorithm"].update(kind=kind, on_loss=on_loss, switching=switching)
         d["attack"]["seed"] = seed
         scs.append(nashnet.scenario_from_dict(d))
     sc = scs[0]

@@ -4,10 +4,14 @@ update for one player (what a networked player runs).
 Forward Euler, step h:  x^i(k+1) = x^i(k) + h * ( -R_i^T grad_i J_i(x^i(k)) + e^i(k) ).
 
 Both laws are one weighted sum over in-edges: e^i = sum_e c_e (x^{j_e} - x^i). Normal law:
-c_e = kappa * a_ij (a_ij = omega_i * abar_ij unless weights are explicit); attack law (some
-in-edge of i denied at t_k): c_e = attack_gain for the edges that are up, 0 for denied ones.
+c_e = kappa * a_ij (a_ij = omega_i * abar_ij unless weights are explicit); attack law:
+c_e = attack_gain for the edges that are up, 0 for denied ones (the paper's a^Psi_ij, Section
+IV-A: 0 when psi(i, j) is 1 or -1, 1 when it is 0). When the attack law is in force is the
+``switching``: ``global`` (the paper's (NE2) and closed loop: while any channel of the network
+is denied at t_k, every player uses the attack law, a player with no denied in-edge over all its
+in-edges) or ``local`` (only a player with a denied in-edge of its own; not the paper's).
 The baseline always uses the normal law, with a denied neighbour's estimate replaced by
-``on_loss``: its last received value (hold) or zero (zero).
+``on_loss``: its last received value (hold) or zero (zero); switching does not apply to it.
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ from .graph import Graph
 
 KINDS = ("resilient", "baseline")
 ON_LOSS = ("hold", "zero")
+SWITCHINGS = ("global", "local")
 
 
 @dataclass(frozen=True)
@@ -30,12 +35,16 @@ class Law:
     h: float = 0.01
     attack_gain: float = 1.0
     on_loss: str = "hold"
+    switching: str = "global"
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ScenarioError("algorithm.kind", f"unknown {self.kind!r}; allowed: {', '.join(KINDS)}")
         if self.on_loss not in ON_LOSS:
             raise ScenarioError("algorithm.on_loss", f"unknown {self.on_loss!r}; allowed: {', '.join(ON_LOSS)}")
+        if self.switching not in SWITCHINGS:
+            raise ScenarioError("algorithm.switching",
+                                f"unknown {self.switching!r}; allowed: {', '.join(SWITCHINGS)}")
         for name in ("kappa", "h", "attack_gain"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
@@ -95,6 +104,7 @@ class PlayerRule:
     held: np.ndarray | None = field(default=None)
     grad1: object = None  # x^i -> the same as a float, for scalar actions where the game has it
     _coef_cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _coef_attack: dict = field(default_factory=dict, repr=False, compare=False)  # the same, network attacked
 
     @classmethod
     def build(cls, game: Game, graph: Graph, law: Law, i: int, x0=None) -> "PlayerRule":
@@ -108,15 +118,25 @@ class PlayerRule:
             rule.held = np.repeat(np.asarray(x0, float)[None, :], len(senders), axis=0)
         return rule
 
-    def coefficients(self, up: np.ndarray):
+    def under_attack(self, up: np.ndarray, attack: bool = False) -> bool:
+        """Whether player i uses the attack law at step k: ``up`` its in-edges that delivered,
+        ``attack`` whether some channel of the network is denied at step k (as announced; see
+        docs/protocol.md). A denied in-edge of its own is itself such a channel."""
+        law = self.law
+        if law.kind != "resilient":
+            return False
+        return not up.all() or (attack and law.switching == "global")
+
+    def coefficients(self, up: np.ndarray, attack: bool = False):
         """Per in-edge coefficient c_e and whether the attack law is in force."""
-        if self.law.kind == "resilient" and not up.all():
+        if self.under_attack(up, attack):
             return self.law.attack_gain * up.astype(float), True
         return self.law.kappa * self.weights, False
 
-    def step(self, x: np.ndarray, nbr: np.ndarray, up) -> np.ndarray:
-        """x^i(k+1) from x^i(k), the neighbours' estimates (rows; a denied row is ignored)
-        and which in-edges delivered at step k (bools, as an array or as bytes of 0/1)."""
+    def step(self, x: np.ndarray, nbr: np.ndarray, up, attack: bool = False) -> np.ndarray:
+        """x^i(k+1) from x^i(k), the neighbours' estimates (rows; a denied row is ignored),
+        which in-edges delivered at step k (bools, as an array or as bytes of 0/1) and whether
+        some channel anywhere is denied at step k (used by ``switching = "global"`` only)."""
         law = self.law
         if law.kind == "baseline":
             if type(up) is bytes:
@@ -129,7 +149,7 @@ class PlayerRule:
             c, csum = self._coef(b"")
         else:
             # a denied row has c_e = 0 under the attack law: 0 * (a finite estimate) adds nothing
-            c, csum = self._coef(up if type(up) is bytes else up.tobytes())
+            c, csum = self._coef(up if type(up) is bytes else up.tobytes(), attack)
             src = nbr
         # a product and a sum over rows, not c @ src: the simulator adds in this order, so the
         # networked run stays bit-identical to it (a matrix product may round differently).
@@ -145,13 +165,13 @@ class PlayerRule:
         e += x
         return e
 
-    def _coef(self, key: bytes):
-        """(c as a column, sum c) for an in-edge pattern, computed once: a networked player asks
-        every step."""
-        cache = self._coef_cache
+    def _coef(self, key: bytes, attack: bool = False):
+        """(c as a column, sum c) for an in-edge pattern and network attack state, computed
+        once: a networked player asks every step."""
+        cache = self._coef_attack if attack else self._coef_cache
         hit = cache.get(key)
         if hit is None:
-            c = self.coefficients(np.frombuffer(key, bool))[0] if key else self.law.kappa * self.weights
+            c = self.coefficients(np.frombuffer(key, bool), attack)[0] if key else self.law.kappa * self.weights
             hit = cache[key] = (c[:, None], float(c.sum()))
         return hit
 
@@ -176,9 +196,13 @@ class SimResult:
 
 def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray,
                     x_star: np.ndarray, tol: float = 1e-6, max_samples: int = 2000,
-                    progress=None) -> SimResult:
+                    progress=None, announced: np.ndarray | None = None) -> SimResult:
     """Run ``len(denied)`` steps. ``denied`` is (steps, E) bool, edges in ``graph.edges``
-    order. No Python loop over players or edges inside a step."""
+    order. Global switching: a player uses the attack law at step k when ``announced[k]`` (some
+    channel denied, as the network was told; default ``denied[k].any()``, the paper's switch)
+    or one of its own in-edges is denied; ``announced`` models a network where losses happen
+    that nobody announces (timeout detection, docs/protocol.md). No Python loop over players or
+    edges inside a step."""
     steps, E = denied.shape
     if E != len(graph.edges):
         raise ValueError("denied must have one column per graph edge")
@@ -210,10 +234,15 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     denom = np.sqrt(game.N) * np.linalg.norm(x_star)
     denom = denom if denom > 0 else 1.0
     resilient = law.kind == "resilient"
+    everyone = resilient and law.switching == "global"  # the paper's switch: all players at once
     zero_loss = law.on_loss == "zero"
     hold = not resilient and not zero_loss
     gain = law.attack_gain
     any_denied = denied.any(axis=1)
+    told = any_denied if announced is None else np.asarray(announced, bool)
+    if told.shape != (steps,):
+        raise ValueError("announced must have one entry per step")
+    some = any_denied | told if everyone else any_denied  # a step that is not the normal law's
     report_every = max(1, steps // 100)
     norm = np.linalg.norm
     for k in range(steps + 1):
@@ -225,9 +254,13 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
             break
         Xs = X[S]
         c, csum = KW, kwsum
-        if any_denied[k]:
+        if some[k]:
             dm[rcv, pos] = denied[k]
-            if resilient:
+            if everyone and (announced is None or told[k]):
+                c = gain * (valid & ~dm)
+                csum = c.sum(axis=1)
+                attacked[k] = N
+            elif resilient:
                 under = dm.any(axis=1)
                 c = np.where(under[:, None], gain * (valid & ~dm), KW)
                 csum = c.sum(axis=1)

@@ -56,9 +56,10 @@ def numpy_sum(v) -> float:
 
 
 class FloatStep:
-    """``step(x, rows, up) -> x(k+1)``: x a tuple of n floats, rows the m * n floats of the
-    in-neighbours' estimates (a denied row: anything finite, its coefficient is 0), up the
-    in-edge pattern as bytes of 0/1. ``pack`` gives an estimate's bytes, ``unpack_rows`` reads
+    """``step(x, rows, up, attack) -> x(k+1)``: x a tuple of n floats, rows the m * n floats of
+    the in-neighbours' estimates (a denied row: anything finite, its coefficient is 0), up the
+    in-edge pattern as bytes of 0/1, attack whether some channel anywhere is denied at step k
+    (global switching: the attack law for every player; ``PlayerRule.under_attack``). ``pack`` gives an estimate's bytes, ``unpack_rows`` reads
     a step's rows from their joined bytes. Under the baseline law with ``on_loss = "hold"`` it
     keeps each neighbour's last estimate itself, as ``PlayerRule.held`` does for numpy."""
 
@@ -68,17 +69,19 @@ class FloatStep:
         self.pack = struct.Struct(f"<{n}d").pack
         self.unpack_rows = struct.Struct(f"<{self.m * n}d").unpack
         self._coef: dict[bytes, tuple] = {}
+        self._coef_attack: dict[bytes, tuple] = {}
         self.baseline = rule.law.kind == "baseline"
         self.held = [tuple(r) for r in rule.held.tolist()] if self.baseline and rule.law.on_loss == "hold" else None
 
-    def coefficients(self, up: bytes):
-        hit = self._coef.get(up)
+    def coefficients(self, up: bytes, attack: bool = False):
+        cache = self._coef_attack if attack else self._coef
+        hit = cache.get(up)
         if hit is None:
-            c, csum = self.rule._coef(up)
-            hit = self._coef[up] = (tuple(float(v) for v in c[:, 0]), csum)
+            c, csum = self.rule._coef(up, attack)
+            hit = cache[up] = (tuple(float(v) for v in c[:, 0]), csum)
         return hit
 
-    def step(self, x, rows, up: bytes):
+    def step(self, x, rows, up: bytes, attack: bool = False):
         n, m = self.n, self.m
         if self.baseline:  # the normal law always; a denied neighbour is held or zero
             c, csum = self.coefficients(b"")
@@ -94,7 +97,7 @@ class FloatStep:
                     if not up[q]:
                         rows[q * n:(q + 1) * n] = [0.0] * n
         else:
-            c, csum = self.coefficients(up)
+            c, csum = self.coefficients(up, attack)
         own = self.own
         # (c * src).sum(axis=0): numpy adds the rows in order
         c0 = c[0]
@@ -120,7 +123,8 @@ def float_step(rule: PlayerRule, game, n: int) -> FloatStep | None:
     hold = rule.law.kind == "baseline" and rule.law.on_loss == "hold"
     if parts is None or n > MAX_N or m == 0 or (hold and rule.held is None):
         return None
-    ref = dataclasses.replace(rule, held=None if rule.held is None else rule.held.copy(), _coef_cache={})
+    ref = dataclasses.replace(rule, held=None if rule.held is None else rule.held.copy(), _coef_cache={},
+                              _coef_attack={})
     fs = FloatStep(ref, parts, n)
     rng = np.random.default_rng(7)
     patterns = [bytes([1] * m), bytes([0] * m), bytes([1] + [0] * (m - 1)), bytes([0] + [1] * (m - 1))]
@@ -128,11 +132,12 @@ def float_step(rule: PlayerRule, game, n: int) -> FloatStep | None:
         x = rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, size=n)
         nbr = rng.normal(size=(m, n)) * 10.0 ** rng.uniform(-3, 3, size=(m, n))
         up = patterns[trial % len(patterns)]
+        attack = trial % 3 == 0  # the network attacked elsewhere too (global switching)
         own = float(game.partials(np.broadcast_to(x, (game.N, n)))[rule.own.start])  # the simulator's
         if parts(float(x[rule.own.start]), numpy_sum(x.tolist())) != own:
             return None
-        want = ref.step(x, nbr, up)
-        got = fs.step(tuple(x.tolist()), tuple(nbr.ravel().tolist()), up)
+        want = ref.step(x, nbr, up, attack)
+        got = fs.step(tuple(x.tolist()), tuple(nbr.ravel().tolist()), up, attack)
         if fs.pack(*got) != want.tobytes():
             return None
     return FloatStep(rule, parts, n)  # a fresh memory: the probes' is not the run's

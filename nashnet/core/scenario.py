@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import schedule as sched
-from .dynamics import Law, initial_estimates
+from .dynamics import SWITCHINGS, Law, initial_estimates
 from .errors import ScenarioError
 from .games import CournotGame, EnergyGame, Game, LinearGame, PythonGame, load_callable, solve_ne
 from .graph import Graph
@@ -27,7 +27,7 @@ ALLOWED = {
     "game.python": {"kind", "gradient", "players", "dims", "x0"},
     "graph": {"edges", "weights", "kind", "n", "seed", "chords"},
     "algorithm": {"kind", "kappa", "step", "duration", "init_own", "init_others", "init",
-                  "attack_gain", "on_loss"},
+                  "attack_gain", "on_loss", "switching"},
     "attack.none": {"kind"},
     "attack.intervals": {"kind", "intervals"},
     "attack.periodic": {"kind", "edges", "period", "duty", "phase"},
@@ -388,7 +388,8 @@ def _from_dict(d, source, text) -> Scenario:
               kappa=_num(alg, "kappa", "algorithm", 10.0, positive=True),
               h=_num(alg, "step", "algorithm", 0.01, positive=True),
               attack_gain=_num(alg, "attack_gain", "algorithm", 1.0, positive=True),
-              on_loss=_choice(alg, "on_loss", "algorithm", ("hold", "zero"), "hold"))
+              on_loss=_choice(alg, "on_loss", "algorithm", ("hold", "zero"), "hold"),
+              switching=_choice(alg, "switching", "algorithm", SWITCHINGS, "global"))
     duration = _num(alg, "duration", "algorithm", 60.0, positive=True)
     steps = int(round(duration / law.h))
     if steps > MAX_STEPS:

@@ -1,8 +1,9 @@
 """The simulator's Euler loop over many attack schedules at once (pure numpy, no I/O).
 
 Same semantics as nashnet.core.dynamics.simulate_arrays, with a leading batch axis: one
-(steps, E) denial mask per batch member, one game, graph and law for all. It exists for the
-loss map (hundreds of schedules); tests check it equals nashnet.simulate to 1e-12."""
+(steps, E) denial mask per batch member, one game, graph and law (its switching too) for all.
+It exists for the loss map (hundreds of schedules); tests check it equals nashnet.simulate to
+1e-12."""
 from __future__ import annotations
 
 import numpy as np
@@ -47,6 +48,7 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     X = np.repeat(np.asarray(X0, float)[None], B, axis=0)
     held = X[:, rcv].copy()  # the baseline's stand-in: own x^i(0) until the first delivery
     resilient, zero_loss = law.kind == "resilient", law.on_loss == "zero"
+    everyone = law.switching == "global"  # resilient: every player switches while any edge is denied
     C = np.broadcast_to(kw, (B, E))
     Csum = np.broadcast_to(kwsum, (B, len(starts)))
     for k in range(steps):
@@ -55,8 +57,11 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
         c, csum = C, Csum
         if resilient:
             if d.any():
-                under = np.logical_or.reduceat(d, starts, axis=1)  # (B, N): receiver hit
-                c = np.where(under[:, rcv], law.attack_gain * ~d, kw)
+                if everyone:
+                    under = d.any(axis=1)[:, None]  # (B, 1): some edge of member b denied
+                else:
+                    under = np.logical_or.reduceat(d, starts, axis=1)[:, rcv]  # (B, E): receiver hit
+                c = np.where(under, law.attack_gain * ~d, kw)
                 Xs = np.where(d[:, :, None], 0.0, Xs)
                 csum = np.add.reduceat(c, starts, axis=1)
         elif zero_loss:
