@@ -42,6 +42,7 @@ class SimulationResult:
     denied_pairs: int
     sim: SimResult = field(repr=False)
     diverged_at: int | None = None  # first step whose estimates are not finite
+    switching: str = "global"  # when the resilient law switches (the baseline never does)
     baseline: dict = field(default_factory=dict)  # on_loss -> SimulationResult
 
     # arrays, for notebooks
@@ -59,7 +60,7 @@ class SimulationResult:
         return self.sim.sample_steps * self.sim.h, self.sim.samples
 
     def to_dict(self) -> dict:
-        d = {"scenario": self.scenario, "algorithm": self.algorithm, "ne": self.ne,
+        d = {"scenario": self.scenario, "algorithm": self.algorithm, "switching": self.switching, "ne": self.ne,
              "final_estimates": self.final_estimates, "relative_error": self.relative_error,
              "time_to_tol": self.time_to_tol, "tol": self.tol, "steps": self.steps,
              "denied_pairs": self.denied_pairs, "diverged_at": self.diverged_at}
@@ -110,7 +111,8 @@ def _wrap(scenario, algorithm, sim: SimResult) -> SimulationResult:
     return SimulationResult(scenario=scenario.name, algorithm=algorithm, ne=sim.x_star.tolist(),
                             final_estimates=sim.final.tolist(), relative_error=float(sim.error[-1]),
                             time_to_tol=sim.time_to_tol, steps=sim.steps, tol=sim.tol,
-                            denied_pairs=sim.denied_pairs, sim=sim, diverged_at=diverged_at(sim.error))
+                            denied_pairs=sim.denied_pairs, sim=sim, diverged_at=diverged_at(sim.error),
+                            switching=scenario.law.switching)
 
 
 def theory(scenario: Scenario, **overrides):
@@ -124,7 +126,7 @@ def theory(scenario: Scenario, **overrides):
         opts.setdefault("T0", attack["T0"])
     opts.update({k: v for k, v in overrides.items() if v is not None})
     return _theory(scenario.game, scenario.graph, scenario.schedule, kappa=scenario.law.kappa,
-                   attack_gain=scenario.law.attack_gain, **opts)
+                   attack_gain=scenario.law.attack_gain, switching=scenario.law.switching, **opts)
 
 
 def schedule(scenario: Scenario, N0: float | None = None, T0: float | None = None) -> dict:

@@ -49,7 +49,7 @@ def cmd_theory(args) -> int:
         emit_json(d)
         return 0
     print(f"scenario {sc.name}: theorem quantities (Feng & Hu, Theorem 1)")
-    keys = ["epsilon", "iota", "lambda2", "kappa_min", "kappa_ok", "lambda_a", "lambda_b", "mu",
+    keys = ["switching", "epsilon", "iota", "lambda2", "kappa_min", "kappa_ok", "lambda_a", "c", "lambda_b", "mu",
             "eta_star", "Tf", "Tf_min", "frequency_ok", "Ta", "Ta_min", "duration_ok", "eta", "conditions_hold"]
     print(table([[k, d.get(k)] for k in keys if k in d], ["quantity", "value"]))
     for line in d.get("messages", []):

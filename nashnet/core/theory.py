@@ -9,6 +9,10 @@ and whether its conditions hold.
   mu = max(alpha/beta, beta/alpha),  Tf > Tf_min = 2 ln(mu)/eta*,
   Ta > Ta_min = (lambda_a + lambda_b)/(lambda_a - eta*),  eta = lambda_a - (lambda_a + lambda_b)/Ta - eta*.
 
+c is ||L^Psi|| for the law the scenario simulates: the paper's global switch (every player
+on the attack law while any channel is denied), or with ``switching = "local"`` the rows of
+L^Psi for the players with a denied in-edge and kappa L for the rest (``c_mixed``).
+
 The paper prints the lambda_b line as "lambda_a = sigma_max(Q_b)/lambda_min(P_b)": a typo
 (lambda_a is defined in Step i); the formula used here is sigma_max(Q_b)/lambda_min(P_b).
 Note that lambda_a and lambda_b do not depend on alpha, beta (Q and P scale together), so
@@ -21,6 +25,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .dynamics import SWITCHINGS
 from .errors import ScenarioError
 from .games import solve_ne
 from .schedule import denied_sets, measure
@@ -73,8 +78,9 @@ def attack_laplacians(graph, schedule, attack_gain: float = 1.0, kappa: float | 
     """For each distinct set of simultaneously denied edges: (set, L^Psi, L_mixed).
 
     L^Psi = attack_gain * Laplacian of Abar without the denied edges (the paper's attack
-    law for every player). L_mixed is what this project's per-player switch applies: rows
-    of players with a denied in-edge from L^Psi, the other rows kappa*L (normal law)."""
+    law for every player: ``switching = "global"``). L_mixed is what the per-player switch
+    (``switching = "local"``) applies: rows of players with a denied in-edge from L^Psi, the
+    other rows kappa*L (normal law)."""
     out = []
     for D in sorted(denied_sets(schedule), key=sorted) if schedule is not None else []:
         A = graph.Abar.copy()
@@ -107,9 +113,9 @@ class Theory:
     kappa_ok: bool
     lambda_a: float
     lambda_b: float
+    switching: str    # the law certified: "global" (the paper's (NE2)) or "local" (per player)
     c: float          # max ||L^Psi||_2 over the attack graphs in the schedule (0 with no attacks)
-    c_mixed: float    # the same for the per-player switch this project simulates: not covered by
-                      # the paper's proof, which switches every player to the attack law at once
+    c_mixed: float    # the same for the per-player switch (local); lambda_b uses the switching's
     alpha: float
     beta: float
     mu: float
@@ -149,10 +155,13 @@ def _eta_star(lambda_a, lambda_b, mu, Tf, Ta):
 
 
 def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N0=1.0, T0=0.5,
-           eta_star=None, *, x_star=None, samples=200, seed=0) -> Theory:
-    """Theorem 1's quantities and conditions. ``schedule`` None means no attacks; its Tf, Ta
-    are measured with the given N0, T0 (free constants of Definitions 1 and 2 that only
-    enter the overshoot constant). ``eta_star`` None: chosen as in ``_eta_star``."""
+           eta_star=None, *, x_star=None, samples=200, seed=0, switching="global") -> Theory:
+    """Theorem 1's quantities and conditions, for the law with this ``switching``. ``schedule``
+    None means no attacks; its Tf, Ta are measured with the given N0, T0 (free constants of
+    Definitions 1 and 2 that only enter the overshoot constant). ``eta_star`` None: chosen as
+    in ``_eta_star``."""
+    if switching not in SWITCHINGS:
+        raise ScenarioError("algorithm.switching", f"unknown {switching!r}; allowed: {', '.join(SWITCHINGS)}")
     kappa = _positive(kappa, "algorithm.kappa")
     attack_gain = _positive(attack_gain, "algorithm.attack_gain")
     alpha, beta = _positive(alpha, "theory.alpha"), _positive(beta, "theory.beta")
@@ -184,7 +193,15 @@ def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N
     graphs = attack_laplacians(graph, schedule, attack_gain, kappa)
     c = max((float(np.linalg.norm(L, 2)) for _, L, _ in graphs), default=0.0)
     c_mixed = max((float(np.linalg.norm(M, 2)) for _, _, M in graphs), default=0.0)
-    Qb = 2 * beta * np.array([[c - eps / N, c + r], [c + r, c + iota]])
+    if switching == "global":
+        msgs.append("certifies the global switch, the paper's (NE2): while any channel is denied every "
+                    f"player uses the attack law (lambda_b from c = ||L^Psi|| = {c:.4g})")
+    else:
+        msgs.append("certifies the local switch (only a player with a denied in-edge uses the attack law; "
+                    f"not the paper's): lambda_b from c_mixed = {c_mixed:.4g}, the norm of the Laplacian "
+                    "it applies, in the paper's Step ii) bound; the paper states the theorem for the global switch")
+    cb = c if switching == "global" else c_mixed
+    Qb = 2 * beta * np.array([[cb - eps / N, cb + r], [cb + r, cb + iota]])
     lambda_b = float(np.linalg.norm(Qb, 2)) / beta  # lambda_min(P_b) = beta
 
     mu = max(alpha / beta, beta / alpha)
@@ -242,6 +259,6 @@ def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N
     return Theory(
         epsilon=eps, epsilon_is_estimate=estimate, iota=iota, iota_F=iota_F, iota_boldF=iota_bF,
         lambda2=lam2, kappa=kappa, kappa_min=kappa_min, kappa_ok=bool(kappa_ok), lambda_a=lambda_a,
-        lambda_b=lambda_b, c=c, c_mixed=c_mixed, alpha=alpha, beta=beta, mu=mu, eta_star=eta_star,
+        lambda_b=lambda_b, switching=switching, c=c, c_mixed=c_mixed, alpha=alpha, beta=beta, mu=mu, eta_star=eta_star,
         Tf_min=Tf_min, Ta_min=Ta_min, Tf=Tf, Ta=Ta, N0=N0, T0=T0, frequency_ok=frequency_ok,
         duration_ok=duration_ok, eta=eta, conditions_hold=hold, messages=tuple(msgs))

@@ -214,7 +214,7 @@ def theorem_cell(sc: Scenario, period: float, duty: float):
     of schedule are enough to measure that."""
     s = sched.periodic([tuple(e) for e in sc.edge_index()], period, duty, 0.0, 4 * period)
     return core_theory(sc.game, sc.graph, s, kappa=sc.law.kappa, attack_gain=sc.law.attack_gain,
-                       N0=1.0, T0=duty * (1 - duty) * period, x_star=sc.x_star)
+                       N0=1.0, T0=duty * (1 - duty) * period, x_star=sc.x_star, switching=sc.law.switching)
 
 
 def lossmap(quick: bool = False) -> Experiment:

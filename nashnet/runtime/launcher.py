@@ -67,9 +67,10 @@ class RunResult:
     reports: dict = field(repr=False, default_factory=dict)
     error: np.ndarray = field(repr=False, default=None)  # NaN where a step was not seen whole
     baseline: "RunResult | None" = None
+    switching: str = "global"  # when the resilient law switches (the baseline never does)
 
     def to_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in ("scenario", "algorithm", "run", "ne", "final_estimates",
+        d = {k: getattr(self, k) for k in ("scenario", "algorithm", "switching", "run", "ne", "final_estimates",
                                            "relative_error", "time_to_tol", "steps", "tol", "messages",
                                            "mcap", "edges", "ok", "problems", "wall_s", "steps_per_s",
                                            "mode", "detection", "startup_s", "security", "notes")}
@@ -496,7 +497,8 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
                      final_estimates=finals, relative_error=final_err, time_to_tol=ttt, steps=steps, tol=tol,
                      messages=messages, mcap=str(mcap_path) if mcap_path else None, edges=edges,
                      ok=not problems, problems=problems, wall_s=wall, steps_per_s=steps / wall if wall > 0 else 0.0,
-                     mode=sc.runtime.mode, detection=sc.runtime.detection, reports=reports, error=err)
+                     mode=sc.runtime.mode, detection=sc.runtime.detection, reports=reports, error=err,
+                     switching=sc.law.switching)
 
 
 def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, record: bool = True,
