@@ -14,6 +14,11 @@ Modes (``[runtime] mode``):
   estimate of each neighbour; a neighbour counts as lost while its latest delivery is a jam
   notice (carrier) or older than ``staleness_ms`` (timeout).
 
+Global switching (the paper's (NE2), ``algorithm.switching = "global"``): while any channel of
+the network is denied, every player uses the attack law. A player learns that from the jammer's
+``atk`` in each bundle, and from its own in-edges (a denied one is such a channel); with no
+announcement it has only the latter (docs/protocol.md, "The network's attack state").
+
 The psi handshake of Section IV-A runs on ``flag/<i>/<j>``: a receiver that starts missing
 j's data sets psi(i, j) = 1 and tells j; j then holds psi(i, j) = -1 until told 0 again.
 Both psi vectors travel in every estimate, so the recorder has them.
@@ -81,6 +86,11 @@ class Player:
         self.reader = Reader(self.keys.run, self.n, self.N, senders=self.senders)
         self.writer = EstimateWriter(self.keys.run, i)
         self.lockstep, self.carrier = mode == "lockstep", detection == "carrier"
+        law = scenario.law
+        self.resilient = law.kind == "resilient"
+        self.atk = False  # lockstep: the jammer announced "some channel denied" for the current step
+        self.atk_ahead: set[int] = set()  # ... for later steps (their bundles came early)
+        self.fresh_atk_k, self.fresh_atk = -1, False  # realtime: the newest announcement
         self.ahead: dict[int, list] = {}  # deliveries for later steps (a neighbour ran ahead)
         self.fresh_k = np.full(m, -1)  # realtime: step of the freshest delivery per neighbour
         self.fresh_ns = np.zeros(m, np.int64)
@@ -93,6 +103,7 @@ class Player:
         self.lost_pending = [set() for _ in range(m)]  # ... and have not come late since (per in-edge)
         self.last_k = [-1] * m  # newest step heard from each neighbour (data or notice)
         self.c_sent = self.c_flags_sent = self.c_flags_received = self.attack_steps = 0
+        self.attack_law_steps = 0  # steps taken under the attack law (SimResult.attacked, per player)
         self.jitter: list[float] = []
         self.ticks_late = 0  # realtime: ticks that began more than a period late
         self.diverged = False
@@ -155,17 +166,25 @@ class Player:
                     rejected.add("sender_mismatch")  # not from an in-neighbour: the whole bundle is dropped
                     return
                 xs = [e.x.tobytes() for e in rec.est]
-                got = ((rec.k, [e.src for e in rec.est], xs, rec.jam) if lockstep else
-                       (rec.k, rec.stamp, [(e.src, xb, e.stamp) for e, xb in zip(rec.est, xs)], rec.jam))
+                got = ((rec.k, [e.src for e in rec.est], xs, rec.jam, rec.atk) if lockstep else
+                       (rec.k, rec.stamp, [(e.src, xb, e.stamp) for e, xb in zip(rec.est, xs)], rec.jam, rec.atk))
             rejected.accepted += 1
             if lockstep:
-                k, srcs, xs, jam = got
+                k, srcs, xs, jam, atk = got
                 if k == self.k and not self.n_got and len(srcs) + len(jam) == self.m and self.running:
+                    self.atk = atk is True
                     self._take_whole(k, srcs, xs, jam)  # the common case: all of this step at once
                     return
+                if atk:
+                    if k == self.k:
+                        self.atk = True
+                    elif self.k < k < self.steps:
+                        self.atk_ahead.add(k)
                 est, stamp = zip(srcs, xs, repeat(0)), 0
             else:
-                k, stamp, est, jam = got
+                k, stamp, est, jam, atk = got
+                if atk is not None and k >= self.fresh_atk_k:
+                    self.fresh_atk_k, self.fresh_atk = k, atk
             for j in jam:
                 self._deliver(col[j], k, None, stamp)
             for j, xb, st in est:
@@ -287,20 +306,24 @@ class Player:
                 self.flag_pubs[j].put(wire.Flag(run=self.keys.run, src=self.i, dst=j, k=k, psi=want).encode())
                 self.c_flags_sent += 1
 
-    def advance(self, k, up, rows):
+    def advance(self, k, up, rows, attack=False):
         """up: bytes, 1 per in-edge that delivered data at step k; rows: their estimates, as an
-        (m, n) array or (lockstep) as each row's bytes, zeros for none."""
+        (m, n) array or (lockstep) as each row's bytes, zeros for none; attack: the jammer
+        announced that some channel is denied at step k (the rule uses it under global switching)."""
         if up != self.all_up:
             self.attack_steps += 1
+            self.attack_law_steps += self.resilient
+        elif attack and self.resilient and self.rule.law.switching == "global":
+            self.attack_law_steps += 1
         self.handshake(k, up)
         fast = self.fast
         if fast is not None:
             xk = self.x
-            self.x = fast.step(xk, fast.unpack_rows(b"".join(rows)), up)
+            self.x = fast.step(xk, fast.unpack_rows(b"".join(rows)), up, attack)
         else:
             if type(rows) is list:
                 rows = np.frombuffer(b"".join(rows)).reshape(self.m, self.n)
-            xk, self.x = self.x, self.rule.step(self.x, rows, up)
+            xk, self.x = self.x, self.rule.step(self.x, rows, up, attack)
         if k % self.status_every == 0:  # x(k): the launcher's progress line shows its error
             self.node.status(k, k * self.h, {"attack_steps": self.attack_steps, "x": list(xk) if fast else xk.tolist()})
 
@@ -311,10 +334,14 @@ class Player:
     def _finish_step(self):  # under the lock; loops while inputs for the next step are in
         while True:
             k, m = self.k, self.m
-            up, rows = bytes(self.up), self.rows
+            up, rows, atk = bytes(self.up), self.rows, self.atk
             self.got, self.up, self.rows, self.n_got = bytearray(m), bytearray(m), [self.zero_row] * m, 0
-            self.advance(k, up, rows)
+            self.atk = False
+            self.advance(k, up, rows, atk)
             self.k = k + 1
+            if self.atk_ahead and self.k in self.atk_ahead:
+                self.atk_ahead.discard(self.k)
+                self.atk = True
             if self.k >= self.steps:
                 self.running = False
                 self._signal_done()
@@ -403,7 +430,7 @@ class Player:
                     self.c_lost[self.senders[c]] += 1
                 if up.any():
                     self.ages.extend(((now - self.fresh_ns[up]) / 1e6).tolist())
-                self.advance(k, up.tobytes(), self.nbr)
+                self.advance(k, up.tobytes(), self.nbr, self.fresh_atk)
         self.k = self.steps
 
     async def drain(self, linger_s: float):
@@ -425,7 +452,8 @@ class Player:
                 "lost_steps": s(self.lost_steps),
                 "trajectory": b"".join(self.traj),  # x(0..), n float64 a step
                 "flags_sent": self.c_flags_sent, "flags_received": self.c_flags_received,
-                "attack_steps": self.attack_steps, "rejected": self.node.rejected.as_dict(),
+                "attack_steps": self.attack_steps, "attack_law_steps": self.attack_law_steps,
+                "rejected": self.node.rejected.as_dict(),
                 "wall_s": wall_s, "steps_per_s": self.k / wall_s if wall_s > 0 else None,
                 "mode": self.mode, "detection": self.detection, "ticks_late": self.ticks_late, "started_ns": self.started_ns}
         for name, vals in (("tick_jitter_ms", self.jitter), ("data_age_ms", self.ages)):

@@ -7,7 +7,9 @@ with carrier detection the receiver is told so (the paper's assumed detector). W
 gets for step k travels as one ``bundle`` on ``in/<i>``, sent once the step-k estimates of all
 of i's in-neighbours are in: the forwarded estimates byte for byte, and the jammed senders.
 One put per receiver and step instead of one per edge (realtime relays at once, a bundle of
-one). Attack on/off events go to ``jam/<i>/<j>``, per edge as before.
+one). Attack on/off events go to ``jam/<i>/<j>``, per edge as before. Under the paper's global
+switch (resilient law, ``switching = "global"``) every bundle also says whether any channel of
+the network is denied at its step (``atk``; docs/protocol.md, "The network's attack state").
 
 With ``--tap`` (a recorded run) it also mirrors that hot traffic to the recorder: every message
 it took on ``out/*`` (verbatim, garbage included) and every bundle it put on ``in/*``, with its
@@ -108,6 +110,10 @@ class Jammer:
         self.bundles = BundleWriter(node.keys.run)
         self.attacked = bool(scenario.schedule.intervals)
         self._denied_k, self._denied = None, frozenset()
+        law = scenario.law  # announce the network's attack state where a player switches on it
+        self.announce = law.kind == "resilient" and law.switching == "global"
+        self._edge_set = frozenset(self.edges)
+        self._atk = False  # some channel of the network denied at step _denied_k
         # publishers resolved once: the relay is the hot path
         self.in_pub = {}
         self.jam_pub = {}
@@ -177,6 +183,7 @@ class Jammer:
         """The schedule's denied edges at step k (every sender's step-k message asks)."""
         if k != self._denied_k:
             self._denied_k, self._denied = k, denied_at(self.sc.schedule, self.h, k)
+            self._atk = not self._edge_set.isdisjoint(self._denied)
         return self._denied
 
     def relay(self, j: int, k: int, payload: bytes) -> list:
@@ -186,6 +193,7 @@ class Jammer:
         if k > self.max_k[j]:
             self.max_k[j] = k
         denied = self.denied(k) if self.attacked else ()
+        atk = (self.attacked and self._atk) if self.announce else None
         lockstep, flushed, state = self.bundle_steps, self.flushed, self.state
         received, forwarded, dropped = self.received, self.forwarded, self.dropped
         for i, e, n, pub, pending, bit, full in self.route[j]:
@@ -217,7 +225,7 @@ class Jammer:
                     del pending[k]
                     flushed[i] = k
                 if p[0] or p[1]:  # timeout detection, all jammed: nothing to tell i
-                    b = self.bundles.encode(i, k, p[0], p[1])
+                    b = self.bundles.encode(i, k, p[0], p[1], atk=atk)
                     out.append((pub, b))
                     if self.tap is not None:
                         self.tap.add(self.in_key[i], b)

@@ -44,13 +44,25 @@ def test_reader_reads_what_the_strict_decoder_reads():
     odd = msgpack.packb(msgpack.unpackb(b), use_single_float=True)  # t as a float32: not the pattern
     assert r.estimate_x(odd, 4) == (9, strict.x.tobytes(), strict.stamp) and r.estimate_x(odd, 3) is None
     b = wire.Bundle.assemble(RUN, 1, 9, [est(4, 9)], [5])
-    k, stamp, items, jam = r.bundle(b, 1)
+    k, stamp, items, jam, atk = r.bundle(b, 1)
     strict = wire.decode(b, run=RUN, key=KS.inbox(1), n=n, players=N)
-    assert (k, stamp, jam) == (strict.k, strict.stamp, list(strict.jam))
+    assert (k, stamp, jam, atk) == (strict.k, strict.stamp, list(strict.jam), None)
     assert items == [(e.src, e.x.tobytes(), e.stamp) for e in strict.est]
-    assert r.bundle_rows(b, 1) == (9, bytes([4]), (strict.est[0].x.tobytes(),), bytes([5]))  # no stamps
+    assert r.bundle_rows(b, 1) == (9, bytes([4]), (strict.est[0].x.tobytes(),), bytes([5]), None)  # no stamps
     odd = msgpack.packb(msgpack.unpackb(b), use_single_float=True)  # not our bytes: read field by field
-    assert r.bundle_rows(odd, 1) == (9, (4,), (strict.est[0].x.tobytes(),), (5,))
+    assert r.bundle_rows(odd, 1) == (9, (4,), (strict.est[0].x.tobytes(),), (5,), None)
+    for said in (True, False):  # the jammer's announcement of the network's attack state
+        b = wire.Bundle.assemble(RUN, 1, 9, [est(4, 9)], [5], atk=said)
+        assert wire.decode(b, run=RUN, key=KS.inbox(1), n=n, players=N).atk is said
+        assert r._layout.bundle_head(1).match(b) is not None  # our bytes: the pattern reads them
+        assert r.bundle(b, 1)[4] is said and r.bundle_rows(b, 1)[4] is said
+        odd = msgpack.packb(msgpack.unpackb(b), use_single_float=True)
+        assert r.bundle_rows(odd, 1) == (9, (4,), (strict.est[0].x.tobytes(),), (5,), said)
+    # a 9-entry header without atk, or an 8-entry one with it: not sure, and the strict decoder rejects
+    lying = b"\x89" + wire.Bundle.assemble(RUN, 1, 9, [est(4, 9)], [5])[1:]
+    assert r.bundle(lying, 1) is None and wire.safe_decode(lying, run=RUN, key=KS.inbox(1)) is None
+    lying = b"\x88" + wire.Bundle.assemble(RUN, 1, 9, [est(4, 9)], [5], atk=True)[1:]
+    assert r.bundle(lying, 1) is None and wire.safe_decode(lying, run=RUN, key=KS.inbox(1)) is None
     assert r.bundle(b, 2) is None and r.bundle_rows(b, 2) is None  # another receiver's
     other = wire.Bundle.assemble(RUN, 1, 9, [est(3, 9)], [])
     assert r.bundle(other, 1) is None  # 3 is not an in-neighbour: the strict path decides
@@ -63,9 +75,12 @@ def test_the_jammers_writer_makes_the_bundle_bytes(dst, k, srcs, jam):
     raws = [est(j, k) for j in srcs]
     w = hotpath.BundleWriter(RUN)
     for stamp in (0, 1, 2**32, time.time_ns()):
-        assert w.encode(dst, k, raws, jam, stamp=stamp) == wire.Bundle.assemble(RUN, dst, k, raws, jam, stamp=stamp)
-    rec = wire.decode(w.encode(dst, k, raws, jam), run=RUN, key=KS.inbox(dst), n=n, players=N)
-    assert (rec.dst, rec.k, [e.src for e in rec.est], list(rec.jam)) == (dst, k, srcs, jam)
+        for atk in (None, True, False):
+            assert (w.encode(dst, k, raws, jam, stamp=stamp, atk=atk)
+                    == wire.Bundle.assemble(RUN, dst, k, raws, jam, stamp=stamp, atk=atk))
+    for atk in (None, True, False):
+        rec = wire.decode(w.encode(dst, k, raws, jam, atk=atk), run=RUN, key=KS.inbox(dst), n=n, players=N)
+        assert (rec.dst, rec.k, [e.src for e in rec.est], list(rec.jam), rec.atk) == (dst, k, srcs, jam, atk)
 
 
 def test_our_own_bytes_take_the_pattern_and_others_still_get_in():
@@ -126,7 +141,9 @@ def test_the_pattern_finds_a_non_finite_value_anywhere(bad, where):
 
 
 VALID = [est(4, 3), est(5, 3), wire.Bundle.assemble(RUN, 1, 3, [est(4, 3), est(5, 3)], []),
-         wire.Bundle.assemble(RUN, 1, 3, [est(5, 3)], [4]), wire.Bundle.assemble(RUN, 1, 3, [], [4, 5])]
+         wire.Bundle.assemble(RUN, 1, 3, [est(5, 3)], [4]), wire.Bundle.assemble(RUN, 1, 3, [], [4, 5]),
+         wire.Bundle.assemble(RUN, 1, 3, [est(5, 3)], [4], atk=True),
+         wire.Bundle.assemble(RUN, 1, 3, [est(4, 3), est(5, 3)], [], atk=False)]
 
 
 def _agree(buf):
@@ -141,10 +158,11 @@ def _agree(buf):
     assert (got is None) == (rows is None)  # lockstep's reading is sure exactly when the stamped one is
     if got is not None:
         rec = wire.decode(buf, run=RUN, key=KS.inbox(1), n=n, players=N)
-        assert got == (rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], list(rec.jam))
-        k, srcs, xs, jam = rows
-        assert (k, list(srcs), list(xs), list(jam)) == (rec.k, [e.src for e in rec.est],
-                                                        [e.x.tobytes() for e in rec.est], list(rec.jam))
+        assert got == (rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], list(rec.jam),
+                       rec.atk)
+        k, srcs, xs, jam, atk = rows
+        assert (k, list(srcs), list(xs), list(jam), atk) == (rec.k, [e.src for e in rec.est],
+                                                             [e.x.tobytes() for e in rec.est], list(rec.jam), rec.atk)
 
 
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])

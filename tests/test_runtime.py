@@ -94,7 +94,9 @@ def test_timeout_detection_on_loopback(tmp_path):
     assert res.messages["dropped"] == int(denied.sum()) == 8
     assert np.all(lost[denied])  # every dropped message was detected as lost
     assert lost.sum() == res.messages["lost"] == res.messages["dropped"] + res.messages["late"]
-    sim = simulate_arrays(sc.game, sc.graph, sc.law, lost, sc.X0, sc.x_star)
+    # global switching: every player switches on the jammer's announcement (the schedule's denials),
+    # a player that took a late message as lost only on its own evidence (docs/protocol.md)
+    sim = simulate_arrays(sc.game, sc.graph, sc.law, lost, sc.X0, sc.x_star, announced=denied.any(axis=1))
     assert rel(res.final_estimates, sim.final) < 1e-9
     assert rel(res.error, sim.error) < 1e-9
 

@@ -40,8 +40,10 @@ _EST_FIELDS = wire.Estimate._FIELDS
 _EST_KEYS = wire.Estimate._KEYS
 _BUNDLE_KEYS = wire.Bundle._KEYS
 _est_items = itemgetter(*_EST_FIELDS)
+_BUNDLE_KEYS_ALL = wire.Bundle._KEYS_ALL
 _bundle_items = itemgetter("v", "kind", "run", "stamp", "to", "k", "est", "jam")
 _JAM_KEY = _packb("jam")
+_ATK = {True: _packb("atk") + _packb(True), False: _packb("atk") + _packb(False)}
 _EST_KEY = _packb("est")
 _array_header = wire._array_header
 _PSI_IN_OK = b"\x00\x01"
@@ -88,8 +90,9 @@ class _Layout:
             + re.escape(_packb("x") + _bin_header(8 * n)) + rb"((?:" + _FINITE_LE + rb"){%d})" % n
             + re.escape(_packb("psi_in") + _bin_header(N)) + rb"[\x00\x01]{%d}" % N
             + re.escape(_packb("psi_out") + _bin_header(N)) + rb"[\x00\xff]{%d}" % N)
-        self._head = rb"\x88" + re.escape(_packb({"v": wire.VERSION, "kind": "bundle", "run": run})[1:]
-                                          + _packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("to"))
+        # 8 entries, or 9 with the optional atk (after k, where BundleWriter puts it)
+        self._head = rb"([\x88\x89])" + re.escape(_packb({"v": wire.VERSION, "kind": "bundle", "run": run})[1:]
+                                                + _packb("stamp")) + rb"\xcf(.{8})" + re.escape(_packb("to"))
         self._cache: dict = {}
 
     def est(self, senders) -> bytes:
@@ -105,12 +108,14 @@ class _Layout:
         return pat
 
     def bundle_head(self, dst: int):
-        """A bundle to ``dst`` up to its est items; groups: stamp, k, jam's header, jam, est's header."""
+        """A bundle to ``dst`` up to its est items; groups: map header, stamp, k, atk (None: absent),
+        jam's header, jam, est's header."""
         key = ("head", dst)
         pat = self._cache.get(key)
         if pat is None:
             pat = self._cache[key] = re.compile(
-                self._head + re.escape(_packb(dst)) + re.escape(_packb("k")) + _UINT + re.escape(_packb("jam"))
+                self._head + re.escape(_packb(dst)) + re.escape(_packb("k")) + _UINT
+                + rb"(?:" + re.escape(_packb("atk")) + rb"([\xc2\xc3]))?" + re.escape(_packb("jam"))
                 + rb"([\x90-\x9f])([\x01-\x7f]*)" + re.escape(_packb("est")) + rb"([\x90-\x9f])", re.DOTALL)
         return pat
 
@@ -161,29 +166,36 @@ class EstimateWriter:
 
 class _Groups:
     """A bundle's fields as the compiled patterns matched them (raw bytes)."""
-    __slots__ = ("groups", "srcs", "kraw", "stamp", "jam")
+    __slots__ = ("groups", "srcs", "kraw", "stamp", "jam", "atk")
 
-    def __init__(self, groups, srcs, kraw, stamp, jam):
+    def __init__(self, groups, srcs, kraw, stamp, jam, atk):
         self.groups, self.srcs, self.kraw, self.stamp, self.jam = groups, srcs, kraw, stamp, jam
+        self.atk = atk
 
 
 class BundleWriter:
     """The jammer's bundles for one run: the bytes of ``wire.Bundle.assemble(run, dst, k, est_raw,
-    jam)``, from each receiver's constant fields packed once (assemble packs a map every time)."""
+    jam, atk=atk)``, from each receiver's constant fields packed once (assemble packs a map every
+    time). ``atk`` None: the field is not written (8 entries); True/False: 9 entries."""
 
-    __slots__ = ("_pre", "_to")
+    __slots__ = ("_pre", "_pre_atk", "_to")
 
     def __init__(self, run: str):
         head = _packb({"v": wire.VERSION, "kind": "bundle", "run": run, "stamp": 0})
         self._pre = b"\x88" + head[1:-1]  # all but the stamp's value; 8 entries in all, as assemble's
+        self._pre_atk = b"\x89" + head[1:-1]  # ... 9 with atk
         self._to: dict[int, bytes] = {}
 
-    def encode(self, dst: int, k: int, est_raw: list, jam: list, stamp: int | None = None) -> bytes:
+    def encode(self, dst: int, k: int, est_raw: list, jam: list, stamp: int | None = None,
+               atk: bool | None = None) -> bytes:
         to = self._to.get(dst)
         if to is None:
             to = self._to[dst] = _packb("to") + _packb(dst) + _packb("k")
         stamp = time.time_ns() if stamp is None else stamp
-        return b"".join((self._pre, _packb(stamp), to, _packb(k), _JAM_KEY, _packb(jam), _EST_KEY,
+        if atk is None:
+            return b"".join((self._pre, _packb(stamp), to, _packb(k), _JAM_KEY, _packb(jam), _EST_KEY,
+                             _array_header(len(est_raw)), *est_raw))
+        return b"".join((self._pre_atk, _packb(stamp), to, _packb(k), _ATK[atk], _JAM_KEY, _packb(jam), _EST_KEY,
                          _array_header(len(est_raw)), *est_raw))
 
 
@@ -243,26 +255,28 @@ class Reader:
         return e if self._est_ok(e) and e["from"] == src else None
 
     def bundle(self, payload: bytes, dst: int):
-        """``(k, stamp, [(src, x bytes, stamp), ...], [jammed src, ...])`` of a valid ``bundle``
-        to player ``dst`` (as its key ``in/<dst>`` says)."""
+        """``(k, stamp, [(src, x bytes, stamp), ...], [jammed src, ...], atk)`` of a valid
+        ``bundle`` to player ``dst`` (as its key ``in/<dst>`` says); atk True/False, or None
+        where the bundle does not say."""
         got = self._bundle_groups(payload, dst)
         if got is None or type(got) is tuple:
             return got
         g = got.groups
         return (_uint(got.kraw), _from_be(got.stamp, "big"),
-                list(zip(got.srcs, g[3::4], map(_from_be, g[::4], repeat("big")))), list(got.jam))
+                list(zip(got.srcs, g[3::4], map(_from_be, g[::4], repeat("big")))), list(got.jam), got.atk)
 
     def bundle_rows(self, payload: bytes, dst: int):
-        """``(k, senders, xs, jammed)`` of a valid ``bundle`` to ``dst``: what lockstep uses of it,
-        with no stamps read. senders and jammed are sequences of player numbers (bytes, from the
-        compiled patterns); xs the senders' estimates' bytes, in the order of senders."""
+        """``(k, senders, xs, jammed, atk)`` of a valid ``bundle`` to ``dst``: what lockstep uses
+        of it, with no stamps read. senders and jammed are sequences of player numbers (bytes,
+        from the compiled patterns); xs the senders' estimates' bytes, in the order of senders;
+        atk as in ``bundle``."""
         got = self._bundle_groups(payload, dst)
         if got is None:
             return None
         if type(got) is tuple:  # read field by field: the same, from the stamped form
-            k, _, est, jam = got
-            return k, tuple(e[0] for e in est), tuple(e[1] for e in est), tuple(jam)  # any N: not bytes
-        return _uint(got.kraw), got.srcs, got.groups[3::4], got.jam
+            k, _, est, jam, atk = got
+            return k, tuple(e[0] for e in est), tuple(e[1] for e in est), tuple(jam), atk  # any N: not bytes
+        return _uint(got.kraw), got.srcs, got.groups[3::4], got.jam, got.atk
 
     def _bundle_groups(self, payload: bytes, dst: int):
         """A bundle read by the compiled patterns (a _Groups), the stamped tuple of one read
@@ -271,9 +285,9 @@ class Reader:
         h = None if lay is None else lay.bundle_head(dst).match(payload)
         if h is None:
             return self._bundle_unpacked(payload, dst)
-        stamp, kraw, jn, jam, en = h.groups()
+        hdr, stamp, kraw, atk, jn, jam, en = h.groups()
         m = en[0] & 15
-        if len(jam) != jn[0] & 15 or not (m or jam):
+        if len(jam) != jn[0] & 15 or not (m or jam) or (atk is None) is (hdr == b"\x89"):
             return None
         body = lay.bundle_items(self.senders, m).fullmatch(payload, h.end())
         if body is None:
@@ -285,16 +299,19 @@ class Reader:
         seen = set(srcs + jam)
         if len(seen) != m + len(jam) or dst in seen or not self.senders.issuperset(jam):
             return None  # a sender twice, the receiver itself, or a jammed one not ours
-        return _Groups(g, srcs, kraw, stamp, jam)
+        return _Groups(g, srcs, kraw, stamp, jam, None if atk is None else atk == b"\xc3")
 
     def _bundle_unpacked(self, payload: bytes, dst: int):
         try:
             b = _unpackb(payload)
         except Exception:  # noqa: BLE001
             return None
-        if type(b) is not dict or b.keys() != _BUNDLE_KEYS:
+        if type(b) is not dict or (b.keys() != _BUNDLE_KEYS and b.keys() != _BUNDLE_KEYS_ALL):
             return None
         v, kind, run, stamp, to, k, items, jam = _bundle_items(b)
+        atk = b.get("atk")
+        if atk is not None and type(atk) is not bool or "atk" in b and atk is None:
+            return None
         if not (type(v) is int and v == 1 and kind == "bundle" and run == self.run
                 and type(stamp) is int and stamp >= 0 and type(to) is int and to == dst
                 and type(k) is int and k >= 0 and type(items) is list and type(jam) is list
@@ -315,4 +332,4 @@ class Reader:
             if type(j) is not int or j in seen or j not in senders:
                 return None
             seen.add(j)
-        return k, stamp, est, jam
+        return k, stamp, est, jam, atk

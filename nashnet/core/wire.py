@@ -9,7 +9,8 @@ sit side by side and mirror each other (as python-mcap's records do):
 class           kind      wire fields beyond the envelope (python attribute)
 ==============  ========  ==========================================================
 Estimate        est       from (src), k, t, x, psi_in, psi_out
-Bundle          bundle    to (dst = i), k, est (list of est maps), jam (list of senders j)
+Bundle          bundle    to (dst = i), k, est (list of est maps), jam (list of senders j),
+                          optional atk (some channel denied at step k)
 Flag            flag      from (src = i, the receiver), to (dst = j, the sender), k, psi
 AttackEvent     attack    edge [i, j], on, k, t
 Status          status    from (role), k, t, data
@@ -107,11 +108,11 @@ def _envelope(obj: Any, cls: type) -> tuple[str, int]:
         if "kind" not in obj:
             raise WireError("missing_field:kind")
         raise WireError("wrong_kind", repr(kind)[:40])
-    if obj.keys() != cls._KEYS:
+    if obj.keys() != cls._KEYS and obj.keys() != cls._KEYS_ALL:
         for name in cls._FIELDS:
             if name not in obj:
                 raise WireError("missing_field:" + name)
-        raise WireError("extra_field", ",".join(sorted(repr(k)[:20] for k in obj.keys() - cls._KEYS))[:80])
+        raise WireError("extra_field", ",".join(sorted(repr(k)[:20] for k in obj.keys() - cls._KEYS_ALL))[:80])
     run = obj["run"]
     if type(run) is not str:
         raise WireError("bad_field:run")
@@ -260,6 +261,8 @@ class Estimate:
     KIND: ClassVar[str] = "est"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("from", "k", "t", "x", "psi_in", "psi_out")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     src: int
@@ -360,11 +363,16 @@ class Bundle:
     sender's own ``est`` map embedded byte for byte; ``jam``: the senders j whose step-k
     message to i was jammed (the carrier's notices; empty with timeout detection, where a
     jammed estimate is simply absent). Each sender appears at most once, in one of the two.
+    ``atk`` (optional; docs/protocol.md, "The network's attack state"): whether the jammer
+    denies any channel of the network at step k, which a player under ``switching = "global"``
+    needs and cannot see from its own in-edges. None: not announced (a bundle without it).
     """
 
     KIND: ClassVar[str] = "bundle"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("to", "k", "est", "jam")
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ("atk",)
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _KEYS_ALL: ClassVar[frozenset] = frozenset(_FIELDS + _OPTIONAL)
 
     run: str
     dst: int
@@ -372,19 +380,27 @@ class Bundle:
     est: tuple = ()
     jam: tuple = ()
     stamp: int = field(default_factory=time.time_ns)
+    atk: bool | None = None
 
     @staticmethod
-    def assemble(run: str, dst: int, k: int, est_raw: list, jam: list, stamp: int | None = None) -> bytes:
+    def assemble(run: str, dst: int, k: int, est_raw: list, jam: list, stamp: int | None = None,
+                 atk: bool | None = None) -> bytes:
         """The bundle's bytes from the estimates' own bytes, without re-encoding them: the
-        items of a msgpack array are simply concatenated objects."""
-        head = _packb({"v": VERSION, "kind": "bundle", "run": run,
-                       "stamp": time.time_ns() if stamp is None else _index(stamp),
-                       "to": _index(dst), "k": _index(k), "jam": [_index(j) for j in jam]})
-        # head is a fixmap of 7 entries (0x87); the 8th, est, is appended raw
-        return b"\x88" + head[1:] + _EST_KEY + _array_header(len(est_raw)) + b"".join(est_raw)
+        items of a msgpack array are simply concatenated objects. ``atk`` None: not written."""
+        head = {"v": VERSION, "kind": "bundle", "run": run,
+                "stamp": time.time_ns() if stamp is None else _index(stamp), "to": _index(dst), "k": _index(k)}
+        if atk is not None:
+            if type(atk) is not bool:
+                raise TypeError(f"atk must be a bool or None, got {atk!r}")
+            head["atk"] = atk
+        head["jam"] = [_index(j) for j in jam]
+        packed = _packb(head)
+        # packed is a fixmap of 7 or 8 entries; the last, est, is appended raw
+        return bytes((packed[0] + 1,)) + packed[1:] + _EST_KEY + _array_header(len(est_raw)) + b"".join(est_raw)
 
     def encode(self) -> bytes:
-        return Bundle.assemble(self.run, self.dst, self.k, [e.encode() for e in self.est], self.jam, self.stamp)
+        return Bundle.assemble(self.run, self.dst, self.k, [e.encode() for e in self.est], self.jam, self.stamp,
+                               self.atk)
 
     @classmethod
     def decode(cls, obj: Any, *, n: int | None = None, players: int | None = None) -> "Bundle":
@@ -412,7 +428,10 @@ class Bundle:
             seen.add(j)
         if len(seen) == 1:
             raise WireError("bad_field:est", "empty bundle")
-        return cls(run, dst, k, tuple(est), tuple(jam), stamp)
+        atk = obj.get("atk")
+        if "atk" in obj and type(atk) is not bool:
+            raise WireError("bad_field:atk")
+        return cls(run, dst, k, tuple(est), tuple(jam), stamp, atk)
 
     @property
     def sender(self) -> None:
@@ -429,6 +448,8 @@ class Flag:
     KIND: ClassVar[str] = "flag"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("from", "to", "k", "psi")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     src: int
@@ -470,6 +491,8 @@ class AttackEvent:
     KIND: ClassVar[str] = "attack"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("edge", "on", "k", "t")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     edge: tuple[int, int]
@@ -516,6 +539,8 @@ class Status:
     KIND: ClassVar[str] = "status"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("from", "k", "t", "data")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     role: str
@@ -554,6 +579,8 @@ class Report:
     KIND: ClassVar[str] = "report"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("from", "data")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     role: str
@@ -588,6 +615,8 @@ class Start:
     KIND: ClassVar[str] = "start"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("epoch_ns", "data")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     epoch_ns: int
@@ -636,6 +665,8 @@ class Tap:
     KIND: ClassVar[str] = "tap"
     _FIELDS: ClassVar[tuple[str, ...]] = _ENVELOPE + ("seq", "items")
     _KEYS: ClassVar[frozenset] = frozenset(_FIELDS)
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    _KEYS_ALL: ClassVar[frozenset] = _KEYS
 
     run: str
     seq: int
@@ -698,7 +729,8 @@ REASONS: tuple[str, ...] = (
     "bad_length:psi_in", "bad_length:psi_out", "bad_key", "wrong_key", "sender_mismatch",
     "duplicate", "internal_error",
 ) + tuple("missing_field:" + f for f in sorted({f for c in KINDS.values() for f in c._FIELDS})) \
-  + tuple("bad_field:" + f for f in sorted({f for c in KINDS.values() for f in c._FIELDS} - {"v", "kind"}))
+  + tuple("bad_field:" + f for f in sorted({f for c in KINDS.values() for f in c._FIELDS + c._OPTIONAL}
+                                           - {"v", "kind"}))
 """Every reason code :func:`decode` can raise (and :func:`safe_decode` can count)."""
 
 
@@ -858,7 +890,9 @@ def _build_schema() -> dict:
                    "est": {"type": "array", "items": {"$ref": "#/$defs/est"},
                            "description": "step-k estimates of i's in-neighbours that got through, verbatim"},
                    "jam": {"type": "array", "items": player,
-                           "description": "senders whose step-k message to i was jammed (carrier notices)"}},
+                           "description": "senders whose step-k message to i was jammed (carrier notices)"},
+                   "atk": {"type": "boolean",
+                           "description": "optional: the jammer denies some channel of the network at step k"}},
         "flag": {"from": dict(player, description="receiver i"), "to": dict(player, description="sender j"),
                  "k": uint, "psi": {"enum": [0, 1]}},
         "attack": {"edge": {"type": "array", "items": player, "minItems": 2, "maxItems": 2,
@@ -878,7 +912,7 @@ def _build_schema() -> dict:
     for kind, props in kinds.items():
         cls = KINDS[kind]
         p = dict(env, kind={"const": kind}, **props)
-        assert set(p) == set(cls._FIELDS), kind
+        assert set(p) == set(cls._FIELDS + cls._OPTIONAL), kind
         defs[kind] = {
             "title": cls.__name__,
             "type": "object",
