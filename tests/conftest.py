@@ -1,4 +1,5 @@
 import copy
+import subprocess
 
 import pytest
 
@@ -63,3 +64,36 @@ def rerun_env(tmp_path_factory):
     before = rerun_processes()
     yield env
     assert rerun_processes() - before == set(), "a Rerun process was left running"
+
+
+NET_MARKS = {"net", "docker"}
+
+
+@pytest.fixture(autouse=True)
+def _pure_unless_marked(request, monkeypatch):
+    """A test not marked ``net`` (or ``docker``) may neither open a Zenoh session nor start a
+    process: ``pytest -m "not net and not docker"`` must stay the pure suite. An unmarked one
+    that tries is stopped at the call and failed, naming the marker to add."""
+    if NET_MARKS & {m.name for m in request.node.iter_markers()}:
+        yield
+        return
+    import zenoh
+
+    hits = []
+
+    def refuse(what):
+        hits.append(what)
+        raise RuntimeError(f"{request.node.nodeid} {what} but is not marked net: "
+                           "add @pytest.mark.net (or a module-level pytestmark)")
+
+    real_popen_init = subprocess.Popen.__init__
+
+    def popen_init(self, args, *a, **kw):
+        refuse(f"starts a process ({str(args)[:80]})")
+        real_popen_init(self, args, *a, **kw)  # unreachable: refuse raises
+
+    monkeypatch.setattr(subprocess.Popen, "__init__", popen_init)
+    monkeypatch.setattr(zenoh, "open", lambda *a, **kw: refuse("opens a Zenoh session"))
+    yield
+    if hits:  # raised at the call, yet the code under test may have caught it
+        pytest.fail(hits[0] + " without the net marker", pytrace=False)

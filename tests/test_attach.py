@@ -9,6 +9,7 @@ import subprocess
 import threading
 import time
 
+import pytest
 import zenoh
 
 from nashnet.core.keys import Keys, player_role
@@ -49,6 +50,7 @@ def coordinator(scen, run_id: str, seed: int, out_dir, *extra: str) -> list[str]
             "--out", str(out_dir), "-l", loopback_endpoint(seed), "--no-multicast-scouting", *extra]
 
 
+@pytest.mark.net
 def test_attach_coordinates_processes_started_by_hand(tmp_path):
     sc, scen = short_energy(tmp_path, duration=4.0)
     run_id = f"attach-{os.getpid()}-{secrets.token_hex(3)}"
@@ -73,6 +75,7 @@ def test_attach_coordinates_processes_started_by_hand(tmp_path):
     check_attach_run(sc, out, run_id)
 
 
+@pytest.mark.net
 def test_attach_says_so_when_the_participants_run_another_scenario(tmp_path):
     """The coordinator loads its own copy of the scenario; the start carries its digest, so
     participants started from another file refuse to step, say why, and the run fails at once
@@ -99,6 +102,7 @@ def test_attach_says_so_when_the_participants_run_another_scenario(tmp_path):
     assert "gave up" in err and "start every participant with the same scenario file" in err, err
 
 
+@pytest.mark.net
 def test_attach_notices_a_participant_that_dies(tmp_path):
     """A player killed mid-run (SIGKILL: no report, no goodbye) drops its liveliness token
     with its session; the coordinator fails the run within seconds, naming it, instead of

@@ -89,6 +89,7 @@ def energy():
     return scn.load(scn.bundled("energy"))
 
 
+@pytest.mark.net
 def test_the_file_is_what_nashnet_compose_writes():
     r = nashnet_cli("compose", "energy")
     assert r.returncode == 0, r.stderr
@@ -321,6 +322,7 @@ def test_generator_bad_input_is_one_line_and_exit_2(args, field, capsys, monkeyp
 
 # ------------------------------------------------------------------------ the router
 
+@pytest.mark.net
 def test_router_routes_between_clients_and_stops_on_sigterm():
     """`nashnet router`: two client sessions (which talk only through a router) exchange a put
     through it; SIGTERM closes it at once with exit 0."""
@@ -379,6 +381,7 @@ def _compose_cli() -> list[str] | None:
     return ["docker-compose"] if shutil.which("docker-compose") else None
 
 
+@pytest.mark.net
 def test_compose_itself_accepts_the_files(tmp_path, capsys, monkeypatch):
     """Compose's own schema check (`config -q`, no engine needed) on the repository's file and on
     a generated one with a mounted scenario; docker-compose 1.x rejects what v2 would let pass
@@ -396,6 +399,7 @@ def test_compose_itself_accepts_the_files(tmp_path, capsys, monkeypatch):
         assert r.returncode == 0, f"{f}: {r.stderr}"
 
 
+@pytest.mark.net
 def test_generator_with_credentials_gives_each_service_only_its_own(tmp_path, capsys, monkeypatch):
     """--credentials DIR: the run's files made once (0600), one secret per service, its own only;
     every endpoint tls/; no router (the ACL acts where traffic arrives, so peers link directly)

@@ -44,6 +44,9 @@ LOCK = Path("/tmp/nashnet-docker-test.lock")
 TIMINGS: dict[str, float] = {}
 
 
+pytestmark = [pytest.mark.docker, pytest.mark.slow]
+
+
 def sh(argv, timeout, check=True, **kw) -> subprocess.CompletedProcess:
     r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, **kw)
     if check and r.returncode != 0:

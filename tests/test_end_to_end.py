@@ -17,6 +17,9 @@ from conftest import energy_dict
 RERUN = os.path.join(os.path.dirname(sys.executable), "rerun")
 
 
+pytestmark = pytest.mark.net  # the whole file starts Zenoh peers / child processes
+
+
 def sent_per_key(reports):
     sent = collections.Counter()
     for role, rep in reports.items():

@@ -13,6 +13,9 @@ import pytest
 from conftest import energy_dict
 
 
+pytestmark = pytest.mark.net  # the whole file starts Zenoh peers / child processes
+
+
 def procs_of(run_id: str) -> list[int]:
     """Pids of every process whose command line names the run (the launcher and its children)."""
     me, out = os.getpid(), []

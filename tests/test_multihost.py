@@ -24,6 +24,9 @@ SUBNET = "10.213.7"
 ADDR = {"a": f"{SUBNET}.1", "b": f"{SUBNET}.2", "c": f"{SUBNET}.3"}
 
 
+pytestmark = [pytest.mark.net, pytest.mark.slow]  # the whole file starts Zenoh peers / child processes
+
+
 def _ip(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(["ip", *args], check=False, capture_output=True, text=True, timeout=20)
 

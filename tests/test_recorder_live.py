@@ -36,6 +36,7 @@ def test_parse_rerun_spec():
             parse_rerun_spec(bad)
 
 
+@pytest.mark.net
 def test_recorder_streams_live_to_rrd(tmp_path, rerun_env):
     run = "live1"
     (port,) = free_ports(1)

@@ -39,6 +39,7 @@ def _stop(p: subprocess.Popen) -> None:
     p.communicate(timeout=10)
 
 
+@pytest.mark.net
 def test_recorder_subprocess_records_exactly_what_was_sent(tmp_path):
     run = "rec-exact"
     (port,) = free_ports(1)
@@ -86,6 +87,7 @@ def test_recorder_subprocess_records_exactly_what_was_sent(tmp_path):
     assert all(m.publish_time <= m.log_time + 10**9 for m in log.messages)
 
 
+@pytest.mark.net
 def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     run = "rec-kill"
     (port,) = free_ports(1)
@@ -146,6 +148,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
 
 
 @pytest.mark.parametrize("receive", ["fifo", "callback"])
+@pytest.mark.net
 def test_run_recorder_in_process_over_zenoh(tmp_path, receive):
     """run_recorder on a session of this process, a publisher on another session of this process."""
     run = f"rec-inproc-{receive}"
@@ -193,6 +196,7 @@ def test_run_recorder_in_process_over_zenoh(tmp_path, receive):
     assert ml.read_log(out).counts == res.counts
 
 
+@pytest.mark.net
 def test_stop_event_closes_the_file_cleanly(tmp_path):
     run = "rec-stop"
     keys = Keys(run)
@@ -214,6 +218,7 @@ def test_stop_event_closes_the_file_cleanly(tmp_path):
     assert log.closed_cleanly and log.metadata["counts"] == {}
 
 
+@pytest.mark.net
 def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly(tmp_path):
     """feed="tap": the jammer's batches become messages on their own topics at the jammer's
     clock; a put straight on out/* or in/* never reaches the recorder (that is the point: no

@@ -61,6 +61,7 @@ def _rows(chunks, column: str):
     return sorted(rows, key=lambda r: r[0])
 
 
+@pytest.mark.net
 def test_replay_cli_to_rrd_verified_and_read_back(tmp_path, rerun_env):
     mcap = tmp_path / "run.mcap"
     run, counts = write_synthetic_mcap(str(mcap), SyntheticRun(steps=150))
@@ -117,6 +118,7 @@ def test_replay_cli_to_rrd_verified_and_read_back(tmp_path, rerun_env):
     assert any(t.startswith("end: report from jammer") for t in texts)
 
 
+@pytest.mark.net
 def test_replay_two_runs_overlays_their_errors(tmp_path, rerun_home):
     a, b = tmp_path / "res.mcap", tmp_path / "base.mcap"
     write_synthetic_mcap(str(a), SyntheticRun(steps=80, kind="resilient"))
@@ -134,6 +136,7 @@ def test_replay_two_runs_overlays_their_errors(tmp_path, rerun_home):
     assert RrdReader(str(rrd)).blueprints()
 
 
+@pytest.mark.net
 def test_replay_of_a_truncated_file_says_what_it_recovered(tmp_path, rerun_home):
     full = tmp_path / "full.mcap"
     run = SyntheticRun(steps=300)

@@ -110,6 +110,7 @@ def quick(tmp_path_factory):
     return out, {oc.experiment.name: oc.experiment for oc in outcomes}
 
 
+@pytest.mark.slow  # its module fixture runs every quick experiment (about 20 s)
 def test_quick_writes_every_figure_table_and_the_csv(quick):
     out, exps = quick
     assert list(exps) == list(E.EXPERIMENTS)
@@ -210,6 +211,7 @@ def test_lossmap_against_the_theorem(quick):
 
 # ------------------------------------------------------------------- the CLI
 
+@pytest.mark.net
 def test_cli_lists_and_rejects_bad_names_in_one_line(tmp_path):
     rc, out, err = _cli("reproduce", "--list")
     assert rc == 0 and all(n in out for n in E.EXPERIMENTS)
@@ -219,6 +221,7 @@ def test_cli_lists_and_rejects_bad_names_in_one_line(tmp_path):
     assert rc == 2 and "--list" in err and "Traceback" not in err
 
 
+@pytest.mark.net
 def test_cli_without_matplotlib_says_so_in_one_line(tmp_path):
     code = ("import sys; sys.modules['matplotlib'] = None; from nashnet.cli import main; "
             f"sys.exit(main(['reproduce', 'energy', '--out', {str(tmp_path)!r}]))")
@@ -228,6 +231,7 @@ def test_cli_without_matplotlib_says_so_in_one_line(tmp_path):
     assert not any(tmp_path.iterdir())  # nothing ran
 
 
+@pytest.mark.net
 def test_energy_network_quick_equals_the_simulator(tmp_path, rerun_env):
     pytest.importorskip("matplotlib", reason="the figures need matplotlib (pip install -e '.[plot]')")
     rc, out, err = _cli("reproduce", "energy", "--network", "--quick", "--json", "--out", str(tmp_path),
@@ -246,6 +250,7 @@ def test_energy_network_quick_equals_the_simulator(tmp_path, rerun_env):
     assert v.returncode == 0, v.stderr
 
 
+@pytest.mark.net
 def test_demo_summary_puts_both_baseline_readings_beside_the_resilient_run(tmp_path, capsys):
     from nashnet.cli.run import _demo_laws, _print_laws
 

@@ -19,6 +19,9 @@ from nashnet.runtime.launcher import run
 from conftest import energy_dict
 
 
+pytestmark = pytest.mark.net  # the whole file starts Zenoh peers / child processes
+
+
 def rel(a, b):
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))

@@ -74,6 +74,7 @@ def test_schedule_json_and_measured_bounds(capsys):
     (lambda d: d["algorithm"].update(init_others=[1, 2]), "algorithm.init_others"),
     (lambda d: d.update(game={"kind": "python", "gradient": "no.such.module:f", "players": 5}), "game.gradient"),
 ])
+@pytest.mark.net
 def test_bad_scenarios_name_the_field(tmp_path, mutate, field):
     d = energy_dict()
     mutate(d)
@@ -85,6 +86,7 @@ def test_bad_scenarios_name_the_field(tmp_path, mutate, field):
     assert str(p) in err and field in err
 
 
+@pytest.mark.net
 def test_bad_toml_and_missing_file(tmp_path):
     p = tmp_path / "broken.toml"
     p.write_text("[game\nkind = 1")
@@ -94,6 +96,7 @@ def test_bad_toml_and_missing_file(tmp_path):
     assert rc == 2 and "file not found" in err
 
 
+@pytest.mark.net
 def test_core_is_free_of_io_libraries():
     code = ("import sys, nashnet.core.games, nashnet.core.graph, nashnet.core.schedule, "
             "nashnet.core.dynamics, nashnet.core.theory, nashnet.core.scenario, nashnet.core.wire, "
@@ -103,6 +106,7 @@ def test_core_is_free_of_io_libraries():
     assert p.returncode == 0, p.stdout + p.stderr
 
 
+@pytest.mark.net
 def test_the_runtime_and_components_never_import_the_cli():
     """The CLI prints; the launcher, players, jammer and recorder only return results, so no
     import circle cli -> launcher -> cli can come back."""
@@ -268,6 +272,7 @@ def test_a_diverging_simulation_says_so_and_fails(tmp_path, capsys, monkeypatch)
     assert rc == 3 and json.loads(capsys.readouterr().out)["diverged_at"] == k
 
 
+@pytest.mark.net
 def test_failures_under_json_are_one_object_and_one_line(tmp_path):
     """A bad scenario and a Zenoh endpoint that cannot resolve: exit 2, one line on stderr
     naming what to fix, no traceback, and with --json exactly one JSON object with ok false."""
@@ -283,6 +288,7 @@ def test_failures_under_json_are_one_object_and_one_line(tmp_path):
     assert len(out.splitlines()) == 1 and json.loads(out)["ok"] is False
 
 
+@pytest.mark.net
 def test_a_child_process_fails_like_the_cli(tmp_path):
     """The launcher's children start through nashnet.runtime.child: a bad endpoint there is the
     same one line, exit 2 and (with --json) one object as on the CLI, not a traceback."""
@@ -293,6 +299,7 @@ def test_a_child_process_fails_like_the_cli(tmp_path):
     assert json.loads(p.stdout)["ok"] is False
 
 
+@pytest.mark.net
 def test_run_without_a_jammer_says_so(tmp_path):
     """`nashnet run` on a scenario with runtime.jammer = false: every edge's estimates delivered
     sender to receiver, and the summary says there was no jammer rather than that it dropped none."""

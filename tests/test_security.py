@@ -98,6 +98,7 @@ def wrong_role(run_dir, seed):
     return zenoh.open(zconf.loopback_config(None, [seed], creds=creds))
 
 
+@pytest.mark.net
 def test_intruders_change_nothing_on_an_authenticated_run(tmp_path):
     sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
     res = attack_run(tmp_path, sc, [no_credentials, wrong_role])
@@ -111,6 +112,7 @@ def test_intruders_change_nothing_on_an_authenticated_run(tmp_path):
     assert res.messages["jam_notices"] == res.messages["dropped"] == sim.denied_pairs
 
 
+@pytest.mark.net
 def test_the_same_intruder_is_named_on_an_insecure_run(tmp_path):
     """Nothing stops it, but it does not pass unseen: the run fails, naming what was forged
     (or, if a forged start reached a player before the real one, the player gives up saying
@@ -131,6 +133,7 @@ def test_the_same_intruder_is_named_on_an_insecure_run(tmp_path):
 
 # ---------------------------------------------------------------- the credentials themselves
 
+@pytest.mark.net
 def test_credentials_are_fresh_private_and_one_role_each(tmp_path):
     a = cr.generate(tmp_path / "a", 3)
     b = cr.generate(tmp_path / "b", 3)
@@ -156,6 +159,7 @@ def test_credentials_are_fresh_private_and_one_role_each(tmp_path):
                                         "players": 3})), "role"),
     (lambda p: p.unlink(), "cannot read"),
 ])
+@pytest.mark.net
 def test_bad_credentials_are_one_line_and_exit_2(tmp_path, capsys, spoil, says):
     c = cr.generate(tmp_path, 5)
     f = c.file_for("player/1")
@@ -239,6 +243,7 @@ def test_crafted_metadata_cannot_hang_or_crash_replay(tmp_path, capsys, n):
     assert ml.read_log(p).metadata["graph"].get("n") is None  # ignored; the players come from the messages
 
 
+@pytest.mark.net
 def test_an_attach_run_with_credentials_is_authenticated(tmp_path):
     """Processes started by hand, each with only its own role's file (--credentials, as a
     container would get it), and a coordinator with the launcher's: the run works, over mTLS."""

@@ -33,6 +33,9 @@ print(json.dumps({"policies": pols, "runtime": os.environ.get("ZENOH_RUNTIME"), 
 """
 
 
+pytestmark = pytest.mark.net  # the whole file starts Zenoh peers / child processes
+
+
 def probe(mode: str, **env) -> dict:
     e = {k: v for k, v in os.environ.items() if k not in ("ZENOH_RUNTIME", "NASHNET_SCHED")}
     e.update(env)

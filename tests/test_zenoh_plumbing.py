@@ -105,6 +105,7 @@ def test_free_ports_never_offers_a_port_in_use(monkeypatch):
 
 
 # ------------------------------------------------------------------ discovery
+@pytest.mark.net
 def test_three_peers_through_a_seed_see_each_other():
     p_seed, p_a, p_b = free_ports(3)
     seed = open_peer(p_seed)
@@ -168,6 +169,7 @@ def _subscriber_main(port: int, run: str, count: int) -> None:
     print(json.dumps(asyncio.run(main())), flush=True)
 
 
+@pytest.mark.net
 def test_block_publisher_loses_nothing_across_processes():
     (port,) = free_ports(1)
     run = new_run_id()
@@ -197,6 +199,7 @@ def test_block_publisher_loses_nothing_across_processes():
 
 
 # ------------------------------------------------------------------ barrier
+@pytest.mark.net
 def test_barrier_waits_then_releases():
     p0, p1 = free_ports(2)
     keys = Keys(new_run_id())
@@ -230,6 +233,7 @@ def test_barrier_waits_then_releases():
     assert 0.25 <= waited < 5.0
 
 
+@pytest.mark.net
 def test_barrier_times_out_naming_the_missing_roles():
     p0, p1 = free_ports(2)
     keys = Keys(new_run_id())
@@ -257,6 +261,7 @@ def test_barrier_times_out_naming_the_missing_roles():
     assert keys.run in str(err)
 
 
+@pytest.mark.net
 def test_barrier_no_roles_and_bad_role():
     (p0,) = free_ports(1)
     keys = Keys(new_run_id())
@@ -274,6 +279,7 @@ def test_barrier_no_roles_and_bad_role():
 
 
 # ------------------------------------------------------------------ AsyncSubscriber
+@pytest.mark.net
 def test_async_subscriber_queue_and_handler():
     p0, p1 = free_ports(2)
     keys = Keys(new_run_id())
@@ -339,6 +345,7 @@ def test_a_participants_readable_report_leaves_out_bulk_bytes(capsys):
     assert json.loads(capsys.readouterr().out)["trajectory"] == "<200 bytes>"
 
 
+@pytest.mark.net
 def test_a_pumped_subscriber_drains_in_order_and_its_thread_ends_with_the_session():
     """The jammer's receive path: a thread of ours drains a Zenoh FIFO. Shutdown must see that
     thread out of Zenoh before the interpreter finalizes (a daemon thread still blocked in it is
