@@ -25,6 +25,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+from _common import parser, player_counts  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
@@ -86,9 +87,7 @@ def pingpong_cpu_us(count: int = 20000) -> float:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", default="5,10")
-    ap.add_argument("--steps", type=int, default=4000)
+    ap = parser(__doc__, players="5,10", steps=4000)
     ap.add_argument("--pingpong-role", nargs=4, metavar=("ROLE", "PORT", "PEER", "COUNT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.pingpong_role:
@@ -102,7 +101,7 @@ def main():
     print(f"{cores} cores")
     print(f"{'N':>3} {'steps/s':>8} {'wall/step us':>13} {'CPU/step us':>12} {'CPU/(cores x wall)':>19} "
           f"{'switches/step':>14} {'events/step':>12} {'CPU ceiling steps/s':>20}")
-    for N in (int(x) for x in args.players.split(",")):
+    for N in player_counts(args.players):
         E = len(scenario(N, 10, True).graph.edge_list())
         events = N + 2 * N + 2 * E  # out puts, their deliveries (jammer, launcher), forwards and theirs
         ceiling = cores * 1e6 / (events * event)

@@ -24,11 +24,14 @@ floor whose relay puts a step once for all receivers (``floor_broadcast.py``).
 a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
 recorder/ copied under nashnet/) that the "before" runs import through PYTHONPATH.
 
+The floor and DISROPT are external anchors (``bench/_common.py``: ``../shared/bench`` beside the
+checkout, ``--anchor-dir`` or ``NASHNET_FLOOR_DIR``); where one is missing its columns are skipped
+with the reason printed, and the rates stand alone.
+
 --record --ab-env NASHNET_RECORDER_COUNT_ONLY=1: the floor of recording over Zenoh, a recorder
 that receives and counts every message and writes none of them (what any subscriber to the
 whole run costs: the second destination of every put, and receiving).
 """
-import argparse
 import json
 import os
 import statistics
@@ -36,13 +39,9 @@ import sys
 import tempfile
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
-FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
-sys.path.insert(0, FLOOR_DIR)
-
-from bench_lockstep import scenario  # noqa: E402
-from nashnet.runtime.launcher import run  # noqa: E402
+from _common import DISROPT_TOOL, FLOOR_TOOL, HERE, anchor, env, parser, player_counts, scratch, set_anchor_dir
+from bench_lockstep import scenario
+from nashnet.runtime.launcher import run
 
 
 def floor_command(N: int, steps: int, relay: str = "per-edge", tls: bool = False) -> list[str]:
@@ -54,7 +53,7 @@ def floor_command(N: int, steps: int, relay: str = "per-edge", tls: bool = False
     elif relay == "broadcast":
         tool, args = os.path.join(HERE, "floor_broadcast.py"), []
     else:
-        tool = os.path.join(HERE, "floor_tls.py") if tls else os.path.join(FLOOR_DIR, "zenoh_lockstep_floor.py")
+        tool = os.path.join(HERE, "floor_tls.py") if tls else anchor(FLOOR_TOOL)[0]
         args = ["--relay", relay]
     return [sys.executable, tool, "--players", str(N), "--steps", str(steps), *args, "--json"]
 
@@ -149,10 +148,10 @@ def floor_timed(N: int, steps: int) -> dict:
 
 
 def disropt(N: int) -> dict:
-    """DISROPT's average consensus over Open MPI (``../shared/bench/disropt_anchor.sh``, which
+    """DISROPT's average consensus over Open MPI (the anchor ``disropt_anchor.sh``, which
     installs Open MPI and DISROPT on first use): iterations per second, one process per agent."""
     import subprocess
-    p = subprocess.run(["bash", os.path.join(FLOOR_DIR, "disropt_anchor.sh"), str(N)], capture_output=True,
+    p = subprocess.run(["bash", anchor(DISROPT_TOOL)[0], str(N)], capture_output=True,
                        text=True, timeout=900)
     for line in p.stdout.splitlines():
         if line.startswith("RESULT"):
@@ -162,16 +161,8 @@ def disropt(N: int) -> dict:
 
 def with_env(kv: str, fn):
     """fn() with one environment variable set (the launcher's children inherit it)."""
-    key, _, value = kv.partition("=")
-    old = os.environ.get(key)
-    os.environ[key] = value
-    try:
+    with env(kv):
         return fn()
-    finally:
-        if old is None:
-            del os.environ[key]
-        else:
-            os.environ[key] = old
 
 
 def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool, jammer: bool = True) -> dict:
@@ -188,14 +179,11 @@ def nashnet_before(tree: str, N: int, steps: int, attack: bool, record: bool, ja
 def main():
     if len(sys.argv) == 3 and sys.argv[1] == "--one":  # one run, for --before
         N, steps, attack, record, jammer = (int(x) for x in sys.argv[2].split(","))
-        print(json.dumps(nashnet_rate(N, steps, bool(attack), bool(record), tempfile.mkdtemp(prefix="nashnet-bench-"),
+        print(json.dumps(nashnet_rate(N, steps, bool(attack), bool(record), scratch(),
                                       jammer=bool(jammer))))
         return
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, players="5,10", steps=3000, rounds=2, json=True, anchor=True)
     ap.add_argument("--before", metavar="DIR", help="also run the nashnet variants from this older package tree")
-    ap.add_argument("--players", default="5,10")
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--record", action="store_true", help="also N with attacks and the MCAP recorder")
     ap.add_argument("--per-receiver", action="store_true", help="also the floor with per-receiver bundling")
     ap.add_argument("--insecure", action="store_true", help="also nashnet without TLS/ACL (as the floor)")
@@ -217,14 +205,16 @@ def main():
     ap.add_argument("--demo", action="store_true",
                     help="only nashnet demo's two networked runs against the floor's 8,000 steps, interleaved")
     ap.add_argument("--plot", metavar="PNG", help="also draw every variant's ratios, per round and median (matplotlib)")
-    ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
+    set_anchor_dir(a.anchor_dir)
+    has_floor = skipped(FLOOR_TOOL, "the floor columns and the ratios to it")
+    a.disropt = a.disropt and skipped(DISROPT_TOOL, "the DISROPT column")
     if a.demo:
-        return demo_main(a)
-    out = tempfile.mkdtemp(prefix="nashnet-bench-")
+        return demo_main(a, has_floor)
+    out = scratch()
     rows: dict[tuple, list] = {}
     for rnd in range(a.rounds):
-        for N in (int(x) for x in a.players.split(",")):
+        for N in player_counts(a.players):
             variants = [("floor per-edge", lambda: {"steps_per_s": floor(N, a.steps)})]
             if a.disropt:
                 variants.append(("DISROPT (Open MPI)", lambda: disropt(N)))
@@ -265,28 +255,32 @@ def main():
                 variants.append(("nashnet no jammer", lambda: nashnet_rate(N, a.steps, False, False, out, jammer=False)))
             if a.record:
                 variants.append(("nashnet attacks MCAP", lambda: nashnet_rate(N, a.steps, True, True, out)))
+            if not has_floor:  # every floor variant runs the anchor (floor_*.py wrap it)
+                variants = [(name, fn) for name, fn in variants if not name.startswith("floor")]
             for name, fn in variants:
                 r = fn()
                 rows.setdefault((N, name), []).append(r)
                 extra = f"  start-up {r['startup_s']:.2f} s" if r.get("startup_s") is not None else ""
                 print(f"round {rnd + 1} N={N:<3} {name:<24} {r['steps_per_s']:>7.0f} steps/s{extra}", flush=True)
-    print("\nsteps/s (each round), ratio to the per-edge floor of the same round"
+    print("\nsteps/s (each round)" + (", ratio to the per-edge floor of the same round" if has_floor else "")
           + (" and to DISROPT's" if a.disropt else "") + f"; {a.steps} steps")
     summary = []
     for (N, name), rs in rows.items():
         per_round = lambda base: [r["steps_per_s"] / b["steps_per_s"] for r, b in zip(rs, rows[(N, base)])]  # noqa: E731
-        ratios = per_round("floor per-edge")
+        ratios = per_round("floor per-edge") if has_floor else None
         vs_disropt = per_round("DISROPT (Open MPI)") if a.disropt else None
         su = [r["startup_s"] for r in rs if r.get("startup_s") is not None]
         s = {"N": N, "variant": name, "steps_per_s": [round(r["steps_per_s"]) for r in rs],
-             "vs_floor": [round(x, 2) for x in ratios],
+             **({"vs_floor": [round(x, 2) for x in ratios]} if ratios else {}),
              **({"vs_disropt": [round(x, 2) for x in vs_disropt]} if vs_disropt else {}),
              "startup_s": [round(x, 2) for x in su] or None}
         summary.append(s)
         print(f"N={N:<3} {name:<24} {' / '.join(str(x) for x in s['steps_per_s']):>16}   "
-              f"x floor {_ratios(ratios)}" + (f"   x DISROPT {_ratios(vs_disropt)}" if vs_disropt else "")
+              + (f"x floor {_ratios(ratios)}" if ratios else "") + (f"   x DISROPT {_ratios(vs_disropt)}" if vs_disropt else "")
               + (f"   start-up median {statistics.median(su):.2f} s" if su else ""))
-    if a.plot:
+    if a.plot and not (has_floor or a.disropt):
+        print("figure skipped: no anchor to draw ratios against")
+    elif a.plot:
         plot(summary, a.plot, "vs_disropt" if a.disropt else "vs_floor", a.steps)
         print(f"figure: {a.plot}")
     if a.json:
@@ -334,16 +328,29 @@ def _ratios(xs: list[float]) -> str:
     return text + (f" (median {statistics.median(xs):.2f})" if len(xs) >= 3 else "")
 
 
-def demo_main(a) -> None:
-    out = tempfile.mkdtemp(prefix="nashnet-bench-")
+def skipped(tool: str, what: str) -> bool:
+    """True when the anchor ``tool`` is there; otherwise say which columns are skipped and why."""
+    path, why = anchor(tool)
+    if path is None:
+        print(f"skipping {what}: {why}", flush=True)
+    return path is not None
+
+
+def demo_main(a, has_floor: bool) -> None:
+    out = scratch()
     lines = []
     for rnd in range(a.rounds):
-        f = floor_timed(5, 8000)
+        f = floor_timed(5, 8000) if has_floor else None
         runs = demo_runs(out)
-        print(f"round {rnd + 1}: floor 8,000 steps in {f['steps_s']:.2f} s ({f['total_s']:.2f} s as a process)", flush=True)
+        if f:
+            print(f"round {rnd + 1}: floor 8,000 steps in {f['steps_s']:.2f} s ({f['total_s']:.2f} s as a process)",
+                  flush=True)
         for r in runs:
-            r.update(vs_floor_steps=r["total_s"] / f["steps_s"], vs_floor_process=r["total_s"] / f["total_s"])
             lines.append(r)
+            if f is None:
+                print(f"  demo {r['law']:<9} {r['total_s']:6.2f} s (start-up {r['startup_s']:.2f} s)", flush=True)
+                continue
+            r.update(vs_floor_steps=r["total_s"] / f["steps_s"], vs_floor_process=r["total_s"] / f["total_s"])
             print(f"  demo {r['law']:<9} {r['total_s']:6.2f} s (start-up {r['startup_s']:.2f} s): "
                   f"{r['vs_floor_steps']:.2f}x the floor's steps, {r['vs_floor_process']:.2f}x its process", flush=True)
     if a.json:

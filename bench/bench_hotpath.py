@@ -10,7 +10,6 @@ their caches (docs/performance.md, "Where a step goes"); compare them as ratios 
 writes over MB of memory before each call, so that a call finds its code and data evicted from
 the caches as in a run, and reports each call's median: the closer proxy for what a run pays.
 """
-import argparse
 import asyncio
 import os
 import sys
@@ -19,6 +18,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import parser  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.attacker.jammer import Jammer  # noqa: E402
 from nashnet.agents.player import Player  # noqa: E402
@@ -126,9 +126,7 @@ async def measure(N: int, rounds: int, per_round: int = 2000, cold_mb: float = 0
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--rounds", type=int, default=7)
+    ap = parser(__doc__, players=5, rounds=7)
     ap.add_argument("--cold", type=float, default=0, metavar="MB", help="evict the caches before each call")
     a = ap.parse_args()
     r = asyncio.run(measure(a.players, a.rounds, cold_mb=a.cold))

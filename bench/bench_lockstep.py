@@ -9,13 +9,13 @@ the recorder, with it (MCAP only) and with it streaming to Rerun (``--rerun save
     python bench/bench_lockstep.py [--steps 3000] [--players 5,10,20] [--record] [--no-live-cost]
 
 Targets on a 2-core machine: N = 5 at 2,000 steps/s or more, N = 10 at 800 or more."""
-import argparse
 import os
 import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+from _common import parser, player_counts  # noqa: E402
 import nashnet  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
@@ -36,9 +36,7 @@ def scenario(N: int, steps: int, attack: bool, jammer: bool = True):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--players", default="5,10,20")
+    ap = parser(__doc__, players="5,10,20", steps=3000)
     ap.add_argument("--record", action="store_true", help="with the recorder running")
     ap.add_argument("--no-floor", action="store_true")
     ap.add_argument("--no-live-cost", action="store_true", help="skip the recorder / live Rerun comparison")
@@ -52,7 +50,7 @@ def main():
               f"-> ceiling ~{floor['steps_per_s_ceiling']} lockstep steps/s")
     out = tempfile.mkdtemp(prefix="nashnet-bench-")
     print(f"{'N':>3} {'attacks':>8} {'steps':>6} {'steps/s':>8} {'vs floor':>9} {'dropped':>8} {'ok':>3}")
-    for N in (int(x) for x in args.players.split(",")):
+    for N in player_counts(args.players):
         for attack in (False, True):
             sc = scenario(N, args.steps, attack)
             res = run(sc, out_dir=out, record=args.record, timeout=600)

@@ -17,7 +17,6 @@ The numbers depend on what else runs on the machine (2 cores here, shared by bot
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -25,10 +24,9 @@ import sys
 import tempfile
 import time
 
+from _common import parser
+
 PY = sys.executable
-
-
-
 
 
 def run_once(tmp: str, count: int, *, live: bool = False, rate: float | None = None, express: bool = True,
@@ -133,11 +131,10 @@ def writer_alone(tmp: str, n: int = 200_000) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__, json=True)
     ap.add_argument("--count", type=int, default=300_000, help="messages per full-speed run")
     ap.add_argument("--paced", type=float, default=20_000, help="rate of the paced runs (msg/s); 0 to skip")
     ap.add_argument("--paced-count", type=int, default=100_000)
-    ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory()
     home = os.path.join(tmp.name, "home")

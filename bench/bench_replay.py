@@ -9,7 +9,6 @@ requested number of messages. Rerun runs inside a temporary HOME with analytics 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -18,11 +17,13 @@ import tempfile
 import time
 
 
+from _common import parser
+
+
 def main() -> int:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__, json=True)
     ap.add_argument("--messages", type=int, default=1_000_000)
     ap.add_argument("--keep", metavar="DIR", help="write the files here and keep them")
-    ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
     tmp = tempfile.TemporaryDirectory()

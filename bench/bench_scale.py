@@ -7,7 +7,6 @@ random attack schedule, with no recorder. "other s" is the wall time outside the
 spawning, the start barrier, reports and shutdown. Memory is the largest resident set of any child
 process (getrusage RUSAGE_CHILDREN: the players, the jammer), read after the run; it is mostly
 the interpreter, numpy and the Zenoh runtime, which every player process carries."""
-import argparse
 import os
 import resource
 import sys
@@ -16,18 +15,17 @@ import time
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+from _common import parser, player_counts  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", default="20,50")
-    ap.add_argument("--steps", type=int, default=200)
+    ap = parser(__doc__, players="20,50", steps=200)
     args = ap.parse_args()
     out = tempfile.mkdtemp(prefix="nashnet-scale-")
     print(f"{'N':>3} {'steps':>6} {'steps/s':>8} {'wall s':>7} {'other s':>10} {'max RSS MB':>10} {'ok':>3}")
-    for N in (int(x) for x in args.players.split(",")):
+    for N in player_counts(args.players):
         t0 = time.monotonic()
         res = run(scenario(N, args.steps, True), out_dir=out, record=False, timeout=900, progress=False)
         wall = time.monotonic() - t0

@@ -6,18 +6,16 @@ so that both see the same machine load. Prints steps/s of every round and the ra
 """
 from __future__ import annotations
 
-import argparse
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+import nashnet
+from _common import import_tests_helper, parser
+from nashnet.runtime.launcher import run
 
-import nashnet  # noqa: E402
-from conftest import energy_dict  # noqa: E402
-from nashnet.runtime.launcher import run  # noqa: E402
+energy_dict = import_tests_helper("conftest").energy_dict
 
 
 def scenario(players: int, steps: int):
@@ -31,10 +29,7 @@ def scenario(players: int, steps: int):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap = parser(__doc__, players=5, steps=2000, rounds=3)
     args = ap.parse_args()
     sc = scenario(args.players, args.steps)
     rates = {"mtls+acl": [], "insecure": []}

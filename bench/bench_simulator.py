@@ -7,9 +7,9 @@ interleaved in one run: the ratio is what the simulator's generality costs.
 
 Targets on a 2-core machine: N = 100 runs 10,000 steps in under 2 s; N = 5 and N = 100 within
 1.5x of the lean loop."""
-import argparse
 import time
 
+from _common import parser
 import numpy as np
 
 import nashnet
@@ -92,9 +92,7 @@ def versus_lean(steps: int, rounds: int) -> None:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=10_000)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap = parser(__doc__, steps=10_000, rounds=3)
     ap.add_argument("--lean-only", action="store_true", help="only the comparison with the lean loop")
     args = ap.parse_args()
     if not args.lean_only:

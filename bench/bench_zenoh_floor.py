@@ -30,6 +30,7 @@ import time
 import timeit
 from importlib import metadata
 
+from _common import parser
 import numpy as np
 import zenoh
 
@@ -250,13 +251,10 @@ def format_floor(r: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--rounds", type=int, default=2000)
+    ap = parser(__doc__, players=5, rounds=2000, json=True, first_paragraph=True)
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--stream", type=int, default=10000)
     ap.add_argument("--express", choices=["both", "on", "off"], default="both")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--child", choices=["echo", "relay"], help=argparse.SUPPRESS)
     ap.add_argument("--run", help=argparse.SUPPRESS)
     ap.add_argument("--seed-port", type=int, help=argparse.SUPPRESS)

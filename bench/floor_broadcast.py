@@ -16,20 +16,16 @@ real player would do too).
 
 Used by ``bench_floor.py --broadcast``. Prints the slowest player's steps/s, like the tool.
 """
-import argparse
 import json
-import os
-import sys
 import threading
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
-sys.path.insert(0, FLOOR_DIR)
+from _common import import_floor, parser  # noqa: E402
+
+bare = import_floor()  # the external floor tool (exits with the reason when it is not there)
 
 import floor_tls  # noqa: E402
 import zenoh  # noqa: E402
-import zenoh_lockstep_floor as bare  # noqa: E402
 
 _player = bare.player  # the tool's own
 ALL = "p/in/all"
@@ -137,10 +133,7 @@ def measure(N=5, steps=3000) -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--json", action="store_true")
+    ap = parser(__doc__, players=5, steps=3000, json=True)
     a = ap.parse_args()
     res = measure(a.players, a.steps)
     print(json.dumps(res) if a.json else

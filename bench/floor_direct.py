@@ -1,6 +1,6 @@
 """The bare lockstep floor with no man in the middle: every estimate one hop, sender to receiver.
 
-``../shared/bench/zenoh_lockstep_floor.py`` runs nashnet's process topology through a relay.
+The floor tool ``zenoh_lockstep_floor.py`` (an external anchor, see ``_common.py``) runs nashnet's process topology through a relay.
 DISROPT (the anchor a user would pick instead) has no relay: each agent sends straight to its
 out-neighbours. This runs the same tool's players, unchanged, with each subscription to the
 relay's ``p/in/<i>/<j>`` made on the sender's own key ``p/out/<j>`` instead, so Zenoh carries
@@ -15,20 +15,17 @@ It bounds what any Zenoh implementation of the players alone can reach, with no 
 default transport; the seed logs in as the jammer would).
 Used by ``bench_floor.py --no-jammer``. Prints the slowest player's steps/s, like the tool.
 """
-import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
-sys.path.insert(0, FLOOR_DIR)
+from _common import import_floor, parser  # noqa: E402
+
+bare = import_floor()  # the external floor tool (exits with the reason when it is not there)
 
 import floor_tls  # noqa: E402
 import zenoh  # noqa: E402
-import zenoh_lockstep_floor as bare  # noqa: E402
 
 _player = bare.player  # the tool's own
 
@@ -98,11 +95,8 @@ def measure(N=5, steps=3000, tls=False) -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=3000)
+    ap = parser(__doc__, players=5, steps=3000, json=True)
     ap.add_argument("--tls", action="store_true")
-    ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     res = measure(a.players, a.steps, a.tls)
     print(json.dumps(res) if a.json else

@@ -1,6 +1,6 @@
 """The bare lockstep floor with the transport nashnet runs on by default: mutual TLS.
 
-``../shared/bench/zenoh_lockstep_floor.py`` runs nashnet's process topology with no algorithm
+The floor tool ``zenoh_lockstep_floor.py`` (an external anchor, see ``_common.py``) runs nashnet's process topology with no algorithm
 over plain TCP. nashnet's default links are mutual TLS with a per-run CA (nashnet.runtime.
 credentials), and that costs CPU on every message event. This runs the same tool's relay and
 players, unchanged, with each process's links made ``tls/`` and logged in with that role's
@@ -12,17 +12,14 @@ A/B of nashnet with and without it, docs/performance.md, it cost nothing this ma
 
 Used by ``bench_floor.py --tls-floor``. Prints the slowest player's steps/s, like the tool.
 """
-import argparse
 import json
 import os
-import sys
 import tempfile
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-FLOOR_DIR = os.environ.get("NASHNET_FLOOR_DIR", os.path.join(HERE, "..", "..", "shared", "bench"))
-sys.path.insert(0, FLOOR_DIR)
+from _common import import_floor, parser  # noqa: E402
 
-import zenoh_lockstep_floor as bare  # noqa: E402
+bare = import_floor()  # the external floor tool (exits with the reason when it is not there)
+
 
 from nashnet.runtime import credentials  # noqa: E402
 
@@ -73,11 +70,8 @@ def measure(N=5, steps=3000, relay_kind="per-edge") -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=3000)
+    ap = parser(__doc__, players=5, steps=3000, json=True)
     ap.add_argument("--relay", choices=("per-edge", "per-receiver"), default="per-edge")
-    ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     res = measure(a.players, a.steps, a.relay)
     print(json.dumps(res) if a.json else

@@ -9,7 +9,6 @@ windows, measures every process's CPU over a window (no profiler attached), then
 with py-spy over a second window. CPU per step = CPU seconds in the window / (the run's
 steps/s x the window).
 """
-import argparse
 import collections
 import os
 import shutil
@@ -21,6 +20,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+from _common import parser  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
@@ -82,8 +82,7 @@ def categorise(raw: str) -> collections.Counter:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
+    ap = parser(__doc__, players=5)
     ap.add_argument("--attack", action="store_true")
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--no-jammer", action="store_true", help="runtime.jammer = false: the players hear each other directly")
