@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
-import os
 import statistics
 import threading
 import time
@@ -31,6 +30,7 @@ from itertools import repeat
 
 import numpy as np
 
+from .. import settings
 from ..core import wire
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
@@ -42,7 +42,7 @@ from ..runtime.node import Node, add_common_args, open_session, process_main
 
 _isfinite = math.isfinite
 MAX_LOST_LISTED = 100_000  # per neighbour, in the report
-STALL_TIMEOUT_S = float(os.environ.get("NASHNET_STALL_TIMEOUT", 30.0))  # lockstep+carrier never hangs
+STALL_TIMEOUT_S = settings.get().stall_timeout  # lockstep+carrier never hangs
 
 
 class Player:
@@ -440,9 +440,9 @@ class Player:
 
 def add_player_args(p: argparse.ArgumentParser) -> None:
     add_common_args(p, "player")
-    p.add_argument("--id", type=int, default=int(os.environ.get("NASHNET_ID", "0") or 0),
+    p.add_argument("--id", type=int, default=settings.get().player_id,
                    help="this player's number, 1..N [env NASHNET_ID]")
-    p.add_argument("--peers", default=os.environ.get("NASHNET_PEERS", ""),
+    p.add_argument("--peers", default=settings.get().peers,
                    help="comma-separated roles to wait for before step 0 (default: jammer and neighbours)")
     p.add_argument("--no-jammer", action="store_true", help="talk to neighbours directly (overrides runtime.jammer)")
 

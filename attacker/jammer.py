@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
 import threading
 import time
 
+from .. import settings
 from ..core import wire
 from ..core.hotpath import BundleWriter, Reader
 from ..core.keys import Keys, player_role
@@ -39,7 +39,7 @@ class TapBuffer:
 
     # A tap every 20 ms is ~20 steps of lockstep at N = 5 in one put (~100 items, ~15 KB);
     # the recorder's MCAP log times are the jammer's clock, so the delay costs the record nothing.
-    TAP_S = float(os.environ.get("NASHNET_TAP_S", 0.02))
+    TAP_S = settings.get().tap_s
     TAP_BYTES = 48 * 1024  # below Zenoh's 64 KB batch, so that a tap is rarely fragmented
 
     def __init__(self, pub, run: str, prefix: str):
@@ -132,7 +132,7 @@ class Jammer:
         # No event-loop hop on the hot path. The estimates of a step arrive in a burst; a thread
         # of ours drains them from a Zenoh FIFO back to back, 4-8 % faster than handling each on
         # Zenoh's RX thread (NASHNET_JAMMER_RECEIVE=callback, kept for the A/B in bench_floor.py)
-        if os.environ.get("NASHNET_JAMMER_RECEIVE") == "callback":
+        if settings.get().jammer_receive == "callback":
             self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
         else:
             self.node.subscribe_pumped(self.keys.out_any(), self.on_estimate)

@@ -47,6 +47,8 @@ from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Message, MessageIndex, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from nashnet import settings
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "nashnet"
 MESSAGE_ENCODING = "msgpack"
@@ -270,7 +272,7 @@ class McapLogWriter:
         self.closed = False
         # NASHNET_MCAP_BATCH=0: write_many goes message by message through write (the A/B of
         # bench_floor.py --record --ab-env)
-        self._fast = None if os.environ.get("NASHNET_MCAP_BATCH") == "0" else _fast_path(self._writer, chunk_size)
+        self._fast = _fast_path(self._writer, chunk_size) if settings.get().mcap_batch else None
         for name, rec in (metadata or {}).items():
             self.write_metadata(name, rec)
         for a in attachments:

@@ -41,6 +41,7 @@ from typing import Any
 
 import zenoh
 
+from nashnet import settings
 from nashnet.core import wire
 from nashnet.core.keys import Keys, check_role
 
@@ -115,7 +116,7 @@ class _Writer(threading.Thread):
     # cores the run's players need: at 1 ms it woke about once a lockstep step (A/B in
     # bench/bench_floor.py --record). MCAP log times are when a drain took the message, so they
     # lag by up to this much; the sender's stamp (publish time) is exact.
-    POLL_S = float(os.environ.get("NASHNET_RECORDER_POLL_S", 0.005))
+    POLL_S = settings.get().recorder_poll_s
 
     def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
                  idle_timeout: float | None, linger: float, *, fifos: Sequence[Any] = (),
@@ -310,7 +311,7 @@ async def run_recorder(
     report_keys = {keys.report(r): r for r in expect}
     out_path = os.fspath(out_path)
     writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync)
-    writer.count_only = os.environ.get("NASHNET_RECORDER_COUNT_ONLY") == "1"
+    writer.count_only = settings.get().recorder_count_only
     if feed not in ("direct", "tap"):
         writer.close()
         raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
@@ -433,8 +434,8 @@ def add_recorder_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     else:  # pragma: no cover
         from nashnet.runtime.zconf import add_zenoh_args
 
-        parser.add_argument("--run", default=os.environ.get("NASHNET_RUN", "default"), help="run id")
-        parser.add_argument("--scenario", default=os.environ.get("NASHNET_SCENARIO"), help="scenario file")
+        parser.add_argument("--run", default=settings.get().run, help="run id")
+        parser.add_argument("--scenario", default=settings.get().scenario, help="scenario file")
         parser.add_argument("--start-timeout", type=float, default=60.0)
         parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
         add_zenoh_args(parser)

@@ -194,7 +194,9 @@ def load(path: str | os.PathLike, role: str | None = None) -> RoleCredentials:
 
 def from_flag_or_env(flag_value: str | None, role: str) -> RoleCredentials | None:
     """The credentials named by ``--credentials`` or ``NASHNET_CREDENTIALS``, or None."""
-    path = flag_value or os.environ.get(ENV) or None
+    from .. import settings
+
+    path = flag_value or settings.get().credentials
     return load(path, role) if path else None
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from .. import settings
 from ..core import wire
 from ..core.keys import Keys, new_run_id, player_role
 from ..core.scenario import Scenario
@@ -284,7 +285,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         port_of = dict(zip(all_roles, ports[1:]))
         # a recorded run's jammer mirrors the hot traffic to the recorder in batches (one put per
         # 20 ms instead of a second destination for every put); NASHNET_RECORD_FEED=direct: the A/B
-        tap = record and rt.jammer and os.environ.get("NASHNET_RECORD_FEED", "tap") == "tap"
+        tap = record and rt.jammer and settings.get().record_feed == "tap"
         if attach:
             pass  # the participants were started elsewhere
         elif record:

@@ -8,13 +8,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import sys
 import threading
 import time
 
 import zenoh
 
+from .. import settings
 from ..core import wire
 from ..core.keys import Keys
 from . import tuning, zconf
@@ -23,11 +23,11 @@ from . import tuning, zconf
 def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
     """Flags shared by player, jammer and recorder; each has an environment fallback
     (NASHNET_SCENARIO, NASHNET_RUN, ...) for containers."""
-    p.add_argument("--scenario", default=os.environ.get("NASHNET_SCENARIO"),
+    p.add_argument("--scenario", default=settings.get().scenario,
                    help="scenario file (.toml/.json) [env NASHNET_SCENARIO]")
-    p.add_argument("--run", default=os.environ.get("NASHNET_RUN", "default"),
+    p.add_argument("--run", default=settings.get().run,
                    help="run id: the key prefix nashnet/<run> [env NASHNET_RUN]")
-    p.add_argument("--start-timeout", type=float, default=float(os.environ.get("NASHNET_START_TIMEOUT", 60)),
+    p.add_argument("--start-timeout", type=float, default=settings.get().start_timeout,
                    help="seconds to wait for every participant and the start signal")
     p.add_argument("--json", action="store_true", help="print the final report as one JSON object")
     zconf.add_zenoh_args(p)

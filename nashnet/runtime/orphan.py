@@ -24,9 +24,10 @@ GRACE_S = 3.0  # after SIGTERM, before a hard exit
 
 def watch(what: str) -> threading.Thread | None:
     """Start watching the launcher named by ``NASHNET_PARENT_PID``; None if there is none."""
-    try:
-        parent = int(os.environ.get(ENV, ""))
-    except ValueError:
+    from .. import settings
+
+    parent = settings.get().parent_pid
+    if parent is None:
         return None
     if os.getppid() != parent:  # already gone before we got here
         _leave(what, parent)

@@ -41,7 +41,9 @@ def one_rx_thread() -> None:
 def batch_scheduling() -> bool:
     """SCHED_BATCH for this thread and every thread it starts later (Zenoh's among them);
     False where the OS has no such policy or NASHNET_SCHED=normal."""
-    if os.environ.get(SCHED_ENV, "batch") == "normal" or not hasattr(os, "SCHED_BATCH"):
+    from .. import settings
+
+    if settings.get().sched == "normal" or not hasattr(os, "SCHED_BATCH"):
         return False
     try:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import socket
 from collections.abc import Iterable
@@ -26,6 +25,7 @@ from typing import Any
 
 import zenoh
 
+from .. import settings
 from . import credentials
 
 __all__ = [
@@ -59,7 +59,7 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="A zenoh configuration file (JSON5).")
     g.add_argument("--no-multicast-scouting", dest="no_multicast_scouting", default=False,
                    action="store_true", help="Disable multicast scouting.")
-    g.add_argument("--credentials", dest="credentials", metavar="FILE", default=os.environ.get(credentials.ENV),
+    g.add_argument("--credentials", dest="credentials", metavar="FILE", default=settings.get().credentials,
                    help="this role's credentials file (credentials/<role>.json of the run): mutual TLS "
                         "and the run's access control; tcp/ endpoints become tls/ [env NASHNET_CREDENTIALS]")
     g.add_argument("--cfg", dest="cfg", metavar="CFG", default=[], action="append", type=str,
