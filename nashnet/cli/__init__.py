@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
+import importlib
 import os
 import signal
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from ..core.errors import ConvergenceError, ScenarioError
 from .output import Progress, emit_json, scenario_arg as _scenario, table, _fmt
@@ -79,115 +82,109 @@ def cmd_schedule(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
-    from .run import run_main
-
-    return run_main(args)
-
-
-def cmd_demo(args) -> int:
-    from .run import demo_main
-
-    return demo_main(args)
+def _scenario_args(sp) -> None:
+    sp.add_argument("scenario", help="scenario .toml/.json, or a bundled name: energy, cournot, nonquadratic")
+    sp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
 
 
-def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce_main
-
-    return reproduce_main(args)
-
-
-def cmd_replay(args) -> int:
-    from ..recorder import replay
-
-    return replay.replay_main(args)
-
-
-def cmd_player(args) -> int:
-    from ..agents import player
-
-    return player.player_main(args)
-
-
-def cmd_jammer(args) -> int:
-    from ..attacker import jammer
-
-    return jammer.jammer_main(args)
-
-
-def cmd_recorder(args) -> int:
-    from ..recorder import process
-
-    return process.recorder_main(args)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nashnet", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version="nashnet 0.1.0")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    def scen(sp):
-        sp.add_argument("scenario", help="scenario .toml/.json, or a bundled name: energy, cournot, nonquadratic")
-        sp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-
-    s = sub.add_parser("simulate", help="reference simulation, in-process")
-    scen(s)
+def _simulate_args(s) -> None:
+    _scenario_args(s)
     s.add_argument("--tol", type=float, default=1e-6, help="tolerance for time_to_tol (default 1e-6)")
     s.add_argument("--no-baseline", action="store_true", help="do not run the baseline beside it")
-    s.set_defaults(fn=cmd_simulate)
 
-    s = sub.add_parser("theory", help="the theorem's quantities and whether its conditions hold")
-    scen(s)
+
+def _theory_args(s) -> None:
+    _scenario_args(s)
     s.add_argument("--alpha", type=float, help="Lyapunov weight alpha (default 1)")
     s.add_argument("--beta", type=float, help="Lyapunov weight beta (default 1; alpha = beta gives mu = 1)")
     s.add_argument("--n0", type=float, help="N0 for the measured Tf (default: attack.N0 or 1)")
     s.add_argument("--t0", type=float, help="T0 for the measured Ta (default: attack.T0)")
     s.add_argument("--eta-star", type=float, help="eta* in (0, lambda_a) (default: chosen to satisfy both)")
-    s.set_defaults(fn=cmd_theory)
 
-    s = sub.add_parser("schedule", help="the attack schedule and its measured frequency/duration bounds")
-    scen(s)
+
+def _schedule_args(s) -> None:
+    _scenario_args(s)
     s.add_argument("--n0", type=float, help="N0 (default: attack.N0 or 1)")
     s.add_argument("--t0", type=float, help="T0 (default: attack.T0, else the longest attack)")
     s.add_argument("--list", action="store_true", help="also list every interval")
-    s.set_defaults(fn=cmd_schedule)
 
-    from . import run as run_cli
-    s = sub.add_parser("run", help="networked run: local players, jammer and recorder over Zenoh")
-    scen(s)
-    run_cli.add_run_args(s)
-    s.set_defaults(fn=cmd_run)
-    s = sub.add_parser("demo", help="the main job: energy game, 5 peers, jammer, recorder")
+
+def _run_args(s) -> None:
+    from .run import add_run_args
+
+    _scenario_args(s)
+    add_run_args(s)
+
+
+def _demo_args(s) -> None:
+    from .run import add_run_args
+
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    run_cli.add_run_args(s, demo=True)
-    s.set_defaults(fn=cmd_demo)
+    add_run_args(s, demo=True)
 
-    from . import reproduce as reproduce_cli
-    s = sub.add_parser("reproduce", help="the paper's Section V experiments (and the loss map): figures, table")
-    reproduce_cli.add_reproduce_args(s)
-    s.set_defaults(fn=cmd_reproduce)
 
-    for name, mod, attr, helptext, fn in [
-        ("replay", "recorder.replay", "add_replay_args", "MCAP log to Rerun (viewer, or --save FILE.rrd)", cmd_replay),
-        ("player", "agents.player", "add_player_args", "one player process", cmd_player),
-        ("jammer", "attacker.jammer", "add_jammer_args", "the jammer process", cmd_jammer),
-        ("recorder", "recorder.process", "add_recorder_args", "the recorder process", cmd_recorder),
-    ]:
-        s = sub.add_parser(name, help=helptext)
-        try:
-            module = __import__(f"nashnet.{mod}", fromlist=[attr])
-            getattr(module, attr)(s)
-        except (ImportError, AttributeError):  # pragma: no cover
-            pass
-        s.set_defaults(fn=fn)
+@dataclass(frozen=True)
+class Command:
+    """One ``nashnet`` command: its flags and its entry point, each a callable or a
+    ``"module:function"`` imported when needed (so ``nashnet simulate`` does not import Rerun).
+    A missing module or function is an ImportError at once, never a command without flags."""
+    name: str
+    help: str
+    args: Callable | str   # (argparse parser) -> None: adds the command's flags
+    main: Callable | str   # (argparse namespace) -> exit code
 
-    from . import compose as compose_cli  # the container deployment: a compose file, a router
-    s = sub.add_parser("compose", help="the docker-compose file of a scenario's run, on stdout")
-    compose_cli.add_compose_args(s)
-    s.set_defaults(fn=compose_cli.compose_main)
-    s = sub.add_parser("router", help="a Zenoh router (zenoh-python, router mode), for containers")
-    compose_cli.add_router_args(s)
-    s.set_defaults(fn=compose_cli.router_main)
+    def add_args(self, parser: argparse.ArgumentParser) -> None:
+        _resolve(self.args)(parser)
+
+    def run(self, args) -> int:
+        return _resolve(self.main)(args)
+
+
+def _resolve(ref: Callable | str) -> Callable:
+    if callable(ref):
+        return ref
+    module, _, attr = ref.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+# Adding a command is one entry here (and its module); ``nashnet.runtime.child`` reads the
+# process commands' entries from this table too.
+COMMANDS: tuple[Command, ...] = (
+    Command("simulate", "reference simulation, in-process", _simulate_args, cmd_simulate),
+    Command("theory", "the theorem's quantities and whether its conditions hold", _theory_args, cmd_theory),
+    Command("schedule", "the attack schedule and its measured frequency/duration bounds", _schedule_args,
+            cmd_schedule),
+    Command("run", "networked run: local players, jammer and recorder over Zenoh", _run_args,
+            "nashnet.cli.run:run_main"),
+    Command("demo", "the main job: energy game, 5 peers, jammer, recorder", _demo_args, "nashnet.cli.run:demo_main"),
+    Command("reproduce", "the paper's Section V experiments (and the loss map): figures, table",
+            "nashnet.cli.reproduce:add_reproduce_args", "nashnet.cli.reproduce:reproduce_main"),
+    Command("replay", "MCAP log to Rerun (viewer, or --save FILE.rrd)", "nashnet.recorder.replay:add_replay_args",
+            "nashnet.recorder.replay:replay_main"),
+    Command("player", "one player process", "nashnet.agents.player:add_player_args",
+            "nashnet.agents.player:player_main"),
+    Command("jammer", "the jammer process", "nashnet.attacker.jammer:add_jammer_args",
+            "nashnet.attacker.jammer:jammer_main"),
+    Command("recorder", "the recorder process", "nashnet.recorder.process:add_recorder_args",
+            "nashnet.recorder.process:recorder_main"),
+    Command("compose", "the docker-compose file of a scenario's run, on stdout",
+            "nashnet.cli.compose:add_compose_args", "nashnet.cli.compose:compose_main"),
+    Command("router", "a Zenoh router (zenoh-python, router mode), for containers",
+            "nashnet.cli.compose:add_router_args", "nashnet.cli.compose:router_main"),
+)
+COMMAND = {c.name: c for c in COMMANDS}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    p = argparse.ArgumentParser(prog="nashnet", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"nashnet {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for c in COMMANDS:
+        s = sub.add_parser(c.name, help=c.help)
+        c.add_args(s)
+        s.set_defaults(fn=c.run)
     return p
 
 
@@ -201,7 +198,11 @@ def _error(args, message: str, code: int) -> int:
 
 def main(argv=None) -> int:
     _stack_dumps()
-    parser = build_parser()
+    try:  # the flags' defaults read the NASHNET_* settings: a bad one is a line, not a traceback
+        parser = build_parser()
+    except ScenarioError as exc:
+        print(f"nashnet: error: {exc}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     return dispatch(args.fn, args)
 

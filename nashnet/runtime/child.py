@@ -6,30 +6,30 @@ CPU at start, on the same two cores as everyone else's."""
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-COMMANDS = {  # command -> (module, add-args function, main function)
-    "player": ("nashnet.agents.player", "add_player_args", "player_main"),
-    "jammer": ("nashnet.attacker.jammer", "add_jammer_args", "jammer_main"),
-    "recorder": ("nashnet.recorder.process", "add_recorder_args", "recorder_main"),
-}
+CHILDREN = ("player", "jammer", "recorder")  # their entries in nashnet.cli.COMMANDS
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in COMMANDS:
-        print(f"usage: python -m nashnet.runtime.child {{{','.join(COMMANDS)}}} ARGS...", file=sys.stderr)
+    if not argv or argv[0] not in CHILDREN:
+        print(f"usage: python -m nashnet.runtime.child {{{','.join(CHILDREN)}}} ARGS...", file=sys.stderr)
         return 2
-    mod, add, fn = COMMANDS[argv[0]]
-    module = importlib.import_module(mod)
+    # the CLI's command table and error handling, without building (importing) every parser
+    from ..cli import COMMAND, dispatch
+    from ..core.errors import ScenarioError
+
+    command = COMMAND[argv[0]]
     p = argparse.ArgumentParser(prog=f"nashnet {argv[0]}")
-    getattr(module, add)(p)
+    try:
+        command.add_args(p)
+    except ScenarioError as exc:  # a bad NASHNET_* default
+        print(f"nashnet: error: {exc}", file=sys.stderr)
+        return 2
     args = p.parse_args(argv[1:])
     args.command = argv[0]
-    from ..cli import dispatch  # the CLI's error handling, without building every parser
-
-    return dispatch(getattr(module, fn), args)
+    return dispatch(command.run, args)
 
 
 if __name__ == "__main__":
