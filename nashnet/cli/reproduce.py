@@ -6,19 +6,6 @@ import sys
 
 from .output import emit_json
 
-DESCRIPTIONS = {
-    "motivating": "Nash-Cournot game: baseline without/with attacks, resilient with (Figs. 3-4)",
-    "energy": "energy game under DoS: attacks per channel, all estimates, relative error (Fig. 5)",
-    "comparison": "resilient vs baseline (on_loss = hold and zero) under the same DoS (Fig. 6)",
-    "gain": "kappa = 1, 5, 10 and the theorem's kappa_min (Fig. 7)",
-    "players": "N = 3, 5, 10 on a directed cycle, b_i = 5 i + 5 (Fig. 8)",
-    "topology": "digraphs with fewer and more links, lambda2 in the legend (Fig. 9)",
-    "attacks": "attacks inside and outside the theorem's conditions, kappa = 200 (Fig. 10)",
-    "nonquadratic": "Example 2, NE from the printed costs (Fig. 11)",
-    "lossmap": "beyond the paper: attack period x duty sweep, all three laws, theorem region",
-}
-
-
 def add_reproduce_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("names", nargs="*", metavar="NAME", help="experiments to run, or 'all' (see --list)")
     p.add_argument("--list", action="store_true", help="name the experiments and exit")
@@ -36,10 +23,10 @@ def reproduce_main(args) -> int:
 
     if args.list:
         if args.json:
-            emit_json({"experiments": [{"name": n, "description": DESCRIPTIONS[n]} for n in EXPERIMENTS]})
+            emit_json({"experiments": [{"name": e.name, "description": e.description} for e in EXPERIMENTS.values()]})
         else:
-            for n in EXPERIMENTS:
-                print(f"{n:13s} {DESCRIPTIONS[n]}")
+            for e in EXPERIMENTS.values():
+                print(f"{e.name:13s} {e.description}")
         return 0
     names = list(args.names)
     if not names:

@@ -7,6 +7,7 @@ comments state the settings the paper leaves open) and derives its variants in c
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +16,7 @@ from .. import api
 from ..core import schedule as sched
 from ..core.scenario import Scenario, from_dict
 from ..core.theory import theory as core_theory
-from . import batch, metrics
+from . import batch, figures, metrics
 
 TOL = 1e-6
 
@@ -259,11 +260,47 @@ def _fmt_rate(r):
     return "n/a" if r is None else f"{r:.3f} 1/s"
 
 
-EXPERIMENTS = {
-    "motivating": motivating, "energy": energy, "comparison": comparison, "gain": gain,
-    "players": players, "topology": topology, "attacks": attacks, "nonquadratic": nonquadratic,
-    "lossmap": lossmap,
-}
+@dataclass(frozen=True)
+class ExperimentSpec:
+    """One entry of ``nashnet reproduce``: its name, the line ``--list`` prints, the function
+    that runs it (pure: the simulator) and the one that draws its figure (``figures.fig_*``,
+    matplotlib imported only when called). Calling it runs the experiment."""
+    name: str
+    description: str
+    build: Callable[..., Experiment]
+    draw: Callable  # (Experiment, pyplot) -> matplotlib Figure
+
+    def __call__(self, quick: bool = False) -> Experiment:
+        return self.build(quick=quick)
+
+
+def _registry(*specs: ExperimentSpec) -> dict[str, ExperimentSpec]:
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"experiment names must be unique: {names}")
+    return {s.name: s for s in specs}
+
+
+# Adding an experiment: its function above, its fig_<name> in figures.py, one entry here.
+EXPERIMENTS: dict[str, ExperimentSpec] = _registry(
+    ExperimentSpec("motivating", "Nash-Cournot game: baseline without/with attacks, resilient with (Figs. 3-4)",
+                   motivating, figures.fig_motivating),
+    ExperimentSpec("energy", "energy game under DoS: attacks per channel, all estimates, relative error (Fig. 5)",
+                   energy, figures.fig_energy),
+    ExperimentSpec("comparison", "resilient vs baseline (on_loss = hold and zero) under the same DoS (Fig. 6)",
+                   comparison, figures.fig_comparison),
+    ExperimentSpec("gain", "kappa = 1, 5, 10 and the theorem's kappa_min (Fig. 7)", gain, figures.fig_gain),
+    ExperimentSpec("players", "N = 3, 5, 10 on a directed cycle, b_i = 5 i + 5 (Fig. 8)", players,
+                   figures.fig_players),
+    ExperimentSpec("topology", "digraphs with fewer and more links, lambda2 in the legend (Fig. 9)", topology,
+                   figures.fig_topology),
+    ExperimentSpec("attacks", "attacks inside and outside the theorem's conditions, kappa = 200 (Fig. 10)", attacks,
+                   figures.fig_attacks),
+    ExperimentSpec("nonquadratic", "Example 2, NE from the printed costs (Fig. 11)", nonquadratic,
+                   figures.fig_nonquadratic),
+    ExperimentSpec("lossmap", "beyond the paper: attack period x duty sweep, all three laws, theorem region", lossmap,
+                   figures.fig_lossmap),
+)
 
 
 def lossmap_csv_rows(exp: Experiment):

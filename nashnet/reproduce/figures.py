@@ -256,14 +256,12 @@ def fig_lossmap(exp, plt):
     return fig
 
 
-FIGURES = {"motivating": fig_motivating, "energy": fig_energy, "comparison": fig_comparison, "gain": fig_gain,
-           "players": fig_players, "topology": fig_topology, "attacks": fig_attacks,
-           "nonquadratic": fig_nonquadratic, "lossmap": fig_lossmap}
-
-
 def save_figure(exp, path) -> str:
+    """Draw ``exp`` with the figure function its registry entry names (experiments.EXPERIMENTS)."""
+    from .experiments import EXPERIMENTS
+
     plt = pyplot()
-    fig = FIGURES[exp.name](exp, plt)
+    fig = EXPERIMENTS[exp.name].draw(exp, plt)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return str(path)
