@@ -190,6 +190,11 @@ class Scenario:
         steps = self.steps if steps is None else steps
         return sched.denied_steps(self.schedule, self.law.h, steps, self.edge_index())
 
+    def schedule_digest(self, steps: int | None = None) -> str:
+        """Fingerprint of the denied (edge, step) pairs this process built (``digest`` is the
+        input's): processes agree on both before they step."""
+        return sched.denied_digest(self.schedule, self.law.h, self.steps if steps is None else steps)
+
     def edge_index(self) -> list[tuple[int, int]]:
         """1-based (i, j) of every edge, in graph.edges order (the simulator's column order)."""
         return [tuple(e) for e in self.graph.edge_list()]

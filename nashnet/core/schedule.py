@@ -17,6 +17,7 @@ The network-level attack sequence is the union over all edges (the paper's
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from bisect import bisect_right
 from dataclasses import dataclass, field
@@ -396,6 +397,25 @@ def denied_at(schedule: Schedule, h: float, k: int) -> frozenset:
     bounds, sets = _segments(schedule, float(h))
     m = bisect_right(bounds, k) - 1
     return sets[m] if m >= 0 else frozenset()
+
+
+def denied_digest(schedule: Schedule, h: float, steps: int) -> str:
+    """A short fingerprint of the denied (edge, step) pairs for 0 <= k < steps, as the step
+    definition above gives them: the built schedule, not the input it came from (a random
+    schedule is numpy's stream, which numpy does not promise across versions). Equal digests,
+    equal pairs; the form hashed is the steps where the denied set changes and the set there."""
+    key = ("digest", float(h), int(steps))
+    if key not in schedule._cache:
+        bounds, sets = _segments(schedule, float(h))
+        m = bisect_right(bounds, 0) - 1
+        last = sets[m] if m >= 0 else frozenset()
+        canon = [f"0:{sorted(last)}"] if last else []
+        for b, s in zip(bounds, sets):
+            if 0 < b < steps and s != last:
+                canon.append(f"{b}:{sorted(s)}")
+                last = s
+        schedule._cache[key] = hashlib.sha256(";".join(canon).encode()).hexdigest()[:16]
+    return schedule._cache[key]
 
 
 def events(schedule: Schedule) -> list[tuple[float, Edge, bool]]:

@@ -316,7 +316,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
         barrier.result()
         epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
-        start_data = {"steps": steps, "scenario": sc.digest()}
+        start_data = {"steps": steps, "scenario": sc.digest(), "schedule": sc.schedule_digest(steps)}
         start_pub = session.declare_publisher(keys.start(), congestion_control=zenoh.CongestionControl.BLOCK)
         start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
         start_count = 1

@@ -167,9 +167,27 @@ class Node:
             self.fail(msg)
             await asyncio.sleep(0.2)  # closing the session at once could drop the report
             raise RuntimeError(msg)
+        if scenario is not None:
+            await self._check_schedule(scenario, start)
         if peers:
             await wait_for_roles(self.session, self.keys, peers, timeout)
         return start
+
+    async def _check_schedule(self, scenario, start) -> None:
+        """The start names the coordinator's built schedule: refuse to step on another one."""
+        theirs = start.data.get("schedule")
+        if theirs is None:  # a coordinator that does not send it
+            return
+        mine = scenario.schedule_digest(start.data.get("steps", scenario.steps))
+        if mine != theirs:
+            import numpy as np
+
+            msg = (f"{self.role}: the attack schedule I built from the same scenario denies other (edge, step) "
+                   f"pairs than the coordinator's (schedule digest {mine}, the coordinator's {theirs}): run every "
+                   f"process with the same nashnet and numpy versions (here numpy {np.__version__})")
+            self.fail(msg)
+            await asyncio.sleep(0.2)  # closing the session at once could drop the report
+            raise RuntimeError(msg)
 
     def report(self, data: dict) -> None:
         data = {**data, "published": self.published()}
