@@ -24,7 +24,6 @@ import asyncio
 import threading
 import time
 
-from .. import settings
 from ..core import wire
 from ..core.hotpath import BundleWriter, Reader
 from ..core.keys import Keys, player_role
@@ -39,7 +38,7 @@ class TapBuffer:
 
     # A tap every 20 ms is ~20 steps of lockstep at N = 5 in one put (~100 items, ~15 KB);
     # the recorder's MCAP log times are the jammer's clock, so the delay costs the record nothing.
-    TAP_S = settings.get().tap_s
+    TAP_S = 0.02
     TAP_BYTES = 48 * 1024  # below Zenoh's 64 KB batch, so that a tap is rarely fragmented
 
     def __init__(self, pub, run: str, prefix: str):
@@ -82,6 +81,10 @@ class TapBuffer:
 
 
 class Jammer:
+    # "pull": a thread of ours drains a Zenoh FIFO; "callback": on Zenoh's RX thread (the A/B
+    # is bench_floor.py --ab-patch nashnet.attacker.jammer:Jammer.RECEIVE=callback)
+    RECEIVE = "pull"
+
     def __init__(self, node: Node, scenario, detection: str, tap: bool = False):
         self.node, self.sc, self.keys = node, scenario, node.keys
         self.N, self.n, self.h = scenario.N, scenario.game.n, scenario.law.h
@@ -131,8 +134,8 @@ class Jammer:
         self.src_of_key = {self.keys.out(j): j for j in self.receivers}
         # No event-loop hop on the hot path. The estimates of a step arrive in a burst; a thread
         # of ours drains them from a Zenoh FIFO back to back, 4-8 % faster than handling each on
-        # Zenoh's RX thread (NASHNET_JAMMER_RECEIVE=callback, kept for the A/B in bench_floor.py)
-        if settings.get().jammer_receive == "callback":
+        # Zenoh's RX thread (RECEIVE = "callback", kept for the A/B in bench_floor.py)
+        if self.RECEIVE == "callback":
             self.node.subscribe_direct(self.keys.out_any(), self.on_estimate)
         else:
             self.node.subscribe_pumped(self.keys.out_any(), self.on_estimate)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
+import json as _json
 import os
 import sys
 import tempfile
@@ -22,6 +24,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 TESTS = os.path.join(REPO, "tests")
 ANCHOR_ENV = "NASHNET_FLOOR_DIR"
+PATCH_ENV = "NASHNET_BENCH_PATCH"  # read by _ab/sitecustomize.py in the processes a benchmark starts
 FLOOR_TOOL = "zenoh_lockstep_floor.py"
 DISROPT_TOOL = "disropt_anchor.sh"
 _CANDIDATES = (os.path.join(REPO, "..", "shared", "bench"), os.path.join(REPO, "..", "..", "shared", "bench"))
@@ -116,16 +119,63 @@ def scratch(prefix: str = "nashnet-bench-") -> str:
 
 
 @contextlib.contextmanager
-def env(kv: str):
-    """``with env("KEY=VALUE"):`` one environment variable set, restored after (children started
-    inside inherit it: how a benchmark A/Bs a switch of the processes it runs)."""
-    key, _, value = kv.partition("=")
-    old = os.environ.get(key)
-    os.environ[key] = value
+def env(*kvs: str, **named: str):
+    """``with env("KEY=VALUE", ...):`` environment variables set, restored after (children started
+    inside inherit them: how a benchmark A/Bs a setting or a patch of the processes it runs)."""
+    items = dict(kv.partition("=")[::2] for kv in kvs) | named
+    old = {k: os.environ.get(k) for k in items}
+    os.environ.update(items)
     try:
         yield
     finally:
-        if old is None:
-            os.environ.pop(key, None)
-        else:
-            os.environ[key] = old
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def parse_patch(spec: str) -> tuple[str, list[str], object]:
+    """``"nashnet.attacker.jammer:Jammer.RECEIVE=callback"`` -> (module, attribute path, value);
+    the value is JSON when it parses as JSON (1, 0.02, true), else the text itself."""
+    target, sep, raw = spec.partition("=")
+    module, colon, path = target.partition(":")
+    if not (sep and colon and module and path):
+        raise SystemExit(f"--ab-patch: {spec!r} is not MODULE:ATTR[.ATTR]=VALUE "
+                         "(e.g. nashnet.attacker.jammer:Jammer.RECEIVE=callback)")
+    try:
+        value = _json.loads(raw)
+    except ValueError:
+        value = raw
+    return module, path.split("."), value
+
+
+def _target(spec: str):
+    """(object, attribute name, value) of one patch; SystemExit if the attribute does not exist
+    (a patch that silently misses measures nothing)."""
+    module, path, value = parse_patch(spec)
+    try:
+        obj = importlib.import_module(module)
+        for name in path[:-1]:
+            obj = getattr(obj, name)
+    except (ImportError, AttributeError):
+        obj = None
+    if obj is None or not hasattr(obj, path[-1]):
+        raise SystemExit(f"--ab-patch: {module}:{'.'.join(path)} does not exist")
+    return obj, path[-1], value
+
+
+def apply_patches(specs: str) -> None:
+    """Set every ``MODULE:ATTR=VALUE`` of ``specs`` (separated by ``;``) in this process."""
+    for spec in filter(None, specs.split(";")):
+        obj, name, value = _target(spec)
+        setattr(obj, name, value)
+
+
+def patched_env(specs: list[str]) -> dict[str, str]:
+    """Environment entries that make the processes started with them apply ``specs`` at start
+    (``_ab/sitecustomize.py`` on PYTHONPATH); use with :func:`env` around a launch."""
+    for spec in specs:
+        _target(spec)  # a malformed or missing one fails here, before anything runs
+    path = os.pathsep.join(filter(None, [os.path.join(HERE, "_ab"), os.environ.get("PYTHONPATH")]))
+    return {"PYTHONPATH": path, PATCH_ENV: ";".join(specs)}

@@ -28,9 +28,12 @@ The floor and DISROPT are external anchors (``bench/_common.py``: ``../shared/be
 checkout, ``--anchor-dir`` or ``NASHNET_FLOOR_DIR``); where one is missing its columns are skipped
 with the reason printed, and the rates stand alone.
 
---record --ab-env NASHNET_RECORDER_COUNT_ONLY=1: the floor of recording over Zenoh, a recorder
-that receives and counts every message and writes none of them (what any subscriber to the
-whole run costs: the second destination of every put, and receiving).
+--ab-patch MODULE:ATTR=VALUE: also nashnet with that attribute patched in every process it starts
+(``bench/_ab/sitecustomize.py``), e.g. ``nashnet.attacker.jammer:Jammer.RECEIVE=callback`` (samples
+on Zenoh's RX thread) or ``nashnet.recorder.process:_Writer.POLL_S=0.02``. With --record,
+``nashnet.recorder.mcap_log:McapLogWriter.count_only=true`` is the floor of recording over Zenoh, a
+recorder that receives and counts every message and writes none of them (what any subscriber to
+the whole run costs: the second destination of every put, and receiving).
 """
 import json
 import os
@@ -39,7 +42,8 @@ import sys
 import tempfile
 import time
 
-from _common import DISROPT_TOOL, FLOOR_TOOL, HERE, anchor, env, parser, player_counts, scratch, set_anchor_dir
+from _common import (DISROPT_TOOL, FLOOR_TOOL, HERE, anchor, env, parser, patched_env, player_counts, scratch,
+                     set_anchor_dir)
 from bench_lockstep import scenario
 from nashnet.runtime.launcher import run
 
@@ -193,7 +197,11 @@ def main():
     ap.add_argument("--ab-monitor", action="store_true", help="also nashnet with an out/* monitor (the launcher before)")
     ap.add_argument("--ab-env", metavar="KEY=VALUE", action="append", default=[],
                     help="also nashnet with this environment variable set for its processes (repeatable: "
-                         "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))'; with --record "
+                         "one variant each), e.g. ZENOH_RUNTIME='(rx: (worker_threads: 2))' or "
+                         "NASHNET_MCAP_BATCH=0; with --record the variant has attacks and the recorder")
+    ap.add_argument("--ab-patch", metavar="MODULE:ATTR=VALUE", action="append", default=[],
+                    help="also nashnet with this attribute patched in every process it starts (repeatable: one "
+                         "variant each), e.g. nashnet.attacker.jammer:Jammer.RECEIVE=callback; with --record "
                          "the variant has attacks and the recorder")
     ap.add_argument("--no-jammer", action="store_true",
                     help="also nashnet with no jammer (runtime.jammer = false: one hop a message, as DISROPT) "
@@ -206,6 +214,8 @@ def main():
                     help="only nashnet demo's two networked runs against the floor's 8,000 steps, interleaved")
     ap.add_argument("--plot", metavar="PNG", help="also draw every variant's ratios, per round and median (matplotlib)")
     a = ap.parse_args()
+    for spec in a.ab_patch:
+        patched_env([spec])  # each checked before the first round
     set_anchor_dir(a.anchor_dir)
     has_floor = skipped(FLOOR_TOOL, "the floor columns and the ratios to it")
     a.disropt = a.disropt and skipped(DISROPT_TOOL, "the DISROPT column")
@@ -245,6 +255,13 @@ def main():
             for kv in a.ab_env:
                 name = ("nashnet attacks MCAP " if a.record else "nashnet ") + kv
                 variants.append((name[:48], lambda kv=kv: with_env(kv, lambda: nashnet_rate(N, a.steps, a.record, a.record, out))))
+            for spec in a.ab_patch:
+                name = ("nashnet attacks MCAP " if a.record else "nashnet ") + spec.rpartition(":")[2]
+
+                def patched(spec=spec):
+                    with env(**patched_env([spec])):
+                        return nashnet_rate(N, a.steps, a.record, a.record, out)
+                variants.append((name[:48], patched))
             if a.insecure:
                 variants += [("nashnet insecure", lambda: nashnet_rate(N, a.steps, False, False, out, insecure=True)),
                              ("nashnet insecure attacks", lambda: nashnet_rate(N, a.steps, True, False, out, insecure=True))]

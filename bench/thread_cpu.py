@@ -10,12 +10,12 @@ nashnet (the launcher in this process) or for the floor tool's processes, measur
 Each thread's line reads ``name:CPU ms/step/voluntary/nonvoluntary switches per step``. Zenoh's
 threads are rx-*, tx-*, net-*, acc-*; ``python`` is a Python thread (the main thread, the jammer's
 pump, the recorder's writer). A/B a setting by running this twice with it in the environment
-(e.g. NASHNET_SCHED=normal, NASHNET_JAMMER_RECEIVE=callback), interleaved: these machines drift.
+(e.g. NASHNET_SCHED=normal), or a choice of the code with ``--patch MODULE:ATTR=VALUE`` (e.g.
+nashnet.attacker.jammer:Jammer.RECEIVE=callback), interleaved: these machines drift.
 The counters are sampled every 0.5 s through the run; the window is the middle 80 % of the time in
 which every player was stepping (nashnet: the players' own step-0 and end clocks; the floor: its
 last player's exit, less its steps at its rate), so start-up and the start barrier stay out of it.
 """
-import argparse
 import json
 import os
 import subprocess
@@ -26,6 +26,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+from _common import FLOOR_TOOL, anchor, parser, patched_env  # noqa: E402
 from bench_floor import floor_command  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from profile_lockstep import TICK, children_of  # noqa: E402
@@ -95,15 +96,19 @@ def report(pids, s0, s1, dt, rate) -> None:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=10000)
+    ap = parser(__doc__, players=5, steps=10000)
+    ap.add_argument("--patch", metavar="MODULE:ATTR=VALUE", action="append", default=[],
+                    help="patch this attribute in every process nashnet starts (bench/_ab/sitecustomize.py)")
     ap.add_argument("--attack", action="store_true")
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--insecure", action="store_true")
     ap.add_argument("--no-jammer", action="store_true")
     ap.add_argument("--floor", nargs="?", const="per-receiver", choices=("per-edge", "per-receiver", "none"))
     a = ap.parse_args()
+    if a.floor and anchor(FLOOR_TOOL)[0] is None:
+        raise SystemExit(f"--floor skipped: {anchor(FLOOR_TOOL)[1]}")
+    if a.patch:
+        os.environ.update(patched_env(a.patch))  # the launcher's children inherit it
     if a.floor:
         p = subprocess.Popen(floor_command(a.players, a.steps, a.floor), stdout=subprocess.PIPE, text=True)
         for _ in range(600):

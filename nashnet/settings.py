@@ -11,7 +11,8 @@ fails if a module outside this one reads a ``NASHNET_*`` variable itself). Kinds
 
 - ``deploy``: what a container or a hand-started process is given (compose sets these);
 - ``internal``: set by nashnet's launcher for the processes it spawns, not by users;
-- ``switch``: an A/B switch of a benchmark (bench/), with the default the one that ships.
+- ``switch``: a choice tests and benchmarks flip, with the default the one that ships.
+  (The benchmarks' other A/Bs patch the code they measure instead: ``bench/_common.py``.)
 """
 from __future__ import annotations
 
@@ -59,16 +60,8 @@ SPECS: tuple[Spec, ...] = (
          "`normal` keeps the OS's default scheduling policy instead of SCHED_BATCH for lockstep"),
     Spec("NASHNET_RECORD_FEED", "record_feed", "choice:tap|direct", "tap", "switch", "runtime/launcher.py",
          "`direct`: the recorder subscribes to the players itself instead of the jammer's tap"),
-    Spec("NASHNET_TAP_S", "tap_s", "float", 0.02, "switch", "attacker/jammer.py",
-         "seconds between the jammer's tap flushes to the recorder"),
-    Spec("NASHNET_JAMMER_RECEIVE", "jammer_receive", "choice:pull|callback", "pull", "switch", "attacker/jammer.py",
-         "`callback`: the jammer handles samples on Zenoh's RX thread instead of its own"),
     Spec("NASHNET_MCAP_BATCH", "mcap_batch", "bool", True, "switch", "recorder/mcap_log.py",
          "`0`: the MCAP writer writes message by message instead of its batched fast path"),
-    Spec("NASHNET_RECORDER_POLL_S", "recorder_poll_s", "float", 0.005, "switch", "recorder/process.py",
-         "seconds between the recorder's polls of its receive queue"),
-    Spec("NASHNET_RECORDER_COUNT_ONLY", "recorder_count_only", "bool", False, "switch", "recorder/process.py",
-         "`1`: the recorder counts what it receives and writes none of it (the floor of recording)"),
 )
 
 # Read by something other than nashnet's Python (listed in docs/settings.md, not parsed here)
@@ -77,6 +70,7 @@ OTHER: tuple[tuple[str, str, str], ...] = (
     ("NASHNET_FLOOR_DIR", "bench/_common.py", "folder of the external benchmark anchors (the bare Zenoh floor, DISROPT)"),
     ("NASHNET_FLOOR_TLS_CREDENTIALS", "bench/floor_tls.py", "internal to that benchmark's spawned processes"),
     ("NASHNET_DOCKER_INSTALL", "tests/test_docker.py", "`1`: the Docker test may apt-get install an engine"),
+    ("NASHNET_BENCH_PATCH", "bench/_ab/sitecustomize.py", "the patches of a benchmark's A/B (`--ab-patch`), in the processes it starts"),
 )
 
 
@@ -92,11 +86,7 @@ class Settings:
     stall_timeout: float = 30.0
     sched: str = "batch"
     record_feed: str = "tap"
-    tap_s: float = 0.02
-    jammer_receive: str = "pull"
     mcap_batch: bool = True
-    recorder_poll_s: float = 0.005
-    recorder_count_only: bool = False
 
 
 _TRUE, _FALSE = {"1", "true", "yes", "on"}, {"0", "false", "no", "off"}

@@ -240,6 +240,10 @@ class McapLogWriter:
     Not thread-safe: one thread (the recorder's writer loop) owns it.
     """
 
+    # a benchmark's floor of recording: every message counted as written, none written
+    # (bench_floor.py --record --ab-patch nashnet.recorder.mcap_log:McapLogWriter.count_only=true)
+    count_only = False
+
     def __init__(
         self,
         path: str | os.PathLike,
@@ -264,9 +268,6 @@ class McapLogWriter:
         self._fsync = fsync
         self._last_flush = time.time_ns()
         self.messages = 0
-        # a benchmark's floor of recording: every message counted as written, none written (the
-        # recorder's NASHNET_RECORDER_COUNT_ONLY=1; bench_floor.py --ab-env)
-        self.count_only = False
         self.unstamped = 0  # messages with no decodable stamp: their publish time is the log time
         self.flushes = 0
         self.closed = False

@@ -116,7 +116,7 @@ class _Writer(threading.Thread):
     # cores the run's players need: at 1 ms it woke about once a lockstep step (A/B in
     # bench/bench_floor.py --record). MCAP log times are when a drain took the message, so they
     # lag by up to this much; the sender's stamp (publish time) is exact.
-    POLL_S = settings.get().recorder_poll_s
+    POLL_S = 0.005
 
     def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
                  idle_timeout: float | None, linger: float, *, fifos: Sequence[Any] = (),
@@ -311,7 +311,6 @@ async def run_recorder(
     report_keys = {keys.report(r): r for r in expect}
     out_path = os.fspath(out_path)
     writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync)
-    writer.count_only = settings.get().recorder_count_only
     if feed not in ("direct", "tap"):
         writer.close()
         raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")

@@ -33,15 +33,16 @@ def test_no_module_but_settings_reads_a_nashnet_variable():
 
 
 def test_every_field_parses_and_bad_values_name_the_variable():
-    env = {"NASHNET_ID": "3", "NASHNET_START_TIMEOUT": "2.5", "NASHNET_MCAP_BATCH": "0",
-           "NASHNET_RECORDER_COUNT_ONLY": "yes", "NASHNET_SCHED": "normal", "NASHNET_PEERS": "jammer,player/2",
+    env = {"NASHNET_ID": "3", "NASHNET_START_TIMEOUT": "2.5", "NASHNET_MCAP_BATCH": "off",
+           "NASHNET_RECORD_FEED": "direct", "NASHNET_SCHED": "normal", "NASHNET_PEERS": "jammer,player/2",
            "NASHNET_SCENARIO": ""}
     s = settings.from_environ(env)
-    assert (s.player_id, s.start_timeout, s.mcap_batch, s.recorder_count_only, s.sched, s.peers) == \
-        (3, 2.5, False, True, "normal", "jammer,player/2")
+    assert (s.player_id, s.start_timeout, s.mcap_batch, s.record_feed, s.sched, s.peers) == \
+        (3, 2.5, False, "direct", "normal", "jammer,player/2")
+    assert settings.from_environ({"NASHNET_MCAP_BATCH": "1"}).mcap_batch is True
     assert s.scenario is None and s.run == "default"  # empty is unset; unset is the default
     assert settings.from_environ({"NASHNET_ID": ""}).player_id == 0
-    for var, bad, said in [("NASHNET_ID", "two", "not an integer"), ("NASHNET_TAP_S", "-1", ">= 0"),
+    for var, bad, said in [("NASHNET_ID", "two", "not an integer"), ("NASHNET_START_TIMEOUT", "-1", ">= 0"),
                            ("NASHNET_STALL_TIMEOUT", "inf", "finite"), ("NASHNET_MCAP_BATCH", "maybe", "1 or 0"),
                            ("NASHNET_RECORD_FEED", "both", "tap, direct")]:
         with pytest.raises(settings.SettingsError) as e:
