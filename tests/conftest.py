@@ -95,5 +95,13 @@ def _pure_unless_marked(request, monkeypatch):
     monkeypatch.setattr(subprocess.Popen, "__init__", popen_init)
     monkeypatch.setattr(zenoh, "open", lambda *a, **kw: refuse("opens a Zenoh session"))
     yield
-    if hits:  # raised at the call, yet the code under test may have caught it
-        pytest.fail(hits[0] + " without the net marker", pytrace=False)
+    if hits and not getattr(request.node, "_call_failed", False):  # raised, and caught by the code under test
+        pytest.fail(f"{request.node.nodeid} {hits[0]} without the net marker", pytrace=False)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    report = yield
+    if report.when == "call":  # a refusal that failed the test is not reported twice
+        item._call_failed = report.failed
+    return report
