@@ -110,7 +110,7 @@ def quick(tmp_path_factory):
     return out, {oc.experiment.name: oc.experiment for oc in outcomes}
 
 
-@pytest.mark.slow  # its module fixture runs every quick experiment (about 20 s)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_quick_writes_every_figure_table_and_the_csv(quick):
     out, exps = quick
     assert list(exps) == list(E.EXPERIMENTS)
@@ -132,6 +132,7 @@ def test_quick_writes_every_figure_table_and_the_csv(quick):
     assert lines[0].startswith("period_s,duty,law") and len(lines) == 1 + 3 * len(P) * len(D)
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_resilient_law_converges_under_attacks_that_meet_the_conditions(quick):
     _, exps = quick
     inside, outside = exps["attacks"].runs
@@ -144,6 +145,7 @@ def test_resilient_law_converges_under_attacks_that_meet_the_conditions(quick):
     assert exps["energy"].runs[0].theory.kappa_min > 10 and not exps["energy"].runs[0].theory.kappa_ok
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_larger_kappa_converges_faster(quick):
     runs = quick[1]["gain"].runs
     kappas = [r.scenario.law.kappa for r in runs]
@@ -154,6 +156,7 @@ def test_larger_kappa_converges_faster(quick):
     assert all(a > b for a, b in zip(errs, errs[1:])), errs
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_larger_lambda2_converges_faster_though_not_every_added_link_helps(quick):
     runs = quick[1]["topology"].runs
     by_l2 = sorted(runs, key=lambda r: r.scenario.graph.lambda2)
@@ -165,6 +168,7 @@ def test_larger_lambda2_converges_faster_though_not_every_added_link_helps(quick
     assert paper.scenario.graph.lambda2 < cycle.scenario.graph.lambda2 and paper.decay_rate < cycle.decay_rate
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_fewer_players_converge_faster(quick):
     runs = quick[1]["players"].runs
     assert [r.scenario.N for r in runs] == [3, 5, 10]
@@ -173,6 +177,7 @@ def test_fewer_players_converge_faster(quick):
     assert runs[0].sim.time_to_tol < runs[1].sim.time_to_tol < runs[2].sim.time_to_tol
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_the_baseline_holding_the_last_estimate_converges_only_zero_fails(quick):
     # the paper says the baseline fails under attack; that is true of the `zero` reading only
     for name in ("comparison", "motivating"):
@@ -185,6 +190,7 @@ def test_the_baseline_holding_the_last_estimate_converges_only_zero_fails(quick)
     assert quick[1]["motivating"].runs[0].sim.time_to_tol is not None  # no attacks: the baseline converges
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_nonquadratic_ne_is_computed_from_the_printed_costs(quick):
     run = quick[1]["nonquadratic"].runs[0]
     game, x = run.scenario.game, np.array(run.sim.ne)
@@ -194,6 +200,7 @@ def test_nonquadratic_ne_is_computed_from_the_printed_costs(quick):
     assert run.sim.relative_error < 1e-3 * run.sim.error[0] and run.decay_rate > 0
 
 
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
 def test_lossmap_against_the_theorem(quick):
     exp = quick[1]["lossmap"]
     d = exp.data
