@@ -5,6 +5,7 @@ from .api import (SimulationResult, bundled_scenario, load_scenario, run, scenar
 from .core.errors import ConvergenceError, ScenarioError
 from .core.scenario import Scenario
 
-__version__ = "0.1.0"
-__all__ = ["Scenario", "ScenarioError", "ConvergenceError", "SimulationResult", "bundled_scenario",
+
+__version__ = "0.1.0"  # the one place the version is written: pyproject.toml reads it
+__all__ = ["__version__", "Scenario", "ScenarioError", "ConvergenceError", "SimulationResult", "bundled_scenario",
            "load_scenario", "run", "scenario_from_dict", "schedule", "simulate", "theory"]

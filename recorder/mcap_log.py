@@ -47,6 +47,8 @@ from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Message, MessageIndex, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from nashnet import settings
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "nashnet"
 MESSAGE_ENCODING = "msgpack"
@@ -238,6 +240,10 @@ class McapLogWriter:
     Not thread-safe: one thread (the recorder's writer loop) owns it.
     """
 
+    # a benchmark's floor of recording: every message counted as written, none written
+    # (bench_floor.py --record --ab-patch nashnet.recorder.mcap_log:McapLogWriter.count_only=true)
+    count_only = False
+
     def __init__(
         self,
         path: str | os.PathLike,
@@ -262,15 +268,12 @@ class McapLogWriter:
         self._fsync = fsync
         self._last_flush = time.time_ns()
         self.messages = 0
-        # a benchmark's floor of recording: every message counted as written, none written (the
-        # recorder's NASHNET_RECORDER_COUNT_ONLY=1; bench_floor.py --ab-env)
-        self.count_only = False
         self.unstamped = 0  # messages with no decodable stamp: their publish time is the log time
         self.flushes = 0
         self.closed = False
         # NASHNET_MCAP_BATCH=0: write_many goes message by message through write (the A/B of
         # bench_floor.py --record --ab-env)
-        self._fast = None if os.environ.get("NASHNET_MCAP_BATCH") == "0" else _fast_path(self._writer, chunk_size)
+        self._fast = _fast_path(self._writer, chunk_size) if settings.get().mcap_batch else None
         for name, rec in (metadata or {}).items():
             self.write_metadata(name, rec)
         for a in attachments:

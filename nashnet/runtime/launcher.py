@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from .. import settings
 from ..core import wire
 from ..core.keys import Keys, new_run_id, player_role
 from ..core.scenario import Scenario
@@ -285,7 +286,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         port_of = dict(zip(all_roles, ports[1:]))
         # a recorded run's jammer mirrors the hot traffic to the recorder in batches (one put per
         # 20 ms instead of a second destination for every put); NASHNET_RECORD_FEED=direct: the A/B
-        tap = record and rt.jammer and os.environ.get("NASHNET_RECORD_FEED", "tap") == "tap"
+        tap = record and rt.jammer and settings.get().record_feed == "tap"
         if attach:
             pass  # the participants were started elsewhere
         elif record:
@@ -316,7 +317,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
         barrier.result()
         epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
-        start_data = {"steps": steps, "scenario": sc.digest()}
+        start_data = {"steps": steps, "scenario": sc.digest(), "schedule": sc.schedule_digest(steps)}
         start_pub = session.declare_publisher(keys.start(), congestion_control=zenoh.CongestionControl.BLOCK)
         start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
         start_count = 1

@@ -8,13 +8,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import sys
 import threading
 import time
 
 import zenoh
 
+from .. import settings
 from ..core import wire
 from ..core.keys import Keys
 from . import tuning, zconf
@@ -23,11 +23,11 @@ from . import tuning, zconf
 def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
     """Flags shared by player, jammer and recorder; each has an environment fallback
     (NASHNET_SCENARIO, NASHNET_RUN, ...) for containers."""
-    p.add_argument("--scenario", default=os.environ.get("NASHNET_SCENARIO"),
+    p.add_argument("--scenario", default=settings.get().scenario,
                    help="scenario file (.toml/.json) [env NASHNET_SCENARIO]")
-    p.add_argument("--run", default=os.environ.get("NASHNET_RUN", "default"),
+    p.add_argument("--run", default=settings.get().run,
                    help="run id: the key prefix nashnet/<run> [env NASHNET_RUN]")
-    p.add_argument("--start-timeout", type=float, default=float(os.environ.get("NASHNET_START_TIMEOUT", 60)),
+    p.add_argument("--start-timeout", type=float, default=settings.get().start_timeout,
                    help="seconds to wait for every participant and the start signal")
     p.add_argument("--json", action="store_true", help="print the final report as one JSON object")
     zconf.add_zenoh_args(p)
@@ -167,9 +167,27 @@ class Node:
             self.fail(msg)
             await asyncio.sleep(0.2)  # closing the session at once could drop the report
             raise RuntimeError(msg)
+        if scenario is not None:
+            await self._check_schedule(scenario, start)
         if peers:
             await wait_for_roles(self.session, self.keys, peers, timeout)
         return start
+
+    async def _check_schedule(self, scenario, start) -> None:
+        """The start names the coordinator's built schedule: refuse to step on another one."""
+        theirs = start.data.get("schedule")
+        if theirs is None:  # a coordinator that does not send it
+            return
+        mine = scenario.schedule_digest(start.data.get("steps", scenario.steps))
+        if mine != theirs:
+            import numpy as np
+
+            msg = (f"{self.role}: the attack schedule I built from the same scenario denies other (edge, step) "
+                   f"pairs than the coordinator's (schedule digest {mine}, the coordinator's {theirs}): run every "
+                   f"process with the same nashnet and numpy versions (here numpy {np.__version__})")
+            self.fail(msg)
+            await asyncio.sleep(0.2)  # closing the session at once could drop the report
+            raise RuntimeError(msg)
 
     def report(self, data: dict) -> None:
         data = {**data, "published": self.published()}
