@@ -5,8 +5,6 @@ Also what `nashnet compose --help` says about the bundled scenarios: every one, 
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -119,24 +117,28 @@ def test_no_sample_shows_a_report_field_the_lines_do_not_print():
         assert "trajectory=b'" not in page.read_text(encoding="utf-8"), page
 
 
-def test_compose_help_names_every_bundled_scenario():
+def test_compose_help_names_every_bundled_scenario(capsys):
+    from nashnet.cli import main
+
     names = bundled_names()
     assert len(names) >= 8 and "energy" in names
-    out = subprocess.run([sys.executable, "-m", "nashnet", "compose", "--help"], capture_output=True,
-                         text=True, timeout=60, check=True).stdout
+    with pytest.raises(SystemExit):
+        main(["compose", "--help"])
+    out = capsys.readouterr().out
     flat = re.sub(r"-\s+", "-", re.sub(r"\s+", " ", out))  # argparse wraps, also after a hyphen
     missing = [n for n in names if n not in flat]
     assert not missing, f"nashnet compose --help does not name {missing}:\n{out}"
 
 
-def test_the_version_is_written_in_one_place():
+def test_the_version_is_written_in_one_place(capsys):
     import tomllib
 
     import nashnet
+    from nashnet.cli import main
 
     project = tomllib.loads((REPO / "pyproject.toml").read_text())
     assert "version" not in project["project"] and "version" in project["project"]["dynamic"]
     assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "nashnet.__version__"}
-    out = subprocess.run([sys.executable, "-m", "nashnet", "--version"], capture_output=True, text=True,
-                         timeout=60, check=True).stdout.strip()
-    assert out == f"nashnet {nashnet.__version__}"
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.strip() == f"nashnet {nashnet.__version__}"

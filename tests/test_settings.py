@@ -2,11 +2,9 @@
 import argparse
 import pathlib
 import re
-import tomllib
 
 import pytest
 
-import nashnet
 from nashnet import settings
 from nashnet.cli import COMMANDS, build_parser, main
 
@@ -83,11 +81,3 @@ def test_every_command_is_registered_once_and_resolves():
     for name in ("player", "jammer", "recorder"):  # the launcher's children use the same entries
         from nashnet.runtime import child
         assert name in child.CHILDREN
-
-
-def test_the_version_is_pyprojects(capsys):
-    version = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
-    assert nashnet.__version__ == version
-    with pytest.raises(SystemExit):
-        main(["--version"])
-    assert capsys.readouterr().out.strip() == f"nashnet {version}"

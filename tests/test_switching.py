@@ -25,6 +25,9 @@ from nashnet.runtime.launcher import run
 
 from conftest import energy_dict
 
+# most tests here run the CLI or a networked run as subprocesses
+pytestmark = pytest.mark.net
+
 
 def _cli(*args, timeout=300):
     p = subprocess.run([sys.executable, "-m", "nashnet", *args], capture_output=True, text=True,
