@@ -15,7 +15,7 @@ from .. import api
 from ..core import schedule as sched
 from ..core.scenario import Scenario, from_dict
 from ..core.theory import theory as core_theory
-from . import batch, metrics
+from . import batch, exactmap, metrics
 
 TOL = 1e-6
 
@@ -220,16 +220,18 @@ def theorem_cell(sc: Scenario, period: float, duty: float):
 def lossmap(quick: bool = False) -> Experiment:
     sc = _bundled("lossmap")
     periods, duties, horizon = lossmap_grid(quick)
+    periods = exactmap.whole_steps(periods, sc.law.h)  # whole steps: the schedule is exactly periodic
     sc = variant(sc, algorithm={"duration": horizon})
     PP, DD = np.meshgrid(periods, duties)  # rows: duty, columns: period
     masks = batch.periodic_masks(sc.edge_index(), PP.ravel(), DD.ravel(), sc.law.h, sc.steps, sc.duration)
     denied = np.broadcast_to(masks[:, :, None], masks.shape + (len(sc.graph.edges),))
     errors = {}
+    laws = [(label, variant(sc, algorithm=alg).law) for label, alg in LAWS]
     with np.errstate(over="ignore", invalid="ignore"):
-        for label, alg in LAWS:
-            law = variant(sc, algorithm=alg).law
+        for label, law in laws:
             _, err = batch.simulate_batch(sc.game, sc.graph, law, denied, sc.X0, sc.x_star)
             errors[label] = np.where(np.isfinite(err), err, np.inf).reshape(PP.shape)
+    ex = exactmap.lossmap_exact(sc, laws, masks, PP.ravel(), PP.shape)
     ths = [theorem_cell(sc, p, d) for p, d in zip(PP.ravel(), DD.ravel())]
     holds = np.array([t.conditions_hold for t in ths]).reshape(PP.shape)
     th = ths[0]
@@ -245,14 +247,18 @@ def lossmap(quick: bool = False) -> Experiment:
                      "Tf": None, "Ta": None, "N0": 1.0, "T0": None, "network_max_rel_diff": None,
                      "cells": int(conv.size), "converged_cells": int(conv.sum()),
                      "theorem_cells": int(holds.sum()),
-                     "theorem_cells_converged": int((conv & holds).sum())})
+                     "theorem_cells_converged": int((conv & holds).sum()),
+                     "rho_below_1_cells": int(ex[label]["converges"].sum())})
         f.append(f"{label}: reaches 1e-6 by t = {horizon:g} s on {int(conv.sum())} of {conv.size} cells "
                  f"({int((conv & holds).sum())} of the {int(holds.sum())} the theorem covers)")
+        f.append(exactmap.finding(label, ex[label], ex["cells"]))
     f.append(f"the theorem covers duty < lambda_a/(lambda_a + lambda_b) = {duty_max:.3f} "
              f"(kappa = {sc.law.kappa:g}; the frequency condition is void with mu = 1)")
+    f.append(exactmap.degenerate_finding(ex["cells"], PP.ravel(), DD.ravel()))
     return Experiment("lossmap", "Convergence-loss map: periodic all-channel DoS", "beyond the paper", [], f,
                       data={"periods": periods, "duties": duties, "horizon": horizon, "errors": errors,
-                            "theorem": holds, "duty_max": duty_max, "kappa": sc.law.kappa, "rows": rows})
+                            "theorem": holds, "duty_max": duty_max, "kappa": sc.law.kappa, "rows": rows,
+                            "exact": ex})
 
 
 def _fmt_rate(r):
@@ -267,10 +273,12 @@ EXPERIMENTS = {
 
 
 def lossmap_csv_rows(exp: Experiment):
-    """(period, duty, law, final relative error, converged, theorem holds) per cell and law."""
+    """(period, duty, law, final relative error, converged, theorem holds) per cell and law,
+    then exactmap.csv_fields' (rho, exact_rate, ...) for the same cell and law."""
     d = exp.data
     for label, err in d["errors"].items():
         for a, duty in enumerate(d["duties"]):
             for b, period in enumerate(d["periods"]):
                 e = float(err[a, b])
-                yield (float(period), float(duty), label, e, bool(e < TOL), bool(d["theorem"][a, b]))
+                yield (float(period), float(duty), label, e, bool(e < TOL), bool(d["theorem"][a, b]),
+                       exactmap.csv_fields(d["exact"], label, a, b))

@@ -226,8 +226,11 @@ def fig_lossmap(exp, plt):
 
     d = exp.data
     P, D = d["periods"], d["duties"]
-    fig = _fig(plt, 15, 5.2, f"Convergence-loss map: energy game, kappa = {d['kappa']:g}, every channel denied "
-               f"on [mP, mP + duty P); relative error at t = {d['horizon']:g} s")
+    root = _fig(plt, 15, 10.4, f"Convergence-loss map: energy game, kappa = {d['kappa']:g}, every channel denied "
+               f"on [mP, mP + duty P) (P and duty P whole numbers of steps)")
+    top, fig = root.subfigures(2, 1)
+    exact_rate_panels(top, d, plt)
+    fig.suptitle(f"(b) the horizon threshold: relative error at t = {d['horizon']:g} s", fontsize=11)
     axes = fig.subplots(1, len(d["errors"]), sharey=True)
     # blue below the tolerance 1e-6 (converged), red above: the centre of the scale is the tolerance
     norm = mcolors.TwoSlopeNorm(vmin=-16, vcenter=-6, vmax=1)
@@ -253,7 +256,61 @@ def fig_lossmap(exp, plt):
     axes[0].legend(fontsize=8, loc="upper left", framealpha=0.9)
     cb = fig.colorbar(im, ax=axes, shrink=0.9)
     cb.set_label("log10 relative error at the horizon")
-    return fig
+    return root
+
+
+def exact_rate_panels(fig, d, plt):
+    """The loss map's exact view: -ln(rho)/P per cell and law (nashnet.core.exact), the rho = 1
+    boundary, the theorem's band, and the degenerate (blackout) cells crossed out."""
+    import matplotlib.colors as mcolors
+
+    P, D, ex = d["periods"], d["duties"], d["exact"]
+    fig.suptitle("(a) exact asymptotic rate -ln(rho)/P of the Euler loop's period map (1/s; no horizon)",
+                 fontsize=11)
+    laws = list(d["errors"])
+    axes = fig.subplots(1, len(laws), sharey=True)
+    rates = np.concatenate([ex[k]["exact_rate"].ravel() for k in laws[:2]])
+    vmax = max(float(np.nanmax(rates)), 1e-3)
+    norm = mcolors.TwoSlopeNorm(vmin=-vmax, vcenter=0.0, vmax=vmax)
+    lo = D[0] - 0.5 * (D[1] - D[0])
+    bad = np.array([bool(c[2]) for c in ex["cells"]]).reshape(len(D), len(P))
+    PP, DD = np.meshgrid(P, D)
+    im = None
+    for ax, label in zip(axes, laws):
+        e = ex[label]
+        L = e["log_rho"]
+        orbit = np.isfinite(e["orbit_min"]).any() and np.nanmin(e["orbit_min"]) > 1e-9
+        if orbit:  # no common fixed point: what matters is how far its limit cycle sits from the NE
+            om = ax.pcolormesh(P, D, np.log10(e["orbit_max"]), cmap="Reds", shading="nearest")
+            fig.colorbar(om, ax=ax, shrink=0.9, pad=0.01).set_label(
+                "log10 of the orbit's largest relative error from the NE", fontsize=8)
+        else:
+            im = ax.pcolormesh(P, D, np.clip(e["exact_rate"], -vmax, vmax), norm=norm, cmap="RdBu",
+                               shading="nearest")
+        if (L < 0).any() and (L >= 0).any():
+            ax.contour(P, D, L, levels=[0.0], colors="k", linewidths=1.8)
+        ax.axhspan(lo, d["duty_max"], facecolor="none", edgecolor="k", hatch="///", lw=0)
+        ax.axhline(d["duty_max"], color="k", ls="--", lw=1.5)
+        ax.plot(PP[bad], DD[bad], "kx", ms=7)
+        ax.set_xscale("log")
+        ax.set_ylim(lo, D[-1] + 0.5 * (D[1] - D[0]))
+        ax.set_xlabel("attack period P (s)")
+        n = int(e["converges"].sum())
+        title = f"{label}: rho < 1 on {n}/{L.size} cells"
+        if orbit:
+            title = (f"{label}: rho < 1 on {n}/{L.size}, but to a periodic orbit\n"
+                     f"{np.nanmin(e['orbit_min']):.1e} to {np.nanmax(e['orbit_max']):.2f} from the NE (colour)")
+        ax.set_title(title, fontsize=10)
+    axes[0].set_ylabel("duty (fraction of time every channel is denied)")
+    axes[0].plot([], [], color="k", lw=1.8, label="rho = 1 (blue side: converges)")
+    axes[0].plot([], [], "kx", label="degenerate: blackout at step level")
+    axes[0].fill_between([], [], facecolor="none", edgecolor="k", hatch="///",
+                         label=f"Theorem 1's region: duty < {d['duty_max']:.3f}")
+    axes[0].legend(fontsize=8, loc="upper left", framealpha=0.9)
+    cb = fig.colorbar(im, ax=[a for a, k in zip(axes, laws) if not (np.isfinite(ex[k]["orbit_min"]).any()
+                                                                 and np.nanmin(ex[k]["orbit_min"]) > 1e-9)],
+                      shrink=0.9)
+    cb.set_label("-ln(rho)/P (1/s)")
 
 
 FIGURES = {"motivating": fig_motivating, "energy": fig_energy, "comparison": fig_comparison, "gain": fig_gain,

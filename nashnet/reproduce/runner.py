@@ -12,7 +12,7 @@ from pathlib import Path
 
 from .. import api
 from ..core.jsonable import jsonable
-from . import figures, metrics, table
+from . import exactmap, figures, metrics, table
 from .experiments import EXPERIMENTS, Experiment, lossmap_csv_rows, variant
 
 NETWORK_QUICK_DURATION = 10.0  # s of algorithm time per networked run with --quick
@@ -90,9 +90,10 @@ def run_experiment(name: str, out: Path, network: bool = False, quick: bool = Fa
         p = out / "lossmap.csv"
         with p.open("w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["period_s", "duty", "law", "relative_error_at_horizon", "converged_1e-6", "theorem_holds"])
-            for period, duty, law, err, conv, holds in lossmap_csv_rows(exp):
-                w.writerow([f"{period:.6g}", f"{duty:.6g}", law, f"{err:.6e}", int(conv), int(holds)])
+            w.writerow(["period_s", "duty", "law", "relative_error_at_horizon", "converged_1e-6", "theorem_holds",
+                        *exactmap.CSV_COLUMNS])
+            for period, duty, law, err, conv, holds, extra in lossmap_csv_rows(exp):
+                w.writerow([f"{period:.6g}", f"{duty:.6g}", law, f"{err:.6e}", int(conv), int(holds), *extra])
         oc.files.append(str(p))
     oc.seconds = time.perf_counter() - t0
     return oc

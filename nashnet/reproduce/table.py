@@ -24,7 +24,8 @@ def _yn(v):
 def cells(row: dict) -> list[str]:
     if "cells" in row:  # the loss map: one row per law, counts instead of one run's numbers
         conv = (f"1e-6 on {row['converged_cells']}/{row['cells']} cells; "
-                f"{row['theorem_cells_converged']}/{row['theorem_cells']} of the theorem's")
+                f"{row['theorem_cells_converged']}/{row['theorem_cells']} of the theorem's"
+                + (f"; rho < 1 on {row['rho_below_1_cells']}/{row['cells']}" if "rho_below_1_cells" in row else ""))
         return [row["experiment"], row["run"], ", ".join(f"{v:.4f}" for v in row["ne"]), conv, "--", "--", "--",
                 f"{_yn(row['kappa_ok'])} / void / per cell", "Tf = P, Ta = 1/duty (1, duty(1-duty)P)", "--"]
     ne = ", ".join(f"{v:.4f}" for v in row["ne"])
