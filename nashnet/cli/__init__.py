@@ -18,6 +18,9 @@ from .output import Progress, emit_json, scenario_arg as _scenario, table, _fmt
 def cmd_simulate(args) -> int:
     from .. import api
 
+    if args.seeds is not None:  # Monte-Carlo bands over seeds 1..K of the random schedule
+        from .bands import bands_main
+        return bands_main(args)
     sc = _scenario(args.scenario)
     prog = Progress(f"simulate {sc.name}", not args.json)
     res = api.simulate(sc, tol=args.tol, progress=prog, compare_baseline=not args.no_baseline)
@@ -137,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     scen(s)
     s.add_argument("--tol", type=float, default=1e-6, help="tolerance for time_to_tol (default 1e-6)")
     s.add_argument("--no-baseline", action="store_true", help="do not run the baseline beside it")
+    s.add_argument("--seeds", type=int, metavar="K",
+                   help="K random schedules within the scenario's bounds (seeds 1..K), every law: "
+                        "decay rate and time to tol as median, p05, p95")
     s.set_defaults(fn=cmd_simulate)
 
     s = sub.add_parser("theory", help="the theorem's quantities and whether its conditions hold")

@@ -33,9 +33,10 @@ def batched_partials(game: Game):
 
 
 def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray,
-                   x_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                   x_star: np.ndarray, curve: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Run ``denied.shape[1]`` steps for every batch member. ``denied`` is (B, steps, E) bool
-    (a broadcast view is fine). Returns (final estimates (B, N, n), final relative error (B,))."""
+    (a broadcast view is fine). Returns (final estimates (B, N, n), final relative error (B,)),
+    or with ``curve`` the relative error at every step, (B, steps + 1), in place of the final one."""
     B, steps, E = denied.shape
     if E != len(graph.edges):
         raise ValueError("denied must have one column per graph edge")
@@ -51,7 +52,12 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     everyone = law.switching == "global"  # resilient: every player switches while any edge is denied
     C = np.broadcast_to(kw, (B, E))
     Csum = np.broadcast_to(kwsum, (B, len(starts)))
+    denom = np.sqrt(game.N) * np.linalg.norm(x_star)
+    denom = denom if denom > 0 else 1.0
+    errs = np.empty((B, steps + 1)) if curve else None
     for k in range(steps):
+        if curve:
+            errs[:, k] = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / denom
         d = denied[:, k]  # (B, E)
         Xs = X[:, snd]
         c, csum = C, Csum
@@ -72,8 +78,10 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
         e = np.add.reduceat(c[:, :, None] * Xs, starts, axis=1) - csum[:, :, None] * X
         e[:, owner, cols] -= partials(X)
         X = X + law.h * e
-    denom = np.sqrt(game.N) * np.linalg.norm(x_star)
-    err = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / (denom if denom > 0 else 1.0)
+    err = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / denom
+    if curve:
+        errs[:, steps] = err
+        return X, errs
     return X, err
 
 
