@@ -161,6 +161,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--list", action="store_true", help="also list every interval")
     s.set_defaults(fn=cmd_schedule)
 
+    from . import worst as worst_cli
+    s = sub.add_parser("worst", help="search the schedules within the scenario's attack bounds for the slowest decay")
+    scen(s)
+    worst_cli.add_worst_args(s)
+    s.set_defaults(fn=worst_cli.worst_main)
+
     from . import run as run_cli
     s = sub.add_parser("run", help="networked run: local players, jammer and recorder over Zenoh")
     scen(s)
