@@ -106,3 +106,28 @@ def test_a_game_without_an_affine_gradient_is_refused():
     sc = nashnet.bundled_scenario("nonquadratic")
     with pytest.raises(ValueError, match="affine pseudo-gradient"):
         exact.period_map(sc.game, sc.graph, sc.law, np.zeros((5, len(sc.graph.edges)), bool))
+
+
+@pytest.mark.parametrize("alg", LAWS, ids=lambda a: "-".join(a.values()))
+def test_period_map_of_a_linear_game_with_a_vector_action(alg):
+    from nashnet.core.dynamics import Law
+    from nashnet.core.games import LinearGame, solve_ne
+    from nashnet.core.graph import Graph
+
+    rng = np.random.default_rng(3)
+    n = 4
+    Q = rng.normal(size=(n, n))
+    game = LinearGame(3 * np.eye(n) + 0.3 * (Q - Q.T) + 0.2 * Q, rng.normal(size=n), dims=[2, 1, 1])
+    graph = Graph.from_edges([[2, 1], [3, 2], [1, 3], [1, 2]])
+    law = Law(kind=alg["kind"], kappa=5.0, h=0.02, on_loss=alg.get("on_loss", "hold"),
+              switching=alg.get("switching", "global"))
+    x_star = solve_ne(game).x
+    X0 = rng.normal(size=(3, n))
+    per = _period(len(graph.edges), 15, 6, spared=(1,))
+    pm = exact.period_map(game, graph, law, per, x_star)
+    ref = simulate_arrays(game, graph, law, np.tile(per, (10, 1)), X0, x_star)
+    loop = exact.Loop(game, graph, law)
+    z = loop.state(X0)
+    for _ in range(10):
+        z = pm.M @ z + pm.m
+    assert np.abs(loop.estimates(z) - ref.final).max() <= 1e-11 * max(1.0, np.abs(ref.final).max())

@@ -129,6 +129,14 @@ def test_quick_writes_every_figure_table_and_the_csv(quick):
     lines = (out / "lossmap.csv").read_text().splitlines()
     P, D, _ = E.lossmap_grid(True)
     assert lines[0].startswith("period_s,duty,law") and len(lines) == 1 + 3 * len(P) * len(D)
+    import csv
+    cells = list(csv.DictReader(lines))
+    assert {"rho", "exact_rate", "period_steps", "on_steps", "degenerate"} <= set(cells[0])
+    for c in cells:  # exact_rate is -ln(rho)/P, P the cell's whole number of steps
+        P_s = int(c["period_steps"]) * 0.01
+        assert float(c["exact_rate"]) == pytest.approx(-float(c["ln_rho"]) / P_s, rel=1e-5, abs=1e-9)
+        assert float(c["rho"]) == pytest.approx(math.exp(float(c["ln_rho"])), rel=1e-6, abs=1e-300)
+        assert c["rho_below_1"] == str(int(float(c["ln_rho"]) < -1e-9))
 
 
 def test_resilient_law_converges_under_attacks_that_meet_the_conditions(quick):

@@ -219,7 +219,7 @@ def period_map(game: Game, graph: Graph, law: Law, denied: np.ndarray, x_star: n
         B, s = _renorm(Ar @ B, s + sr)
     ev = np.abs(np.linalg.eigvals(B))
     top = float(ev.max())
-    log_rho = (s + math.log(top)) / 1.0 if top > 0 else -math.inf
+    log_rho = s + math.log(top) if top > 0 else -math.inf
     M = m = fixed = None
     err = None
     if log_rho < 50:  # the unnormalised period map is representable

@@ -56,7 +56,7 @@ def lossmap_exact(sc, laws, masks: np.ndarray, periods, shape) -> dict:
     return out
 
 
-CSV_COLUMNS = ["period_steps", "on_steps", "rho", "exact_rate", "rho_below_1", "orbit_error_min",
+CSV_COLUMNS = ["period_steps", "on_steps", "rho", "ln_rho", "exact_rate", "rho_below_1", "orbit_error_min",
                "orbit_error_max", "degenerate"]
 
 
@@ -69,7 +69,8 @@ def csv_fields(ex: dict, label: str, a: int, b: int) -> list[str]:
     def num(v):
         return "" if not np.isfinite(v) else f"{v:.6e}"
     rho = float(e["rho"][a, b])
-    return [str(Ps), str(on), "inf" if rho == np.inf else f"{rho:.9e}", f"{float(e['exact_rate'][a, b]):.6e}",
+    return [str(Ps), str(on), "inf" if rho == np.inf else f"{rho:.9e}", f"{float(e['log_rho'][a, b]):.9e}",
+            f"{float(e['exact_rate'][a, b]):.6e}",
             str(int(e["converges"][a, b])), num(e["orbit_min"][a, b]), num(e["orbit_max"][a, b]), why]
 
 

@@ -281,9 +281,9 @@ def exact_rate_panels(fig, d, plt):
         L = e["log_rho"]
         orbit = np.isfinite(e["orbit_min"]).any() and np.nanmin(e["orbit_min"]) > 1e-9
         if orbit:  # no common fixed point: what matters is how far its limit cycle sits from the NE
-            om = ax.pcolormesh(P, D, np.log10(e["orbit_max"]), cmap="Reds", shading="nearest")
+            om = ax.pcolormesh(P, D, np.log10(e["orbit_min"]), cmap="Reds", shading="nearest")
             fig.colorbar(om, ax=ax, shrink=0.9, pad=0.01).set_label(
-                "log10 of the orbit's largest relative error from the NE", fontsize=8)
+                "log10 of the orbit's closest relative error to the NE", fontsize=8)
         else:
             im = ax.pcolormesh(P, D, np.clip(e["exact_rate"], -vmax, vmax), norm=norm, cmap="RdBu",
                                shading="nearest")
@@ -296,17 +296,19 @@ def exact_rate_panels(fig, d, plt):
         ax.set_ylim(lo, D[-1] + 0.5 * (D[1] - D[0]))
         ax.set_xlabel("attack period P (s)")
         n = int(e["converges"].sum())
-        title = f"{label}: rho < 1 on {n}/{L.size} cells"
+        marg = int((np.abs(L) <= 1e-9).sum())
+        title = f"{label}: rho < 1 on {n}/{L.size} cells" + (f"\nrho = 1 (marginal) on {marg}" if marg else "") + \
+            (f", rho > 1 on {int((L > 1e-9).sum())}" if (L > 1e-9).any() else "")
         if orbit:
             title = (f"{label}: rho < 1 on {n}/{L.size}, but to a periodic orbit\n"
-                     f"{np.nanmin(e['orbit_min']):.1e} to {np.nanmax(e['orbit_max']):.2f} from the NE (colour)")
+                     f"{np.nanmin(e['orbit_min']):.1e} (closest, colour) to {np.nanmax(e['orbit_max']):.2f} from the NE")
         ax.set_title(title, fontsize=10)
     axes[0].set_ylabel("duty (fraction of time every channel is denied)")
-    axes[0].plot([], [], color="k", lw=1.8, label="rho = 1 (blue side: converges)")
+    axes[0].plot([], [], color="k", lw=1.8, label="rho = 1, where the grid crosses it (blue: rho < 1)")
     axes[0].plot([], [], "kx", label="degenerate: blackout at step level")
     axes[0].fill_between([], [], facecolor="none", edgecolor="k", hatch="///",
                          label=f"Theorem 1's region: duty < {d['duty_max']:.3f}")
-    axes[0].legend(fontsize=8, loc="upper left", framealpha=0.9)
+    axes[0].legend(fontsize=8, loc="upper right", framealpha=0.9)
     cb = fig.colorbar(im, ax=[a for a, k in zip(axes, laws) if not (np.isfinite(ex[k]["orbit_min"]).any()
                                                                  and np.nanmin(ex[k]["orbit_min"]) > 1e-9)],
                       shrink=0.9)
