@@ -92,3 +92,6 @@ def test_cli_seeds_json_and_errors(tmp_path):
     run = subprocess.run([sys.executable, "-m", "nashnet", "simulate", "lossmap", "--seeds", "2"],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "attack.kind" in run.stderr and run.stderr.strip().count("\n") == 0
+    run = subprocess.run([sys.executable, "-m", "nashnet", "simulate", "nonquadratic", "--seeds", "2"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "game.kind" in run.stderr and run.stderr.strip().count("\n") == 0

@@ -48,6 +48,9 @@ def test_cli_worst_json_and_errors(tmp_path):
     run = subprocess.run([sys.executable, "-m", "nashnet", "worst", "lossmap"], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 2 and "attack.kind" in run.stderr and run.stderr.strip().count("\n") == 0
+    run = subprocess.run([sys.executable, "-m", "nashnet", "worst", "nonquadratic"], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 2 and "game.kind" in run.stderr and "Traceback" not in run.stderr
     run = subprocess.run([sys.executable, "-m", "nashnet", "worst", str(p), "--budget", "0"],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "--budget" in run.stderr

@@ -43,8 +43,18 @@ def band(values) -> dict | None:
     return {k: (None if math.isinf(x := quantile(v, q)) else float(x)) for k, q in QUANTILES}
 
 
+def check_batchable(sc: Scenario, what: str) -> None:
+    """A one-line error for a game the batched simulator cannot run (a python gradient)."""
+    try:
+        batch.batched_partials(sc.game)
+    except ValueError:
+        raise ScenarioError("game.kind", f"{what} runs the batched simulator, which supports energy, cournot "
+                                         f"and linear games, not {sc.game.kind!r}") from None
+
+
 def seed_scenarios(sc: Scenario, K: int) -> list[Scenario]:
     """The scenario with attack.seed = 1..K (everything else as it is)."""
+    check_batchable(sc, "--seeds")
     attack = dict(sc.raw.get("attack", {}))
     if attack.get("kind") != "random":
         raise ScenarioError("attack.kind", f"--seeds needs a random schedule (attack.kind = \"random\", whose bounds "

@@ -28,6 +28,7 @@ from ..core import schedule as sched
 from ..core.errors import ScenarioError
 from ..core.scenario import Scenario
 from . import batch, metrics
+from .bands import check_batchable
 from .experiments import variant
 
 LAWS = {"resilient": {"kind": "resilient"}, "hold": {"kind": "baseline", "on_loss": "hold"},
@@ -42,6 +43,7 @@ class Search:
             raise ScenarioError("attack.kind", "worst needs the bounds of a random schedule (attack.kind = "
                                                f"\"random\" with N0, Tf, T0, Ta); this scenario's is "
                                                f"{attack.get('kind', 'none')!r}")
+        check_batchable(sc, "worst")
         if law not in LAWS:
             raise ScenarioError("--law", f"unknown {law!r}; allowed: {', '.join(LAWS)}")
         if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
