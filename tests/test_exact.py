@@ -131,3 +131,26 @@ def test_period_map_of_a_linear_game_with_a_vector_action(alg):
     for _ in range(10):
         z = pm.M @ z + pm.m
     assert np.abs(loop.estimates(z) - ref.final).max() <= 1e-11 * max(1.0, np.abs(ref.final).max())
+
+
+def test_rho_below_one_iff_the_error_decays_across_the_boundary():
+    # kappa = 380: the normal law's Euler step is unstable, the held estimates steady it. hold
+    # crosses rho = 1 between 14 and 17 denied steps of 20: both sides, and the simulator agrees
+    from nashnet.reproduce import batch
+
+    sc = variant(nashnet.bundled_scenario("lossmap"), algorithm={"kind": "baseline", "on_loss": "hold",
+                                                                 "kappa": 380.0})
+    E, P, reps = len(sc.graph.edges), 20, 1500  # 300 s
+    ons = [6, 14, 17, 19]
+    pms = [exact.period_map(sc.game, sc.graph, sc.law, _period(E, P, on)) for on in ons]
+    assert [pm.converges for pm in pms] == [False, False, True, True]  # the boundary is inside
+    den = np.stack([np.tile(_period(E, P, on), (reps, 1)) for on in ons])
+    with np.errstate(over="ignore", invalid="ignore"):
+        _, err = batch.simulate_batch(sc.game, sc.graph, sc.law, den, sc.X0, sc.x_star, curve=True)
+    for pm, e in zip(pms, err):
+        mid = len(e) // 3  # past the transient, whole periods apart
+        later = e[-1] if np.isfinite(e[-1]) else np.inf
+        assert (later < e[mid]) == pm.converges
+        if pm.converges:  # and at the exact rate
+            t = np.arange(len(e)) * sc.law.h
+            assert metrics.decay_rate(t, e) == pytest.approx(pm.exact_rate, rel=0.05)
