@@ -20,6 +20,9 @@ from .output import Progress, emit_json, scenario_arg as _scenario, table, _fmt
 def cmd_simulate(args) -> int:
     from .. import api
 
+    if args.seeds is not None:  # Monte-Carlo bands over seeds 1..K of the random schedule
+        from .bands import bands_main
+        return bands_main(args)
     sc = _scenario(args.scenario)
     prog = Progress(f"simulate {sc.name}", not args.json)
     res = api.simulate(sc, tol=args.tol, progress=prog, compare_baseline=not args.no_baseline)
@@ -93,6 +96,9 @@ def _simulate_args(s) -> None:
     _scenario_args(s)
     s.add_argument("--tol", type=float, default=1e-6, help="tolerance for time_to_tol (default 1e-6)")
     s.add_argument("--no-baseline", action="store_true", help="do not run the baseline beside it")
+    s.add_argument("--seeds", type=int, metavar="K",
+                   help="K random schedules within the scenario's bounds (seeds 1..K), every law: "
+                        "decay rate and time to tol as median, p05, p95")
 
 
 def _theory_args(s) -> None:
@@ -109,6 +115,13 @@ def _schedule_args(s) -> None:
     s.add_argument("--n0", type=float, help="N0 (default: attack.N0 or 1)")
     s.add_argument("--t0", type=float, help="T0 (default: attack.T0, else the longest attack)")
     s.add_argument("--list", action="store_true", help="also list every interval")
+
+
+def _worst_args(s) -> None:
+    from .worst import add_worst_args
+
+    _scenario_args(s)
+    add_worst_args(s)
 
 
 def _run_args(s) -> None:
@@ -156,6 +169,8 @@ COMMANDS: tuple[Command, ...] = (
     Command("theory", "the theorem's quantities and whether its conditions hold", _theory_args, cmd_theory),
     Command("schedule", "the attack schedule and its measured frequency/duration bounds", _schedule_args,
             cmd_schedule),
+    Command("worst", "search the schedules within the scenario's attack bounds for the slowest decay",
+            _worst_args, "nashnet.cli.worst:worst_main"),
     Command("run", "networked run: local players, jammer and recorder over Zenoh", _run_args,
             "nashnet.cli.run:run_main"),
     Command("demo", "the main job: energy game, 5 peers, jammer, recorder", _demo_args, "nashnet.cli.run:demo_main"),
