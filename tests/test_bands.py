@@ -75,6 +75,7 @@ def test_quantile_with_unreached_runs():
     assert b["median"] == 2.5 and b["p05"] == pytest.approx(1.15) and b["p95"] is None
 
 
+@pytest.mark.net  # runs the CLI as a subprocess
 def test_cli_seeds_json_and_errors(tmp_path):
     p = tmp_path / "s.json"
     p.write_text(json.dumps(energy_dict(duration=20.0)))

@@ -35,6 +35,7 @@ def test_worst_schedule_is_within_the_bounds_and_slower_than_the_bundled_one(law
     assert metrics.decay_rate(bundled.t, bundled.error) == pytest.approx(res["bundled_decay_rate"], rel=1e-6)
 
 
+@pytest.mark.net  # runs the CLI as a subprocess
 def test_cli_worst_json_and_errors(tmp_path):
     p = tmp_path / "s.json"
     p.write_text(json.dumps(energy_dict(duration=15.0)))
