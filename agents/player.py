@@ -31,6 +31,7 @@ from itertools import repeat
 
 import numpy as np
 
+from ..api import DIVERGE_FACTOR, divergence_bound
 from ..core import wire
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
@@ -42,6 +43,9 @@ from ..runtime.node import Node, add_common_args, open_session, process_main
 
 _isfinite = math.isfinite
 MAX_LOST_LISTED = 100_000  # per neighbour, in the report
+RING = 1024  # steps of each in-edge's inputs kept, to tell a replayed copy from a conflicting one
+RING_MASK = RING - 1
+_UNKNOWN = object()  # a ring slot with no input of that step (timeout: taken as lost)
 STALL_TIMEOUT_S = float(os.environ.get("NASHNET_STALL_TIMEOUT", 30.0))  # lockstep+carrier never hangs
 
 
@@ -56,6 +60,7 @@ class Player:
         self.rule = PlayerRule.build(game, graph, scenario.law, i - 1, scenario.X0[i - 1])
         self.senders = [int(j) + 1 for j in self.rule.senders]
         self.receivers = sorted(int(m) + 1 for m in graph.out_neighbours(i - 1))
+        self.receivers_set = frozenset(self.receivers)
         self.col = {j: c for c, j in enumerate(self.senders)}
         self.mode, self.detection, self.jammer = mode, detection, jammer
         self.deadline_s, self.rate_hz, self.staleness_s = deadline_s, rate_hz, staleness_s
@@ -82,6 +87,11 @@ class Player:
         self.writer = EstimateWriter(self.keys.run, i)
         self.lockstep, self.carrier = mode == "lockstep", detection == "carrier"
         self.ahead: dict[int, list] = {}  # deliveries for later steps (a neighbour ran ahead)
+        # lockstep: what each in-edge delivered for step k (bytes, None for a jam notice), at
+        # k & RING_MASK: a second message for a step taken is a harmless copy if it is the same,
+        # and a second sender on the key (conflict) if not
+        self.ring = [[_UNKNOWN] * RING for _ in range(m)]
+        self.via = [keys_rel(self.keys.inbox(i)) if jammer else keys_rel(self.keys.out(j)) for j in self.senders]
         self.fresh_k = np.full(m, -1)  # realtime: step of the freshest delivery per neighbour
         self.fresh_ns = np.zeros(m, np.int64)
         self.fresh_jam = np.zeros(m, bool)
@@ -96,6 +106,7 @@ class Player:
         self.jitter: list[float] = []
         self.ticks_late = 0  # realtime: ticks that began more than a period late
         self.diverged = False
+        self.x_bound2 = _own_bound2(scenario)  # |x^i|^2 past it: the run's error is past its bound
         self.ages: list[float] = []
         self.status_every = max(1, self.steps // 50)
         # every published estimate, for the report: the launcher's error curve comes from here,
@@ -152,7 +163,7 @@ class Player:
                 if rec is None:
                     return
                 if any(e.src not in col for e in rec.est) or any(j not in col for j in rec.jam):
-                    rejected.add("sender_mismatch")  # not from an in-neighbour: the whole bundle is dropped
+                    rejected.add(f"sender_mismatch:{keys_rel(key)}")  # not from an in-neighbour: the whole bundle is dropped
                     return
                 xs = [e.x.tobytes() for e in rec.est]
                 got = ((rec.k, [e.src for e in rec.est], xs, rec.jam) if lockstep else
@@ -173,16 +184,18 @@ class Player:
             self._maybe_step()
 
     def _take_whole(self, k, srcs, xs, jam):  # under the lock: the current step's bundle, with every in-edge
-        col, last_k, rows, up = self.col, self.last_k, self.rows, self.up
+        col, last_k, rows, up, ring, rk = self.col, self.last_k, self.rows, self.up, self.ring, k & RING_MASK
         for j, xb in zip(srcs, xs):
             c = col[j]
             rows[c] = xb
+            ring[c][rk] = xb
             up[c] = 1
             self.c_received[j] += 1
             if k > last_k[c]:
                 last_k[c] = k
         for j in jam:
             c = col[j]
+            ring[c][rk] = None
             self.c_notices[j] += 1
             if k > last_k[c]:
                 last_k[c] = k
@@ -200,12 +213,16 @@ class Player:
             # us through at most N - 1 hops) more than N steps ahead: forged or broken, dropped and
             # counted, never buffered. With timeout detection a neighbour may legitimately run far
             # ahead, and what it sends is bounded by the run's own steps.
-            self.node.rejected.add("too_far_ahead")
+            self.node.rejected.add(f"{'beyond_run' if k >= self.steps else 'too_far_ahead'}:{self.via[c]}")
             return
         if self.lockstep and (self.got[c] if k == self.k else self._had(c, k)):
             # a second message for one in-edge and step (with no jammer, a replayed estimate
-            # reaches the player itself): dropped and counted, not taken as received
-            self.node.rejected.add("duplicate")
+            # reaches the player itself): dropped and counted, not taken as received. The same
+            # bytes: a harmless copy; other bytes: two senders on one key, and which one was
+            # genuine cannot be told (docs/security-failures.md): the launcher fails the run
+            same = self._same_as_taken(c, k, x)
+            self.node.rejected.add("duplicate" if same is True else
+                                   f"{'conflict' if same is False else 'stale_duplicate'}:{self.via[c]}")
             return
         j = self.senders[c]
         if k > self.last_k[c]:
@@ -226,6 +243,8 @@ class Player:
             self.ahead.setdefault(k, []).append((c, x))
         else:
             self.c_late[j] += 1  # missed its deadline: counted, not used
+            if self.k - k <= RING:
+                self.ring[c][k & RING_MASK] = x  # what came for it, to compare any copy with
 
     def _had(self, c, k):  # lockstep, k != self.k: has in-edge c's step k come already?
         if k > self.k:
@@ -238,7 +257,19 @@ class Player:
             return False
         return True
 
+    def _same_as_taken(self, c, k, x):
+        """Is x what in-edge c delivered for step k? True, False, or None (no longer known)."""
+        if k == self.k:
+            return (self.rows[c] == x) if self.up[c] else x is None
+        if k > self.k:
+            return any(cc == c and xx == x for cc, xx in self.ahead.get(k, ()))
+        if self.k - k > RING:
+            return None
+        had = self.ring[c][k & RING_MASK]
+        return None if had is _UNKNOWN else had == x
+
     def _place(self, c, x):  # a step's input, once per in-edge: _deliver has dropped and counted copies
+        self.ring[c][self.k & RING_MASK] = x
         self.got[c] = 1
         self.n_got += 1
         if x is not None:
@@ -249,6 +280,11 @@ class Player:
         with self.lock:
             rec = wire.safe_decode(payload, self.node.rejected, run=self.keys.run, key=key, players=self.N)
             if type(rec) is wire.Flag:
+                if rec.src not in self.receivers_set:
+                    # flag/<src>/<i> where src does not receive from i: no such channel. Refused,
+                    # and counted against src's key (the launcher fails the run on it)
+                    self.node.rejected.add(f"flag_not_neighbour:{keys_rel(key)}")
+                    return
                 self.c_flags_received += 1
                 self.psi_out[rec.src - 1] = -1 if rec.psi == 1 else 0
                 self.psi_bytes = None
@@ -257,14 +293,17 @@ class Player:
     def publish(self, k):
         fast = self.fast
         if fast is None:
-            finite = _isfinite(self.x @ self.x)
+            sq = float(self.x @ self.x)
         else:
-            finite = _isfinite(sum([v * v for v in self.x]))
-        if not finite:  # diverged (as the simulator's error curve sees it: the
-            # squared norm overflows): say so once, at once, and send nothing more
+            sq = sum([v * v for v in self.x])
+        if not sq <= self.x_bound2:  # diverged (nan fails the test too): say so once, at once,
+            # and send nothing more
             if not self.diverged:
                 self.diverged = True
-                self.node.fail(f"player {self.i}: diverged at step {k}: its estimate is no longer finite")
+                how = ("its estimate is no longer finite" if not _isfinite(sq) else
+                       f"its estimate's norm {math.sqrt(sq):.3g} puts the run's relative error past "
+                       f"{DIVERGE_FACTOR:g} x its start")
+                self.node.fail(f"player {self.i}: diverged at step {k}: {how}")
             return
         psi = self.psi_bytes
         if psi is None:  # psi changed since the last estimate (rarely: at an attack's edges)
@@ -345,6 +384,7 @@ class Player:
             for c in range(self.m):
                 if self.got[c]:
                     continue
+                self.ring[c][k & RING_MASK] = _UNKNOWN
                 j = self.senders[c]
                 self.c_lost[j] += 1
                 self.lost_pending[c].add(k)
@@ -372,11 +412,17 @@ class Player:
                 break
             except asyncio.TimeoutError:
                 with self.lock:
-                    stalled = self.detection == "carrier" and time.monotonic() - self.last_progress > STALL_TIMEOUT_S
+                    # refused messages that name a key (a second sender on it, a step out of the
+                    # window): a stall after them is their doing, and is said at once (5 s)
+                    seen = {r: n for r, n in self.node.rejected.counts.items() if "/" in r.partition(":")[2]}
+                    wait = min(STALL_TIMEOUT_S, 5.0) if seen else STALL_TIMEOUT_S
+                    stalled = self.detection == "carrier" and time.monotonic() - self.last_progress > wait
                     if stalled:
                         missing = [self.senders[c] for c in range(self.m) if not self.got[c]]
                         msg = (f"player {self.i}: stalled at step {self.k}: nothing from {missing} "
-                               f"for {STALL_TIMEOUT_S:g} s")
+                               f"for {wait:g} s")
+                        if seen:
+                            msg += "; it refused " + ", ".join(f"{n} {r}" for r, n in sorted(seen.items()))
                         raise RuntimeError(msg)
 
     # realtime ------------------------------------------------------------------------
@@ -437,6 +483,24 @@ class Player:
 
 
 # ----------------------------------------------------------------------- process entry
+
+def _own_bound2(sc) -> float:
+    """|x^i|^2 above which the run has diverged by api.diverged_at's rule whatever the others'
+    estimates: |x^i - x*| > B sqrt(N) |x*| puts the stacked relative error above B, B the bound
+    of its start, and |x^i| > |x*| + B sqrt(N) |x*| implies it. (The launcher applies the exact
+    rule to the error curve; this one only stops a player that is surely past it.)"""
+    xs = np.asarray(sc.x_star, float)
+    ns = float(np.linalg.norm(xs))
+    denom = max(math.sqrt(sc.N) * ns, 1e-300)
+    e0 = float(np.linalg.norm(np.asarray(sc.X0, float) - xs)) / denom
+    b = (ns + divergence_bound(e0) * denom) ** 2
+    return b if math.isfinite(b) else math.inf
+
+
+def keys_rel(key: str) -> str:
+    """``nashnet/<run>/out/2`` -> ``out/2``: the key a rejection reason names."""
+    return key.split("/", 2)[2] if key.count("/") >= 2 else key
+
 
 def add_player_args(p: argparse.ArgumentParser) -> None:
     add_common_args(p, "player")

@@ -16,7 +16,17 @@ and no bundle has the recorder as a second destination (docs/protocol.md, "Why a
 
 Per edge it counts received (from the sender), forwarded and dropped; a malformed message
 is dropped and counted by reason, never forwarded and never fatal; a second estimate of
-the same sender and step is dropped and counted as ``duplicate``."""
+the same sender and step is dropped and counted as ``duplicate``.
+
+Every sender publishes its steps once each, in order (lockstep and realtime alike), and Zenoh
+delivers one publisher's puts in order: the jammer takes from ``out/<j>`` only j's next step.
+A byte-for-byte copy of a step already taken is a ``duplicate`` (harmless: it changes nothing);
+anything else is evidence of a second sender on j's key and is refused and counted under a
+reason that names the key (``conflict:out/<j>``, ``out_of_order:out/<j>``, ``too_far_ahead:``,
+``beyond_run:``, ``stale_duplicate:``); the launcher fails the run on any of them
+(docs/security-failures.md). This also bounds what the jammer buffers: with carrier detection no
+step more than N + 1 ahead of a receiver's last bundle (no genuine sender can be), and never a
+step beyond the run."""
 from __future__ import annotations
 
 import argparse
@@ -81,6 +91,10 @@ class TapBuffer:
         return {"messages": self.seq, "items": self.n_items, "unsent": len(self.items), "skipped": self.skipped}
 
 
+RING = 1024  # steps of each sender's taken messages kept, to tell a replay from a conflict
+RING_MASK = RING - 1
+
+
 class Jammer:
     def __init__(self, node: Node, scenario, detection: str, tap: bool = False):
         self.node, self.sc, self.keys = node, scenario, node.keys
@@ -100,6 +114,9 @@ class Jammer:
         self.attacks = [0] * len(self.edges)
         self.messages = 0
         self.max_k = {j: -1 for j in self.receivers}
+        self.next_k = {j: 0 for j in self.receivers}  # the only step of j's taken next
+        self.taken = {j: [None] * RING for j in self.receivers}  # j's step k at k & RING_MASK
+        self.window = self.N + 1 if self.carrier and self.bundle_steps else None
         self.expected_steps = scenario.steps
         self.done = asyncio.Event()
         self.backlog: list | None = []
@@ -151,6 +168,11 @@ class Jammer:
                 j, k = rec.src, rec.k
             else:
                 rejected.accepted += 1
+            if k != self.next_k.get(j):
+                if not self._copy_of_taken(j, k, payload):
+                    return  # refused and counted, never relayed nor buffered
+            elif not self._take(j, k, payload):
+                return
             if self.backlog is not None:
                 # not every receiver's subscription may have reached us yet: hold, never drop
                 self.backlog.append((j, k, payload))
@@ -161,6 +183,41 @@ class Jammer:
         # receiver may then leave out of order; the player keeps a later step's for later.
         for pub, data in out:
             pub.put(data)
+
+    def _take(self, j: int, k: int, payload: bytes) -> bool:
+        """j's next step: within the run and (carrier lockstep) the window, then taken."""
+        if k >= self.expected_steps:
+            self.node.rejected.add(f"beyond_run:out/{j}")
+            return False
+        w = self.window
+        if w is not None:
+            flushed = self.flushed
+            for i in self.receivers[j]:
+                if k > flushed[i] + w:  # no genuine sender runs this far ahead of a receiver
+                    self.node.rejected.add(f"too_far_ahead:out/{j}")
+                    return False
+        self.next_k[j] = k + 1
+        self.taken[j][k & RING_MASK] = payload
+        return True
+
+    def _copy_of_taken(self, j, k, payload) -> bool:
+        """A step of j other than its next: True for a byte-for-byte copy of a step taken (relay()
+        counts it as a duplicate per edge, as before); else refused and counted by what it is."""
+        nk = self.next_k.get(j)
+        if nk is None:
+            return False  # not a player's key: safe_decode has counted it
+        if k >= self.expected_steps:
+            reason = "beyond_run"
+        elif k > nk:
+            reason = "out_of_order"  # a step of j before j's next one: j never skips
+        elif nk - k <= RING:
+            if self.taken[j][k & RING_MASK] == payload:
+                return True
+            reason = "conflict"  # two different messages for one step on one key: two senders
+        else:
+            reason = "stale_duplicate"  # too old to compare: cannot tell, so not harmless
+        self.node.rejected.add(f"{reason}:out/{j}")
+        return False
 
     def open_gate(self):
         """Called once every player's liveliness token is seen: relay what waited (under the

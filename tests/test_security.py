@@ -275,3 +275,135 @@ def test_an_attach_run_with_credentials_is_authenticated(tmp_path):
     d = out["coordinator"]
     assert d["ok"], d["problems"]
     assert rel(d["final_estimates"], nashnet.simulate(sc).final_estimates) < 1e-9
+
+
+# ---------------------------------------------------------------- a second sender on one key
+
+def race_run(tmp_path, sc, role, watch, forge, insecure=False, run_id="race"):
+    """Run ``sc`` while a forger -- holding ``role``'s own certificate, or (``insecure``) nothing
+    -- hears ``watch`` (a key relative to the run's prefix) and answers each message there with
+    ``forge(run_id, rec)``: (key, bytes) puts racing the genuine ones. Returns (result, puts)."""
+    seed = zconf.free_ports(1)[0]
+    run_id = f"{run_id}-{'insecure' if insecure else 'auth'}"
+    keys, out = Keys(run_id, sc.N), {}
+
+    def target():
+        try:
+            out["res"] = run(sc, out_dir=tmp_path, record=False, timeout=120, run_id=run_id, seed_port=seed,
+                             insecure=insecure)
+        except RuntimeError as exc:
+            out["res"] = exc
+
+    t = threading.Thread(target=target)
+    t.start()
+    run_dir, puts, s, sub, ours = tmp_path / run_id, 0, None, None, set()
+    try:
+        creds = None
+        if not insecure:
+            f = run_dir / cr.DIR_NAME / f"{cr.user_of(role)}.json"
+            deadline = time.monotonic() + 30
+            while not f.exists():
+                assert time.monotonic() < deadline, "no credentials were written"
+                time.sleep(0.02)
+            time.sleep(0.2)  # written whole
+            creds = cr.load(f, role)
+        s = zenoh.open(zconf.loopback_config(None, [seed], creds=creds))
+        sub = s.declare_subscriber(f"{keys.prefix}/{watch}")
+        while t.is_alive():
+            sample = sub.try_recv()
+            if sample is None:
+                time.sleep(0.0005)
+                continue
+            got = sample.payload.to_bytes()
+            if got in ours:  # a session hears its own puts: answer only the genuine ones
+                continue
+            rec = wire.safe_decode(got, run=run_id)
+            if rec is None or getattr(rec, "k", sc.steps) >= sc.steps - 1:
+                continue
+            for key, payload in forge(run_id, rec):
+                s.put(f"{keys.prefix}/{key}", payload)
+                ours.add(payload)
+                puts += 1
+    finally:
+        t.join(150)
+        if sub is not None:
+            sub.undeclare()
+        if s is not None:
+            s.close()
+    return out["res"], puts
+
+
+def bent_next_estimate(run_id, rec):
+    """Player 2's step k + 1, bent, put as soon as its step k is seen (just before the real one)."""
+    if rec.src != 2 or not isinstance(rec, wire.Estimate):
+        return []
+    return [("out/2", wire.Estimate(run=run_id, src=2, k=rec.k + 1, t=rec.t, x=rec.x * 1.5 + 1.0,
+                                    psi_in=rec.psi_in, psi_out=rec.psi_out).encode())]
+
+
+def bent_next_bundle(run_id, rec):
+    """Player 3's bundle for step k + 1 (from its one in-neighbour, player 2), bent, put as soon as
+    the jammer's step-k bundle is seen."""
+    if not isinstance(rec, wire.Bundle):
+        return []
+    n = len(rec.est[0].x) if rec.est else 5
+    psi = np.zeros(5, np.int8)
+    e = wire.Estimate(run=run_id, src=2, k=rec.k + 1, t=0.0, x=np.full(n, 3.0), psi_in=psi, psi_out=psi)
+    return [("in/3", wire.Bundle(run=run_id, dst=3, k=rec.k + 1, est=(e,), jam=()).encode())]
+
+
+def _failed_naming(res, *words):
+    """The run ended ok=false (or stopped) and its problems name every one of ``words``."""
+    if isinstance(res, RuntimeError):
+        text = str(res)
+    else:
+        assert not res.ok
+        text = " | ".join(res.problems)
+    for w in words:
+        assert w in text, (w, text)
+    return text
+
+
+@pytest.mark.parametrize("insecure", [False, True], ids=["stolen-certificate", "insecure"])
+def test_a_second_sender_on_out_2_fails_the_run(tmp_path, insecure):
+    """Player 2's certificate (or, --insecure, nothing at all) racing the real player 2 with each
+    next step, bent. The jammer takes one of the two and refuses the other as a conflict; which one
+    was genuine cannot be told, so the run ends ok=false naming out/2, player/2 and the count.
+    --no-record (record=False here) weakens nothing: the jammer's counts decide."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=10.0 if insecure else 3.0))
+    res, puts = race_run(tmp_path, sc, "player/2", "out/2", bent_next_estimate, insecure=insecure)
+    assert puts > 10, "the forger never got to speak"
+    text = _failed_naming(res, "out/2", "player/2's key", "jammer refused")
+    if not isinstance(res, RuntimeError):
+        assert res.security == ("insecure" if insecure else "mtls+acl")
+        reasons = res.messages["rejected_by"]["jammer"]
+        assert sum(n for r, n in reasons.items() if r.endswith(":out/2") and r.split(":")[0]
+                   in ("conflict", "out_of_order")) > 0, reasons
+    assert ("someone other than player/2" if insecure else "whoever holds player/2's certificate") in text
+
+
+def test_a_forged_bundle_on_in_3_with_the_jammers_certificate_fails_the_run(tmp_path):
+    """The jammer's certificate, bent bundles for player 3 one step ahead: player 3 takes one of
+    each pair and refuses the other as a conflict on in/3; the run ends ok=false naming it (the
+    recorder never sees these bundles, so only player 3's count can tell)."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+    res, puts = race_run(tmp_path, sc, "jammer", "in/3", bent_next_bundle)
+    assert puts > 10
+    _failed_naming(res, "in/3", "jammer's key", "player/3 refused", "whoever holds jammer's certificate")
+    if not isinstance(res, RuntimeError):
+        assert res.messages["rejected_by"]["player/3"].get("conflict:in/3", 0) > 0
+
+
+def test_a_flag_from_a_non_neighbour_fails_the_run(tmp_path):
+    """Player 2 (its own certificate: flag/2/* is its key) flags player 4 and 5, whose channels
+    to 2 do not exist (2 receives only from 1): refused and counted by 4 and 5, the run fails."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+
+    def flags(run_id, rec):
+        if not isinstance(rec, wire.Estimate) or rec.k % 50:
+            return []
+        return [(f"flag/2/{j}", wire.Flag(run=run_id, src=2, dst=j, k=rec.k, psi=1).encode()) for j in (4, 5)]
+    res, puts = race_run(tmp_path, sc, "player/2", "out/2", flags, run_id="flags")
+    assert puts > 0
+    text = _failed_naming(res, "flag/2/4", "player/4 refused", "channel that does not exist")
+    assert "flag/2/5" in text

@@ -95,3 +95,61 @@ def realtime_rate(reports: dict, steps: int, rate_hz: float) -> list[str]:
     return [f"realtime: could not keep {rate_hz:g} Hz: {worst} began {bad[worst]} of {steps} ticks more than "
             f"a period late{age_s} ({len(bad)} player(s) fell behind): this is not the result of a "
             f"{rate_hz:g} Hz run; lower rate_hz or the load"]
+
+
+# What a participant refused that no genuine participant ever sends: the reason names the key
+# it came on ("conflict:out/2"). Threshold zero, for every mode: a genuine sender puts each of its
+# steps once, in order, within the window, and Zenoh delivers one publisher's puts once and in
+# order, so a single one is proof that someone else put on that key (docs/security-failures.md).
+# A byte-for-byte copy ("duplicate") changes nothing and is only counted; so is a malformed
+# message (never used).
+SEEN = {
+    "conflict": "messages for a step already taken, with other contents (two senders on one key; "
+                "which one was genuine cannot be told)",
+    "stale_duplicate": "copies of a step too old to compare with the one taken (cannot be told apart)",
+    "out_of_order": "steps ahead of the sender's next one (a genuine sender never skips a step)",
+    "too_far_ahead": "steps further ahead than any genuine sender can be (the window)",
+    "beyond_run": "steps beyond the run's last",
+    "flag_not_neighbour": "flags for a channel that does not exist (the flagger does not receive from the flagged)",
+    "sender_mismatch": "bundles naming a sender that is not an in-neighbour",
+}
+
+
+def key_owner(key: str) -> str:
+    """The role whose key ``key`` (relative to the run's prefix) is: the only one allowed to put on it."""
+    parts = key.split("/")
+    if parts[0] == "out" and len(parts) == 2:
+        return f"player/{parts[1]}"
+    if parts[0] == "flag" and len(parts) == 3:
+        return f"player/{parts[1]}"
+    if parts[0] in ("in", "jam"):
+        return "jammer"
+    if parts[0] in ("report", "status") and len(parts) >= 2:
+        return "/".join(parts[1:])
+    return "launcher" if parts[0] == "ctl" else "?"
+
+
+def security_problems(reports: dict, insecure: bool) -> list[str]:
+    """One line per key on which something was refused that only a second sender explains: what
+    was seen, by whom, how often, and who spoke. Any one fails the run."""
+    seen: dict[str, dict[str, Counter]] = {}  # key -> reason -> observer -> count
+    for role, rep in sorted(reports.items()):
+        rej = rep.get("rejected") if isinstance(rep, dict) else None
+        reasons = rej.get("reasons") if isinstance(rej, dict) else None
+        if not isinstance(reasons, dict):
+            continue
+        for r, n in reasons.items():
+            base, _, key = str(r).partition(":")
+            if "/" in key and type(n) is int and n > 0:
+                seen.setdefault(key, {}).setdefault(base, Counter())[role] += n
+    out = []
+    for key in sorted(seen):
+        owner = key_owner(key)
+        who = (f"someone other than {owner} (an --insecure run: anyone who reaches its network)" if insecure else
+               f"whoever holds {owner}'s certificate besides (or instead of) the genuine {owner}, which "
+               f"never sends this (the certificate was stolen, or {owner}'s process was started twice)")
+        what = "; ".join(f"{', '.join(f'{obs} refused {n}' for obs, n in sorted(c.items()))} "
+                         f"{SEEN.get(base, base)}" for base, c in sorted(seen[key].items()))
+        out.append(f"security: on {key}, {owner}'s key, {who} spoke: {what}. The run's answer cannot be "
+                   f"trusted (docs/security-failures.md)")
+    return out

@@ -126,6 +126,7 @@ class Children:
         self.procs: dict[str, subprocess.Popen] = {}
         self.creds = None  # RunCredentials: each child gets its own role's file, and nobody else's
         self.logs: dict[str, Path] = {}
+        self.outs: dict[str, Path] = {}  # each child's stdout (its --json report)
         self.log_dir, self.prefix = log_dir, prefix
 
     def spawn(self, role: str, argv: list[str], env=None) -> None:
@@ -134,8 +135,12 @@ class Children:
         env = {**(env or os.environ), orphan.ENV: str(os.getpid())}  # children stop when we are gone
         if self.creds is not None:
             env[credentials.ENV] = str(self.creds.file_for(role))
-        with open(log, "wb") as fh:
-            self.procs[role] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL,
+        # stdout to a file, never a pipe: a pipe nobody reads until the end fills at 64 KiB and
+        # blocks the child in the middle of printing its report (the reports travel over Zenoh)
+        out = log.with_suffix(".out")
+        self.outs[role] = out
+        with open(log, "wb") as fh, open(out, "wb") as fo:
+            self.procs[role] = subprocess.Popen(argv, stdout=fo, stderr=fh, stdin=subprocess.DEVNULL,
                                                 process_group=0, env=env)
 
     def poll(self) -> dict[str, int | None]:
@@ -160,19 +165,24 @@ class Children:
                 pass
 
     def output(self, role: str) -> str:
-        p = self.procs[role]
         try:
-            out, _ = p.communicate(timeout=5)
-        except (subprocess.TimeoutExpired, ValueError):
+            return self.outs[role].read_text(errors="replace")
+        except (KeyError, OSError):
             return ""
-        return (out or b"").decode(errors="replace")
 
     def tail(self, role: str, n: int = 5) -> str:
+        """The last lines of the child's log, or (never an empty tail) what is known without them."""
+        log = self.logs.get(role)
         try:
-            lines = self.logs[role].read_text(errors="replace").strip().splitlines()
+            lines = log.read_text(errors="replace").strip().splitlines() if log else []
         except OSError:
-            return ""
-        return " | ".join(lines[-n:])
+            lines = []
+        if lines:
+            return " | ".join(lines[-n:])
+        code = self.procs[role].poll() if role in self.procs else None
+        how = (f"killed by signal {-code} ({signal.Signals(-code).name})" if code is not None and code < 0
+               and -code in signal.valid_signals() else "it printed nothing")
+        return f"{how}; its log {log} is empty" if log else how
 
 
 def _signal_group(p: subprocess.Popen, sig) -> None:
@@ -367,6 +377,14 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 pass
         codes = children.poll()
         wall = time.perf_counter() - t_go
+    except (RuntimeError, TimeoutError) as exc:
+        # a run that stops early: what the reports in so far refused is part of why
+        seen = checks.security_problems(reports, insecure=creds is None)
+        if creds is None and "gave up" in str(exc):
+            seen.append("(an --insecure run: anyone on its network can publish a participant's report)")
+        if seen:
+            raise type(exc)(f"{exc}; " + "; ".join(seen)) from None
+        raise
     finally:
         for s in subs:
             try:
@@ -380,6 +398,14 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
     res.security = "mtls+acl" if creds is not None else "insecure"
     res.problems += first_reports.problems() + checks.jam_notice_problems(res.edges, rt.detection, rt.jammer)
+    res.problems += checks.security_problems(reports, insecure=creds is None)
+    err = res.error
+    if err is not None and len(err) and math.isfinite(err[0]):  # the simulator's rule, on the curve
+        from ..api import divergence_bound, divergence_message
+
+        over = np.flatnonzero(err > divergence_bound(err[0]))  # nan (a step not seen whole) is not over
+        if len(over):
+            res.problems.insert(0, divergence_message(err, int(over[0]), sc.law.h))
     late = checks.realtime_rate(reports, steps, rt.rate_hz)
     if late and not res.relative_error < tol:  # not converged, and the machine is why it may not have
         res.problems += late
