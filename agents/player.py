@@ -35,6 +35,7 @@ from ..api import DIVERGE_FACTOR, divergence_bound
 from ..core import wire
 from ..core.dynamics import PlayerRule
 from ..core.errors import ScenarioError
+from ..core.games import UserCodeError
 from ..core.floatstep import float_step
 from ..core.hotpath import EstimateWriter, Reader
 from ..core.keys import Keys, player_role
@@ -352,7 +353,11 @@ class Player:
             k, m = self.k, self.m
             up, rows = bytes(self.up), self.rows
             self.got, self.up, self.rows, self.n_got = bytearray(m), bytearray(m), [self.zero_row] * m, 0
-            self.advance(k, up, rows)
+            try:
+                self.advance(k, up, rows)
+            except UserCodeError as exc:  # a user gradient failed: one line, the step, and stop
+                self._user_code_failed(exc, k)
+                return
             self.k = k + 1
             if self.k >= self.steps:
                 self.running = False
@@ -364,6 +369,15 @@ class Player:
                 self._place(c, x)
             if self.n_got < m:
                 return
+
+    def _user_code_failed(self, exc, k):  # under the lock
+        msg = str(exc.at(f"player {self.i}'s step {k}", self.sc.path))
+        self.running = False
+        self.node.fail(msg)
+        if self.finished is not None:
+            self._signal_done(msg)
+        else:  # realtime: its loop stops at once
+            self.failure = msg
 
     def _signal_done(self, failure: str | None = None):
         self.failure = failure
@@ -449,7 +463,11 @@ class Player:
                     self.c_lost[self.senders[c]] += 1
                 if up.any():
                     self.ages.extend(((now - self.fresh_ns[up]) / 1e6).tolist())
-                self.advance(k, up.tobytes(), self.nbr)
+                try:
+                    self.advance(k, up.tobytes(), self.nbr)
+                except UserCodeError as exc:
+                    self._user_code_failed(exc, k)
+                    break
         self.k = self.steps
 
     async def drain(self, linger_s: float):
@@ -457,10 +475,15 @@ class Player:
         not lost silently. Delivery per edge is in order, so the last step's message (or its
         notice) means nothing more is coming; a silently dropped last step ends by linger_s."""
         end = time.monotonic() + linger_s
-        while time.monotonic() < end:
+        heard = -1
+        hard = time.monotonic() + max(60.0, linger_s)  # never longer, whatever keeps arriving
+        while time.monotonic() < min(end, hard):
             with self.lock:
                 if all(k >= self.steps - 1 for k in self.last_k):
                     return
+                now_heard = sum(self.c_received.values()) + sum(self.c_notices.values())
+            if now_heard != heard:  # a neighbour still sending (it finishes later than we did):
+                heard, end = now_heard, time.monotonic() + linger_s  # linger_s from its last message
             await asyncio.sleep(0.01)
 
     def report_data(self, wall_s: float) -> dict:
@@ -537,6 +560,9 @@ async def _amain(args) -> int:
             await player.run_lockstep()
         else:
             await player.run_realtime(start.epoch_ns)
+        if player.failure:
+            await asyncio.sleep(0.2)  # its report (the error) leaves before the session closes
+            raise RuntimeError(player.failure)
         wall = time.perf_counter() - t0
         await player.drain(max(0.5, 3 * rt.deadline_ms / 1e3) if rt.detection == "timeout" else 2.0)
         with player.lock:

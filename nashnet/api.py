@@ -10,6 +10,7 @@ from .core import scenario as _scenario
 from .core import schedule as _sched
 from .core.dynamics import SimResult, simulate_arrays
 from .core.errors import ScenarioError
+from .core.games import UserCodeError
 from .core.scenario import Scenario
 
 
@@ -58,11 +59,21 @@ class SimulationResult:
         """(times, estimates (S, N, n)) decimated."""
         return self.sim.sample_steps * self.sim.h, self.sim.samples
 
+    @property
+    def ok(self) -> bool:
+        return self.diverged_at is None
+
+    def problems(self) -> list[str]:
+        if self.diverged_at is None:
+            return []
+        return [divergence_message(self.sim.error, self.diverged_at, self.sim.h)]
+
     def to_dict(self) -> dict:
         d = {"scenario": self.scenario, "algorithm": self.algorithm, "ne": self.ne,
              "final_estimates": self.final_estimates, "relative_error": self.relative_error,
              "time_to_tol": self.time_to_tol, "tol": self.tol, "steps": self.steps,
-             "denied_pairs": self.denied_pairs, "diverged_at": self.diverged_at}
+             "denied_pairs": self.denied_pairs, "diverged_at": self.diverged_at,
+             "ok": self.diverged_at is None, "problems": self.problems()}
         if self.baseline:
             d["baseline"] = {k: v.to_dict() for k, v in self.baseline.items()}
         return d
@@ -92,6 +103,9 @@ def _simulate(sc: Scenario, law, denied, x_star, **kw) -> SimResult:
     try:
         with np.errstate(over="ignore", invalid="ignore"):
             return simulate_arrays(sc.game, sc.graph, law, denied, sc.X0, x_star, **kw)
+    except UserCodeError as exc:
+        k = _step_of(exc.__traceback__)
+        raise exc.at("simulate" if k is None else f"simulate, step {k}", sc.path) from None
     except Exception as exc:  # noqa: BLE001 - only user code (a python gradient) raises here
         if sc.game.kind != "python":
             raise
@@ -99,11 +113,48 @@ def _simulate(sc: Scenario, law, denied, x_star, **kw) -> SimResult:
                                              f"simulation: {exc!r}") from None
 
 
+# A run has diverged once its relative error exceeds DIVERGE_FACTOR times its start (floored at
+# DIVERGE_FLOOR, for a run that starts at the NE), or is not finite. The theorem's bound is
+# e(t) <= c e^{-eta t} e(0), with an overshoot c that is a ratio of Lyapunov constants; every
+# bundled scenario's largest e(k)/e(0) is 1.06 (cournot; the baselines' 1.0), so a run past
+# 10^6 x its start is no convergent run's transient. The networked players apply a per-player
+# form of the same test (agents/player.py), the launcher this one to the error curve.
+DIVERGE_FACTOR = 1e6
+DIVERGE_FLOOR = 1e-9
+
+
+def divergence_bound(e0: float) -> float:
+    """The relative error past which a run that started at ``e0`` has diverged."""
+    return DIVERGE_FACTOR * max(float(e0), DIVERGE_FLOOR) if np.isfinite(e0) else 0.0
+
+
+def _step_of(tb) -> int | None:
+    """The step the simulator was at when ``tb`` was raised (its loop variable k)."""
+    k = None
+    while tb is not None:
+        if tb.tb_frame.f_code.co_name == "simulate_arrays":
+            v = tb.tb_frame.f_locals.get("k")
+            k = v if isinstance(v, int) else k
+        tb = tb.tb_next
+    return k
+
+
 def diverged_at(error: np.ndarray) -> int | None:
-    """First step whose relative error is not finite: the estimates' norm overflowed, or one of
-    them became NaN (the players over the network apply the same test to their own estimate)."""
-    bad = np.flatnonzero(~np.isfinite(np.asarray(error, float)))
+    """First step whose relative error exceeds ``divergence_bound`` of its start, or is not
+    finite (the estimates' norm overflowed, or one of them became NaN)."""
+    err = np.asarray(error, float)
+    if not len(err):
+        return None
+    bad = np.flatnonzero(~(err <= divergence_bound(err[0])))
     return int(bad[0]) if len(bad) else None
+
+
+def divergence_message(error: np.ndarray, k: int, h: float) -> str:
+    """``diverged at step k (t = ..): ...`` for the first step ``diverged_at`` names."""
+    e = float(np.asarray(error, float)[k])
+    how = ("the estimates are no longer finite" if not np.isfinite(e) else
+           f"relative error {e:.3g} is more than {DIVERGE_FACTOR:g} x its start ({float(error[0]):.3g})")
+    return f"diverged at step {k} (t = {k * h:g}): {how}"
 
 
 def _wrap(scenario, algorithm, sim: SimResult) -> SimulationResult:
@@ -123,8 +174,12 @@ def theory(scenario: Scenario, **overrides):
     if "T0" in attack:
         opts.setdefault("T0", attack["T0"])
     opts.update({k: v for k, v in overrides.items() if v is not None})
-    return _theory(scenario.game, scenario.graph, scenario.schedule, kappa=scenario.law.kappa,
-                   attack_gain=scenario.law.attack_gain, **opts)
+    try:
+        with np.errstate(all="ignore"):
+            return _theory(scenario.game, scenario.graph, scenario.schedule, kappa=scenario.law.kappa,
+                           attack_gain=scenario.law.attack_gain, **opts)
+    except UserCodeError as exc:
+        raise exc.at("theory: the NE and the game's constants around it", scenario.path) from None
 
 
 def schedule(scenario: Scenario, N0: float | None = None, T0: float | None = None) -> dict:

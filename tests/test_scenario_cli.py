@@ -259,7 +259,8 @@ def test_a_diverging_simulation_says_so_and_fails(tmp_path, capsys, monkeypatch)
     res = nashnet.simulate(sc)
     k = res.diverged_at
     assert k is not None and 0 < k <= sc.steps
-    assert np.all(np.isfinite(res.error[:k])) and not np.isfinite(res.error[k])
+    bound = 1e6 * res.error[0]  # diverged: past 10^6 x its start, or not finite (nashnet.api.diverged_at)
+    assert np.all(res.error[:k] <= bound) and not res.error[k] <= bound
     p = _write(tmp_path, d)
     rc = main(["simulate", str(p), "--no-baseline"])
     out = capsys.readouterr().out

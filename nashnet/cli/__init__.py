@@ -33,9 +33,8 @@ def cmd_simulate(args) -> int:
         rows.append([b.algorithm, b.relative_error, b.time_to_tol])
     print(table(rows, ["algorithm", "final relative error", f"time to {args.tol:g}"]))
     for r in [res, *res.baseline.values()]:
-        if r.diverged_at is not None:
-            print(f"{r.algorithm}: diverged at step {r.diverged_at} (t = {r.diverged_at * sc.law.h:g}): "
-                  f"estimates are no longer finite")
+        for line in r.problems():
+            print(f"{r.algorithm}: {line}")
     return code
 
 
@@ -220,6 +219,19 @@ def _stack_dumps() -> None:
 def dispatch(fn, args) -> int:
     """Run one command; what the user can fix is one line (and one JSON object under --json),
     with the exit code that says what went wrong. ``nashnet.runtime.child`` runs through here too."""
+    from . import output
+
+    if getattr(args, "json", False) and getattr(args, "command", None) not in ("player", "jammer", "recorder"):
+        # stdout is the one JSON object: whatever else prints there (a user module) goes to stderr
+        output.JSON_OUT, sys.stdout = sys.stdout, sys.stderr
+    try:
+        return _dispatch(fn, args)
+    finally:
+        if output.JSON_OUT is not None:
+            sys.stdout, output.JSON_OUT = output.JSON_OUT, None
+
+
+def _dispatch(fn, args) -> int:
     try:
         return int(fn(args) or 0)
     except ScenarioError as exc:

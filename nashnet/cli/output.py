@@ -21,8 +21,11 @@ def scenario_arg(arg: str):
     return sc.load(p)
 
 
+JSON_OUT = None  # under --json: the real stdout, while sys.stdout is stderr (cli.dispatch)
+
+
 def emit_json(obj) -> None:
-    sys.stdout.write(json.dumps(jsonable(obj)) + "\n")
+    (JSON_OUT or sys.stdout).write(json.dumps(jsonable(obj)) + "\n")
 
 
 def _fmt(v, digits=6) -> str:

@@ -103,6 +103,7 @@ def _fail(args, command: str, problem: str, code: int) -> int:
 
 def run_main(args) -> int:
     sc = _apply_overrides(_scenario(args.scenario), args)
+    sc.x_star  # noqa: B018 - the NE first: a solver failure exits 3, a user gradient's 2, as in simulate
     zc = None
     if args.attach:
         if not args.run_id:
@@ -130,7 +131,8 @@ def run_main(args) -> int:
     else:
         _print_summary(res)
     ok = res.ok and (res.baseline is None or res.baseline.ok)
-    return 0 if ok else 1
+    diverged = any(p.startswith("diverged at step") for p in res.problems)
+    return 0 if ok else 3 if diverged else 1  # 3: did not converge, as simulate says it
 
 
 def demo_main(args) -> int:

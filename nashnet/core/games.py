@@ -158,6 +158,11 @@ class LinearGame(Game):
         dims = np.ones(n, int) if dims is None else np.asarray(dims, int)
         super().__init__(dims)
         self.M, self.r = M, r
+        rank = int(np.linalg.matrix_rank(M))
+        if rank < n:  # F(x) = Mx + r = 0 has no solution or a whole affine space of them
+            raise ScenarioError("game.M", f"singular (rank {rank} < {n}): the game has no unique Nash "
+                                          f"equilibrium (Mx + r = 0 has none or infinitely many); give an "
+                                          f"invertible M (a strongly monotone game: M + M^T positive definite)")
 
     def partials(self, X):
         # coordinate c is row c of M applied to the estimate of c's owner
@@ -185,15 +190,58 @@ class PythonGame(Game):
     def partials(self, X):
         out = np.empty(self.n)
         for i in range(self.N):  # user code is per player by contract
-            out[self.offsets[i]:self.offsets[i + 1]] = np.asarray(self.fn(i + 1, X[i]), float).reshape(-1)
+            out[self.offsets[i]:self.offsets[i + 1]] = self._call(i, X[i])
         return out
 
+    def _call(self, i, x):
+        """The user's dJ_i/dx_i at x, as n_i floats; anything else -- an exception, the wrong
+        shape, nan or inf at a finite x -- is a UserCodeError naming the player and x."""
+        try:
+            v = np.asarray(self.fn(i + 1, x), float).reshape(self.dims[i])
+        except Exception as exc:  # noqa: BLE001 - user code: any failure is the user's to fix
+            raise UserCodeError(self.spec, i + 1, x, f"raised {type(exc).__name__}: {_clip(str(exc))}") from None
+        if not np.all(np.isfinite(v)) and np.all(np.abs(x) <= MODERATE):
+            raise UserCodeError(self.spec, i + 1, x, f"returned {_clip(str(v.tolist()))}")
+        return v
+
     def local(self, i):
-        fn, sl_len = self.fn, self.dims[i]
-        return lambda x: np.asarray(fn(i + 1, np.asarray(x, float)), float).reshape(sl_len)
+        call = self._call
+        return lambda x: call(i, np.asarray(x, float))
 
     def describe(self):
         return {**super().describe(), "gradient": self.spec}
+
+
+def _clip(text: str, n: int = 120) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
+# nan or inf from a user gradient at an estimate no larger than this is the gradient's fault; at
+# a larger one it is the run's overflow (it diverged, and says so as divergence)
+MODERATE = 1e100
+
+
+class UserCodeError(ScenarioError):
+    """A user gradient (game kind "python") failed. ``where`` is filled in by whoever knows it
+    (the NE solver, theory, the simulator's step, a player's step), and the file by the scenario."""
+
+    def __init__(self, spec, player, x, what, where: str = ""):
+        self.spec, self.player, self.what, self.where = spec, player, what, where
+        self.x = _clip("[" + ", ".join(f"{v:.6g}" for v in np.asarray(x, float).reshape(-1)) + "]", 80)
+        super().__init__("game.gradient", self._text())
+
+    def _text(self) -> str:
+        return (f"{self.spec} {self.what} for player {self.player} at x = {self.x}"
+                + (f" ({self.where})" if self.where else ""))
+
+    def at(self, where: str, source: str | None = None) -> "UserCodeError":
+        """The same error, saying where it was called (and prefixed with the scenario file)."""
+        e = UserCodeError.__new__(UserCodeError)
+        e.spec, e.player, e.what, e.x, e.where = self.spec, self.player, self.what, self.x, where
+        fld = f"{source}: game.gradient" if source else self.field
+        ScenarioError.__init__(e, fld, e._text())
+        return e
 
 
 def load_callable(spec: str, field: str = "game.gradient"):
@@ -226,6 +274,11 @@ class NEResult:
 def solve_ne(game: Game, x0=None, tol: float = 1e-12, max_iter: int = 200) -> NEResult:
     """Damped Newton on F(x) = 0 (backtracking on ||F||). Raises ConvergenceError with the
     residual when it does not converge; quadratic games converge in one step."""
+    with np.errstate(all="ignore"):  # a failure is said once, as a ConvergenceError, not as warnings
+        return _solve_ne(game, x0, tol, max_iter)
+
+
+def _solve_ne(game, x0, tol, max_iter) -> NEResult:
     x = np.zeros(game.n) if x0 is None else np.asarray(x0, float).copy()
     f = game.F(x)
     res = float(np.linalg.norm(f))

@@ -16,7 +16,8 @@ import numpy as np
 from . import schedule as sched
 from .dynamics import Law, initial_estimates
 from .errors import ScenarioError
-from .games import CournotGame, EnergyGame, Game, LinearGame, PythonGame, load_callable, solve_ne
+from .games import (CournotGame, EnergyGame, Game, LinearGame, PythonGame, UserCodeError, load_callable,
+                    solve_ne)
 from .graph import Graph
 
 ALLOWED = {
@@ -182,7 +183,10 @@ class Scenario:
     def x_star(self) -> np.ndarray:
         if self._x_star is None:
             x0 = self.raw.get("game", {}).get("x0")
-            self._x_star = solve_ne(self.game, x0=x0).x
+            try:
+                self._x_star = solve_ne(self.game, x0=x0).x
+            except UserCodeError as exc:
+                raise exc.at("in the NE solver", self.path) from None
         return self._x_star
 
     def denied(self, steps: int | None = None) -> np.ndarray:
@@ -434,6 +438,9 @@ def _from_dict(d, source, text) -> Scenario:
                             "or runtime.jammer = true")
     th = _table(d, "theory", "")
     _check_keys(th, "theory", "theory.")
+    for key in ("alpha", "beta", "N0", "T0", "eta_star"):  # what theory() needs of them, checked at load
+        if key in th:
+            _num(th, key, "theory", positive=key != "T0", nonneg=key == "T0")
     name = d.get("name") or (Path(source).stem if source else "scenario")
     return Scenario(name=str(name), game=game, graph=graph, law=law, duration=duration, X0=X0,
                     schedule=schedule, runtime=runtime, theory_opts=dict(th), raw=d, text=text,
