@@ -407,3 +407,26 @@ def test_a_flag_from_a_non_neighbour_fails_the_run(tmp_path):
     assert puts > 0
     text = _failed_naming(res, "flag/2/4", "player/4 refused", "channel that does not exist")
     assert "flag/2/5" in text
+
+
+def test_far_ahead_steps_are_refused_not_buffered(tmp_path):
+    """Player 2's certificate, 40 distinct steps far ahead of each real one (the issue's 300k of
+    them took the jammer to 1.49 GB): the jammer takes only each sender's next step, so every one
+    is refused and counted, none is held, and the run fails naming them."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
+
+    def far_ahead(run_id, rec):
+        if not isinstance(rec, wire.Estimate):
+            return []
+        return [("out/2", wire.Estimate(run=run_id, src=2, k=rec.k + d, t=0.0, x=rec.x, psi_in=rec.psi_in,
+                                        psi_out=rec.psi_out).encode()) for d in range(10, 50)]
+    res, puts = race_run(tmp_path, sc, "player/2", "out/2", far_ahead, run_id="ahead")
+    assert puts > 1000
+    _failed_naming(res, "out/2", "jammer refused", "ahead of the sender's next one")
+    reasons = res.messages["rejected_by"]["jammer"]
+    refused = sum(n for r, n in reasons.items() if r.split(":")[0] in ("out_of_order", "beyond_run"))
+    # all refused (a few of the last may reach the jammer after its report)
+    assert puts // 2 <= refused <= puts, (refused, puts, reasons)
+    assert not [r for r in reasons if r.startswith("conflict")]  # the real steps were all taken
+    sim = nashnet.simulate(sc)
+    assert rel(res.final_estimates, sim.final_estimates) < 1e-9  # and the answer is right, but not trusted
