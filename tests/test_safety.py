@@ -242,3 +242,10 @@ def test_an_ne_solver_failure_exits_3_from_simulate_and_run_without_warnings(tmp
         assert "RuntimeWarning" not in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert "NE solver did not converge" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert codes == {"simulate": 3, "run": 3}
+
+
+def test_a_linear_game_concave_in_a_players_own_action_is_refused(tmp_path):
+    d = energy_dict(duration=1.0, attack=False)
+    d["game"] = {"kind": "linear", "M": np.diag([2.0, -1.0, 2.0, 2.0, 2.0]).tolist(), "r": [1, 1, 1, 1, 1]}
+    with pytest.raises(ScenarioError, match="player 2's own block has eigenvalue -1 <= 0"):
+        nashnet.load_scenario(_scen(tmp_path, d))

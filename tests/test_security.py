@@ -430,3 +430,18 @@ def test_far_ahead_steps_are_refused_not_buffered(tmp_path):
     assert not [r for r in reasons if r.startswith("conflict")]  # the real steps were all taken
     sim = nashnet.simulate(sc)
     assert rel(res.final_estimates, sim.final_estimates) < 1e-9  # and the answer is right, but not trusted
+
+
+def test_a_forged_give_up_on_an_insecure_run_says_anyone_could_have_sent_it(tmp_path):
+    """--insecure: an outsider publishes the jammer's report with an error. The run stops (it cannot
+    tell), but the line says that on an insecure run anyone can publish it, not only the jammer."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=10.0))
+
+    def give_up(run_id, rec):
+        if not isinstance(rec, wire.Estimate) or rec.k != 20:
+            return []
+        return [("report/jammer", wire.Report(run=run_id, role="jammer", data={"error": "forged"}).encode())]
+    res, puts = race_run(tmp_path, sc, None, "out/2", give_up, insecure=True, run_id="giveup")
+    assert puts == 1  # step 20 was seen: 1,000 steps leave the outsider time to be found by gossip
+    assert isinstance(res, RuntimeError), res
+    assert "jammer gave up: forged" in str(res) and "anyone on its network can publish" in str(res)

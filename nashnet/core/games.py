@@ -163,6 +163,13 @@ class LinearGame(Game):
             raise ScenarioError("game.M", f"singular (rank {rank} < {n}): the game has no unique Nash "
                                           f"equilibrium (Mx + r = 0 has none or infinitely many); give an "
                                           f"invertible M (a strongly monotone game: M + M^T positive definite)")
+        for i in range(self.N):  # J_i's Hessian in x_i: not positive definite, no minimiser, no NE
+            sl = slice(self.offsets[i], self.offsets[i + 1])
+            lo = float(np.linalg.eigvalsh((M[sl, sl] + M[sl, sl].T) / 2)[0])
+            if not lo > 0:
+                raise ScenarioError("game.M", f"player {i + 1}'s own block has eigenvalue {lo:.3g} <= 0: its cost "
+                                              f"is not strictly convex in its own action, so Mx + r = 0 is not a "
+                                              f"Nash equilibrium (the player would move away from it)")
 
     def partials(self, X):
         # coordinate c is row c of M applied to the estimate of c's owner
