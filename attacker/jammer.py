@@ -171,6 +171,9 @@ class Jammer:
             if k != self.next_k.get(j):
                 if not self._copy_of_taken(j, k, payload):
                     return  # refused and counted, never relayed nor buffered
+                if not self.bundle_steps:  # realtime relays at once: a copy would go out again
+                    rejected.add("duplicate")
+                    return
             elif not self._take(j, k, payload):
                 return
             if self.backlog is not None:
