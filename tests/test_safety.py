@@ -95,6 +95,7 @@ def test_a_finite_blow_up_is_diverged_in_simulate(tmp_path, capsys):
     assert d["ok"] is False and d["diverged_at"] == k and f"diverged at step {k}" in d["problems"][0]
 
 
+@pytest.mark.net
 def test_a_finite_blow_up_stops_the_networked_run(tmp_path):
     p = _scen(tmp_path, unstable())
     k = nashnet.simulate(nashnet.load_scenario(p)).diverged_at
@@ -110,6 +111,7 @@ def test_a_finite_blow_up_stops_the_networked_run(tmp_path):
     assert 0 <= int(said.split("diverged at step ")[1].split()[0].rstrip(":")) - k <= 3, (said, k)
 
 
+@pytest.mark.net
 def test_a_stable_run_is_not_called_diverged(tmp_path):
     res = nashnet.run(nashnet.scenario_from_dict(energy_dict(duration=2.0)), out_dir=tmp_path, record=False)
     assert res.ok, res.problems
@@ -130,6 +132,7 @@ def test_a_singular_linear_game_is_refused_at_load(tmp_path, capsys):
 
 # ---------------------------------------------------------------- 3. the report path never blocks
 
+@pytest.mark.net
 def test_reports_over_64_kib_do_not_block_the_run(tmp_path):
     """Timeout detection with a deadline below a hop: nearly every step of every in-edge is
     listed as lost in the player's report, which it prints on stdout; past 64 KiB a pipe nobody
@@ -147,6 +150,7 @@ def test_reports_over_64_kib_do_not_block_the_run(tmp_path):
 
 # ---------------------------------------------------------------- 4. no empty tail
 
+@pytest.mark.net
 def test_a_killed_player_is_named_with_how_it_ended(tmp_path):
     """kill -9 of a player mid-run: the error line says so, never `exited with code -9:` and nothing."""
     p = _scen(tmp_path, energy_dict(duration=600.0))
@@ -188,6 +192,7 @@ def test_a_gradient_that_raises_in_the_ne_solver_is_one_line(tmp_path, capsys, u
         assert json.loads(out)["ok"] is False  # stdout: the one JSON object
 
 
+@pytest.mark.net
 def test_a_gradient_that_turns_nan_is_one_line_with_the_step(tmp_path, capsys, user_module):
     p = _scen(tmp_path, python_game("nan_later", duration=3.0))
     assert main(["simulate", str(p), "--no-baseline"]) == 2
@@ -227,6 +232,7 @@ def test_a_bad_theory_alpha_is_named_with_the_file_everywhere(tmp_path, capsys):
         assert f"{p}: theory.alpha: expected a positive number" in line, line
 
 
+@pytest.mark.net
 def test_an_ne_solver_failure_exits_3_from_simulate_and_run_without_warnings(tmp_path):
     d = energy_dict(duration=1.0, attack=False)
     # a python game whose F never vanishes (exp(x_i) + 1 > 0): the NE solver cannot converge

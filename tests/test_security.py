@@ -369,6 +369,7 @@ def _failed_naming(res, *words):
     return text
 
 
+@pytest.mark.net
 @pytest.mark.parametrize("insecure", [False, True], ids=["stolen-certificate", "insecure"])
 def test_a_second_sender_on_out_2_fails_the_run(tmp_path, insecure):
     """Player 2's certificate (or, --insecure, nothing at all) racing the real player 2 with each
@@ -387,6 +388,7 @@ def test_a_second_sender_on_out_2_fails_the_run(tmp_path, insecure):
     assert ("someone other than player/2" if insecure else "whoever holds player/2's certificate") in text
 
 
+@pytest.mark.net
 def test_a_forged_bundle_on_in_3_with_the_jammers_certificate_fails_the_run(tmp_path):
     """The jammer's certificate, bent bundles for player 3 one step ahead: player 3 takes one of
     each pair and refuses the other as a conflict on in/3; the run ends ok=false naming it (the
@@ -399,6 +401,7 @@ def test_a_forged_bundle_on_in_3_with_the_jammers_certificate_fails_the_run(tmp_
         assert res.messages["rejected_by"]["player/3"].get("conflict:in/3", 0) > 0
 
 
+@pytest.mark.net
 def test_a_flag_from_a_non_neighbour_fails_the_run(tmp_path):
     """Player 2 (its own certificate: flag/2/* is its key) flags player 4 and 5, whose channels
     to 2 do not exist (2 receives only from 1): refused and counted by 4 and 5, the run fails."""
@@ -414,6 +417,7 @@ def test_a_flag_from_a_non_neighbour_fails_the_run(tmp_path):
     assert "flag/2/5" in text
 
 
+@pytest.mark.net
 def test_far_ahead_steps_are_refused_not_buffered(tmp_path):
     """Player 2's certificate, 40 distinct steps far ahead of each real one (the issue's 300k of
     them took the jammer to 1.49 GB): the jammer takes only each sender's next step, so every one
@@ -437,6 +441,7 @@ def test_far_ahead_steps_are_refused_not_buffered(tmp_path):
     assert rel(res.final_estimates, sim.final_estimates) < 1e-9  # and the answer is right, but not trusted
 
 
+@pytest.mark.net
 def test_a_forged_give_up_on_an_insecure_run_says_anyone_could_have_sent_it(tmp_path):
     """--insecure: an outsider publishes the jammer's report with an error. The run stops (it cannot
     tell), but the line says that on an insecure run anyone can publish it, not only the jammer."""
