@@ -47,11 +47,15 @@ from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Message, MessageIndex, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from . import transcode
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "nashnet"
-MESSAGE_ENCODING = "msgpack"
+MESSAGE_ENCODING = "msgpack"  # the wire's, and the record's before issue 22 (still readable, still writable)
 SCHEMA_ENCODING = "jsonschema"
 COUNTS_METADATA = "counts"
+ENCODINGS = ("json", "msgpack")
+DEFAULT_ENCODING = "json"  # what Foxglove, Lichtblick and every MCAP reader decode (recorder/transcode.py)
 
 __all__ = [
     "COUNTS_METADATA",
@@ -92,6 +96,14 @@ def _schema_bytes() -> tuple[str, bytes]:
 
 
 _unpackb = msgpack.unpackb
+
+
+def wire_kinds() -> frozenset:
+    """The record kinds that have a JSON schema of their own (all but ``tap``: the recorder
+    writes a tap's items, never the tap)."""
+    from nashnet.core import wire
+
+    return frozenset(wire.KINDS) - {"tap"}
 
 
 _MSG_RECORD = struct.Struct("<BQHIQQ")  # MCAP message record: opcode, length, channel, sequence, log, publish
@@ -248,14 +260,28 @@ class McapLogWriter:
         compression: str = "zstd",
         flush_interval: float = 0.5,
         fsync: bool = False,
+        encoding: str = DEFAULT_ENCODING,
     ) -> None:
+        if encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
+        self.encoding = encoding
         self.path = os.fspath(path)
         self._file: BinaryIO = open(self.path, "wb")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
         self._writer.start(profile=PROFILE, library=_library_id())
-        schema_name, schema_data = _schema_bytes()
-        self._schema_id = self._writer.register_schema(schema_name, SCHEMA_ENCODING, schema_data)
+        self._json = encoding == "json"
+        if self._json:  # a schema per record kind, registered with its first channel
+            self._schema_ids: dict[str, int] = {}
+            self._raw: dict[str, int] = {}  # topic -> its nashnet.raw channel (messages that are not JSON)
+            self._kinds: dict[str, str | None] = {}  # topic -> record kind (transcode.kind_of_topic)
+            self._log_cid: int | None = None
+            self._log_seq = 0
+            self.raw_messages = 0
+            self.log_messages = 0
+        else:
+            schema_name, schema_data = _schema_bytes()
+            self._schema_id = self._writer.register_schema(schema_name, SCHEMA_ENCODING, schema_data)
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self._flush_ns = int(flush_interval * 1e9)
@@ -279,13 +305,91 @@ class McapLogWriter:
         self.flush()
 
     # -- writing ---------------------------------------------------------------------------
+    def _schema(self, kind: str) -> int:
+        sid = self._schema_ids.get(kind)
+        if sid is None:
+            name, data = transcode.schema_for(kind)
+            sid = self._schema_ids[kind] = self._writer.register_schema(name, SCHEMA_ENCODING, data)
+        return sid
+
     def channel_id(self, topic: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            cid = self._writer.register_channel(topic, MESSAGE_ENCODING, self._schema_id)
+            if not self._json:
+                cid = self._writer.register_channel(topic, MESSAGE_ENCODING, self._schema_id)
+            else:
+                kind = self._kinds[topic] = transcode.kind_of_topic(topic)
+                if kind in wire_kinds():
+                    cid = self._writer.register_channel(topic, transcode.JSON_ENCODING, self._schema(kind))
+                else:  # not a nashnet key kind: every message on it is raw
+                    cid = self.raw_channel_id(topic)
             self._channels[topic] = cid
             self._seq[topic] = 0
         return cid
+
+    def raw_channel_id(self, topic: str) -> int:
+        cid = self._raw.get(topic)
+        if cid is None:
+            cid = self._raw[topic] = self._writer.register_channel(topic, transcode.JSON_ENCODING, self._schema("raw"))
+        return cid
+
+    def _to_record(self, topic: str, cid: int, data: bytes) -> tuple[int, bytes]:
+        """(channel, bytes to write) of wire message ``data`` on ``topic`` in this file's encoding."""
+        if not self._json:
+            return cid, data
+        js = transcode.to_json(self._kinds[topic], data)
+        if js is None:
+            self.raw_messages += 1
+            return self.raw_channel_id(topic), transcode.raw_json(data)
+        return cid, js
+
+    def _write_each(self, items: Iterable[tuple[str, bytes, int]]) -> int:
+        """write_many through write: flushing by this host's clock, as the batch path does."""
+        every, self._flush_ns = self._flush_ns, 1 << 62
+        n = 0
+        try:
+            for topic, data, t in items:
+                self.write(topic, data, t)
+                n += 1
+        finally:
+            self._flush_ns = every
+        if time.time_ns() - self._last_flush >= every:
+            self.flush()
+        return n
+
+    def _convert_batch(self, items: list) -> list | None:
+        """(topic, log time, channel, bytes to write, wire bytes) of each item, or None when one
+        of them needs a raw channel not yet registered (registering it here would put its record
+        before messages that :meth:`write` puts it after)."""
+        to_json, raw_json, raw, kinds, channels = transcode.to_json, transcode.raw_json, self._raw, self._kinds, self._channels
+        out = []
+        n_raw = 0
+        for topic, data, t in items:
+            js = to_json(kinds[topic], data)
+            if js is None:
+                rc = raw.get(topic)
+                if rc is None:
+                    return None
+                n_raw += 1
+                out.append((topic, t, rc, raw_json(data), data))
+            else:
+                out.append((topic, t, channels[topic], js, data))
+        self.raw_messages += n_raw
+        return out
+
+    def _log_event(self, topic: str, data: bytes, log_time: int) -> None:
+        """An attack or a report also as foxglove.Log on P/log (Foxglove's Log panel)."""
+        ev = transcode.log_event(topic, data, log_time)
+        if ev is None:
+            return
+        if self._log_cid is None:
+            prefix = topic.split("/", 2)
+            self._log_cid = self._writer.register_channel("/".join(prefix[:2] + [transcode.LOG_TOPIC]),
+                                                          transcode.JSON_ENCODING, self._schema("log"))
+        self._log_seq += 1
+        self.log_messages += 1
+        self._writer.add_message(self._log_cid, log_time=log_time, data=ev, publish_time=log_time,
+                                 sequence=self._log_seq & 0xFFFFFFFF)
 
     def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None) -> int:
         """Append one message; returns its sequence number on the channel (1-based)."""
@@ -302,7 +406,15 @@ class McapLogWriter:
         self.messages += 1
         if self.count_only:
             return seq
-        self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time, sequence=seq & 0xFFFFFFFF)
+        if self._json:
+            wcid, wdata = self._to_record(topic, cid, data)
+            self._writer.add_message(wcid, log_time=log_time, data=wdata, publish_time=publish_time,
+                                     sequence=seq & 0xFFFFFFFF)
+            if wcid == cid and self._kinds[topic] in ("attack", "report"):
+                self._log_event(topic, data, log_time)
+        else:
+            self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time,
+                                     sequence=seq & 0xFFFFFFFF)
         if log_time - self._last_flush >= self._flush_ns:
             self.flush()
         return seq
@@ -320,12 +432,16 @@ class McapLogWriter:
         whose internals are not the ones this was written for, it falls back to :meth:`write`.
         """
         fast = self._fast
+        if self._json and fast is not None and not self.count_only:
+            items = items if type(items) is list else list(items)
+            kinds = self._kinds
+            for topic in dict.fromkeys(it[0] for it in items):  # new channels first, as below
+                if topic not in kinds:
+                    self.channel_id(topic)
+                if kinds[topic] in ("attack", "report"):
+                    fast = None  # events go to P/log too, right after their message: write does that
         if fast is None or self.count_only:
-            n = 0
-            for topic, data, t in items:
-                self.write(topic, data, t)
-                n += 1
-            return n
+            return self._write_each(items)
         chunk, stats, rec, chunk_size = fast
         items = items if type(items) is list else list(items)
         channels = self._channels
@@ -333,16 +449,22 @@ class McapLogWriter:
         for topic in dict.fromkeys(it[0] for it in items):  # in order of first appearance, as write does
             if topic not in channels:
                 self.channel_id(topic)
+        if self._json:  # the records' bytes first
+            conv = self._convert_batch(items)
+            if conv is None:  # a message that needs a raw channel not there yet: as write does it
+                return self._write_each(items)
+            items = conv
+        else:
+            items = [(topic, t, channels[topic], data, data) for topic, data, t in items]
         pack, seqs, indices = _MSG_RECORD.pack, self._seq, chunk.message_indices
         counts = stats.channel_message_counts
         write, tell = rec._buffer.write, rec._buffer.tell  # the chunk's buffer: a new one each chunk
         n = unstamped = 0
         lo = hi = None
-        for topic, data, t in items:
-            cid = channels[topic]
+        for topic, t, cid, data, wire_data in items:
             seq = seqs[topic] + 1
             seqs[topic] = seq
-            pt = stamp_of(data)
+            pt = stamp_of(wire_data)
             if pt is None:
                 pt = t
                 unstamped += 1
@@ -466,6 +588,9 @@ class McapLog:
     chunks: int = 0  # complete chunks read
     bad_chunks: int = 0  # complete by length but undecodable (CRC, decompression): skipped
     orphan_messages: int = 0  # messages whose channel record was not found
+    derived_messages: int = 0  # messages on channels derived from others (foxglove.Log on P/log): not read
+    undecodable: int = 0  # messages on a json channel whose JSON would not turn back into wire bytes
+    encodings: dict[str, int] = field(default_factory=dict)  # message encoding -> channels
     error: str | None = None  # why reading stopped before a footer, if it did
     summary_messages: int | None = None  # message count in the summary (clean files)
     dropped_metadata: list[str] = field(default_factory=list)  # crafted or oversized fields, ignored
@@ -530,6 +655,27 @@ def _chunk_records(body: bytes) -> list[tuple[int, bytes]]:
     return out
 
 
+_DERIVED = object()  # the decoder of a derived channel: its messages are skipped
+
+
+def _decoder(ch: Channel, schemas: Mapping[int, Schema], log: McapLog) -> Any:
+    """How a channel's messages turn back into wire bytes: None (msgpack: as they are), a
+    function (json: :func:`transcode.to_msgpack` for the kind, or the raw schema's base64), or
+    ``_DERIVED`` (foxglove.Log: written beside the messages it tells of, not read back)."""
+    log.encodings[ch.message_encoding] = log.encodings.get(ch.message_encoding, 0) + 1
+    if ch.message_encoding != transcode.JSON_ENCODING:
+        return None
+    sc = schemas.get(ch.schema_id)
+    name = sc.name if sc is not None else ""
+    if name == transcode.LOG_SCHEMA:
+        return _DERIVED
+    if name == transcode.RAW_SCHEMA:
+        return transcode.raw_bytes
+    kind = name[len("nashnet."):] if name.startswith("nashnet.") else transcode.kind_of_topic(ch.topic)
+    to_msgpack = transcode.to_msgpack
+    return lambda js: to_msgpack(kind, js)
+
+
 class McapLogReader:
     """Reads a nashnet MCAP, clean or truncated (see the module docstring)."""
 
@@ -552,6 +698,7 @@ class McapLogReader:
             log.summary_messages = summary.statistics.message_count
         schemas: dict[int, Schema] = {}
         channels: dict[int, str] = {}
+        decoders: dict[int, Any] = {}  # channel id -> bytes on disk to wire bytes (None: as they are)
         msgs = log.messages
         footer = False
         for op, body in self._records(log):
@@ -570,7 +717,19 @@ class McapLogReader:
                         if topic is None:
                             log.orphan_messages += 1
                             continue
-                        m = LoggedMessage(topic, lt, pt, seq, rbody[22:])
+                        dec = decoders.get(cid)
+                        if dec is None:
+                            data = rbody[22:]
+                        elif dec is _DERIVED:
+                            log.derived_messages += 1
+                            continue
+                        else:
+                            try:
+                                data = dec(rbody[22:])
+                            except Exception:
+                                log.undecodable += 1
+                                continue
+                        m = LoggedMessage(topic, lt, pt, seq, data)
                         if keep_messages:
                             msgs.append(m)
                         if on_message is not None:
@@ -578,6 +737,7 @@ class McapLogReader:
                     elif rop == Opcode.CHANNEL:
                         r = Channel.read(ReadDataStream(io.BytesIO(rbody)))
                         channels[r.id] = r.topic
+                        decoders[r.id] = _decoder(r, schemas, log)
                     elif rop == Opcode.SCHEMA:
                         r = Schema.read(ReadDataStream(io.BytesIO(rbody)))
                         schemas[r.id] = r
@@ -591,7 +751,16 @@ class McapLogReader:
                     if topic is None:
                         log.orphan_messages += 1
                         continue
-                    m = LoggedMessage(topic, r.log_time, r.publish_time, r.sequence, r.data)
+                    dec = decoders.get(r.channel_id)
+                    if dec is _DERIVED:
+                        log.derived_messages += 1
+                        continue
+                    try:
+                        data = r.data if dec is None else dec(r.data)
+                    except Exception:
+                        log.undecodable += 1
+                        continue
+                    m = LoggedMessage(topic, r.log_time, r.publish_time, r.sequence, data)
                     if keep_messages:
                         msgs.append(m)
                     if on_message is not None:
@@ -599,6 +768,7 @@ class McapLogReader:
                 elif op == Opcode.CHANNEL:
                     r = Channel.read(stream)
                     channels[r.id] = r.topic
+                    decoders[r.id] = _decoder(r, schemas, log)
                 elif op == Opcode.SCHEMA:
                     r = Schema.read(stream)
                     schemas[r.id] = r
@@ -616,7 +786,7 @@ class McapLogReader:
         log.closed_cleanly = footer and summary is not None
         _sanitize_metadata(log)
         if log.closed_cleanly and log.summary_messages is not None and keep_messages:
-            if log.summary_messages != len(msgs) + log.orphan_messages:
+            if log.summary_messages != len(msgs) + log.orphan_messages + log.derived_messages + log.undecodable:
                 log.error = f"read {len(msgs)} messages, summary says {log.summary_messages}"
         return log
 
@@ -723,10 +893,17 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
     log = reader.read(keep_messages=False, on_message=on_message)
     problems = [f"{log.bad_chunks} chunk(s) failed their CRC or would not decompress: their messages are lost"
                 ] if log.bad_chunks else []
+    if log.undecodable:
+        problems.append(f"{log.undecodable} message(s) on json channels did not decode")
     summary = reader.summary() if log.closed_cleanly else None
     if summary is not None and summary.statistics is not None:
-        chans = {cid: ch.topic for cid, ch in summary.channels.items()}
-        said = {chans.get(cid, f"#{cid}"): n for cid, n in summary.statistics.channel_message_counts.items()}
+        derived = {sid for sid, sc in summary.schemas.items() if sc.name == transcode.LOG_SCHEMA}
+        chans = {cid: ch.topic for cid, ch in summary.channels.items() if ch.schema_id not in derived}
+        said: dict[str, int] = {}
+        for cid, n in summary.statistics.channel_message_counts.items():
+            if cid in chans or cid not in summary.channels:
+                t = chans.get(cid, f"#{cid}")
+                said[t] = said.get(t, 0) + n
         problems += [f"{t}: the summary says {n}, the chunks hold {counts.get(t, 0)}"
                      for t, n in sorted(said.items()) if n != counts.get(t, 0)]
     written = log.metadata.get(COUNTS_METADATA)
@@ -747,6 +924,8 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
         chunks=log.chunks,
         bad_chunks=log.bad_chunks,
         metadata=sorted(log.metadata),
+        encodings=dict(sorted(log.encodings.items())),
+        derived_messages=log.derived_messages,
         attachments=[a.name for a in log.attachments],
         error=log.error,
         **_span(first[0], last[0]),

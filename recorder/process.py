@@ -284,6 +284,8 @@ async def run_recorder(
     receive: str = "fifo",
     fifo_capacity: int = 1 << 18,
     feed: str = "direct",
+    encoding: str = "json",
+    foxglove: Any = None,
 ) -> RecorderResult:
     """Record everything under ``keys.all()`` into ``out_path`` until the run ends.
 
@@ -309,7 +311,8 @@ async def run_recorder(
     expect = [check_role(r) for r in expect]
     report_keys = {keys.report(r): r for r in expect}
     out_path = os.fspath(out_path)
-    writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync)
+    writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync,
+                           encoding=encoding)
     writer.count_only = os.environ.get("NASHNET_RECORDER_COUNT_ONLY") == "1"
     if feed not in ("direct", "tap"):
         writer.close()
@@ -463,6 +466,10 @@ def add_recorder_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
                              "jammer's mirror (start the jammer with --tap), which spares every hot put a "
                              "second destination")
     parser.add_argument("--fsync", action="store_true", help="fsync at every flush (survive power loss too)")
+    parser.add_argument("--encoding", choices=["json", "msgpack"], default=os.environ.get("NASHNET_RECORD_ENCODING", "json"),
+                        help="the MCAP's message encoding: json (default; a JSON Schema per record kind, what Foxglove, "
+                             "Lichtblick and MCAP readers decode) or msgpack (the wire's bytes, the format before 0.2; "
+                             "nashnet replay reads both)")
     return parser
 
 
@@ -579,7 +586,7 @@ def recorder_main(args: argparse.Namespace) -> int:
             return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
                                       timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
                                       flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
-                                      feed=args.feed)
+                                      feed=args.feed, encoding=args.encoding)
         finally:
             session.close()
 

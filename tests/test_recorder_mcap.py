@@ -40,13 +40,14 @@ def _messages(steps: int = 50, N: int = 3):
     return out
 
 
-def test_roundtrip_counts_metadata_attachment_sequence_publish_time(tmp_path):
+@pytest.mark.parametrize("encoding", ["json", "msgpack"])
+def test_roundtrip_counts_metadata_attachment_sequence_publish_time(tmp_path, encoding):
     path = tmp_path / "a.mcap"
     msgs = _messages()
     md = ml.run_metadata(run=RUN, scenario_text="[game]\nkind = 'energy'\n", ne=[1.0, 2.0, 3.0], n_players=3,
                          edges=[(2, 1), (3, 2), (1, 3)], algorithm={"kind": "resilient", "step": 0.1},
                          versions={"nashnet": "test"})
-    with ml.McapLogWriter(path, md, [("scenario.toml", b"[game]\n", "application/toml")]) as w:
+    with ml.McapLogWriter(path, md, [("scenario.toml", b"[game]\n", "application/toml")], encoding=encoding) as w:
         for key, data, t, _ in msgs:
             w.write(key, data, t)
     log = ml.read_log(path)
@@ -68,17 +69,34 @@ def test_roundtrip_counts_metadata_attachment_sequence_publish_time(tmp_path):
     assert {k: int(v) for k, v in log.metadata["counts"].items()} == expected_counts
     assert json.loads(log.metadata["ne"]["x"]) == [1.0, 2.0, 3.0]
     assert [(a.name, a.data, a.media_type) for a in log.attachments] == [("scenario.toml", b"[game]\n", "application/toml")]
-    # the file as python-mcap sees it: one schema shared by all channels, msgpack encoding, zstd chunks
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
-    assert len(summary.schemas) == 1
-    (schema,) = summary.schemas.values()
-    assert schema.name == wire.SCHEMA_NAME and schema.encoding == "jsonschema"
-    assert json.loads(schema.data) == wire.SCHEMA
-    assert sorted(ch.topic for ch in summary.channels.values()) == sorted(expected_counts)
-    assert {ch.message_encoding for ch in summary.channels.values()} == {"msgpack"}
-    assert {ch.schema_id for ch in summary.channels.values()} == {schema.id}
     assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    if encoding == "msgpack":  # the format before issue 22: one schema shared by all channels, msgpack
+        assert len(summary.schemas) == 1
+        (schema,) = summary.schemas.values()
+        assert schema.name == wire.SCHEMA_NAME and schema.encoding == "jsonschema"
+        assert json.loads(schema.data) == wire.SCHEMA
+        assert sorted(ch.topic for ch in summary.channels.values()) == sorted(expected_counts)
+        assert {ch.message_encoding for ch in summary.channels.values()} == {"msgpack"}
+        assert {ch.schema_id for ch in summary.channels.values()} == {schema.id}
+    else:  # json, a schema per record kind, and the events also as foxglove.Log on P/log
+        names = {sid: sc.name for sid, sc in summary.schemas.items()}
+        assert sorted(names.values()) == ["foxglove.Log", "nashnet.attack", "nashnet.est", "nashnet.report"]
+        assert {sc.encoding for sc in summary.schemas.values()} == {"jsonschema"}
+        assert {ch.message_encoding for ch in summary.channels.values()} == {"json"}
+        by_topic = {ch.topic: names[ch.schema_id] for ch in summary.channels.values()}
+        assert by_topic == {K.out(1): "nashnet.est", K.out(2): "nashnet.est", K.out(3): "nashnet.est",
+                            K.jam(2, 1): "nashnet.attack", K.report("player/1"): "nashnet.report",
+                            f"nashnet/{RUN}/log": "foxglove.Log"}
+        with open(path, "rb") as f:
+            got = [(c.topic, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages()]
+        first = next(d for t, d in got if t == K.out(2))
+        assert first["x"] == [2.0, 2.0, 2.0] and first["psi_in"] == [0, 0, 0] and first["from"] == 2
+        logs = [d for t, d in got if t.endswith("/log")]
+        assert [d["level"] for d in logs] == [3, 2] and "edge [2, 1]" in logs[0]["message"]
+        assert logs[1]["message"].startswith("player/1 reported")
+        assert ml.check(path)["intact"] and log.derived_messages == 2
     # and the strict decoder accepts every stored message on the key it came on
     for m in log.messages:
         assert wire.decode(m.data, key=m.topic, run=RUN).stamp == m.publish_time
@@ -174,16 +192,24 @@ def test_a_count_only_writer_counts_every_message_and_writes_none(tmp_path):
         assert list(make_reader(fh).iter_messages()) == []
 
 
-def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path):
+@pytest.mark.parametrize("encoding,hot_only", [("json", False), ("json", True), ("msgpack", False)])
+def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path, encoding, hot_only):
     """The batch path for the jammer's taps puts its records straight into python-mcap's open
     chunk: the file must be the one ``write`` makes, byte for byte (within one chunk), and read
     back the same across chunks, with python-mcap's own summary agreeing."""
     now = time.time_ns()  # the flush interval counts from the writer's wall clock
     msgs = [(key, data, t - 1_800_000_000_000_000_000 + now) for key, data, t, _ in _messages(steps=40)]
-    msgs += [(K.inbox(2), b"\xc1undecodable", msgs[-1][2] + 1)]  # no stamp: publish time = log time
+    if hot_only:  # what the jammer's taps carry (out/*, in/*): the batch path also in json
+        msgs = [m for m in msgs if "/out/" in m[0]]
+        e = [wire.decode(m[1]) for m in msgs[:2]]
+        msgs.append((K.inbox(3), wire.Bundle(RUN, 3, e[0].k, tuple(e), (), stamp=e[0].stamp + 5).encode(), msgs[-1][2] + 1))
+    # no stamp: publish time = log time (in json a raw channel: write_many's first batch falls back)
+    msgs.insert(len(msgs) // 2 - 1, (K.inbox(2), b"\xc1undecodable", msgs[len(msgs) // 2 - 1][2]))
+    msgs.append((K.inbox(2), b"\xc1again", msgs[-1][2] + 1))
     md = ml.run_metadata(run=RUN)
+    hour = dict(flush_interval=3600, encoding=encoding)
     one, many = tmp_path / "one.mcap", tmp_path / "many.mcap"
-    hour = dict(flush_interval=3600)  # chunks end at the same messages, not at clock ticks
+    # (flush_interval: chunks end at the same messages, not at clock ticks)
     half = len(msgs) // 2
     with ml.McapLogWriter(one, md, **hour) as w:
         for batch in (msgs[:half], msgs[half:]):
@@ -191,17 +217,20 @@ def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path):
                 w.channel_id(topic)
             for m in batch:
                 w.write(*m)
-        assert w.unstamped == 1
+        assert w.unstamped == 2
     with ml.McapLogWriter(many, md, **hour) as w:
         assert w._fast is not None, "python-mcap's internals changed: write_many falls back to write"
-        assert w.write_many(msgs[:half]) + w.write_many(iter(msgs[half:])) == len(msgs)
+        n = w.write_many(msgs[:half])  # its raw channel is new: write by write, as the first file
+        if hot_only:
+            w.write = _must_not_be_called  # the raw channel is there now: the batch path, also in json
+        assert n + w.write_many(iter(msgs[half:])) == len(msgs)
         assert w.write_many([]) == 0
-        assert w.unstamped == 1  # counted on the batch path as by write
+        assert w.unstamped == 2  # counted on the batch path as by write
     # every record, the summary and its offsets: identical
     assert one.read_bytes() == many.read_bytes()
 
     # many chunks (a small chunk size), new channels in mid-stream, out-of-order log times
-    small = dict(chunk_size=2048)
+    small = dict(chunk_size=2048, encoding=encoding)
     rng = np.random.default_rng(3)
     order = rng.permutation(len(msgs))
     shuffled = [(msgs[i][0], msgs[i][1], msgs[int(i)][2] + int(rng.integers(0, 5000))) for i in order]
@@ -217,15 +246,21 @@ def test_write_many_writes_the_same_file_as_write_one_by_one(tmp_path):
     assert a.counts == b.counts
     with open(many, "rb") as fh:
         summary = make_reader(fh).get_summary()
-    assert summary.statistics.message_count == len(msgs)
+    assert summary.statistics.message_count == len(msgs) + b.derived_messages
     assert summary.statistics.message_start_time == min(m[2] for m in shuffled)
     assert summary.statistics.message_end_time == max(m[2] for m in shuffled)
-    assert sum(summary.statistics.channel_message_counts.values()) == len(msgs)
+    assert sum(summary.statistics.channel_message_counts.values()) == len(msgs) + b.derived_messages
     assert len(summary.chunk_indexes) > 3
     with open(many, "rb") as fh:  # the seeking reader, by the chunks' message indexes, in log-time order
         got = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(fh).iter_messages(log_time_order=True)]
-    assert sorted(got, key=lambda r: r[1]) == got and len(got) == len(msgs)
-    assert sorted(got) == sorted((k, t, d) for k, d, t in shuffled)
+    assert sorted(got, key=lambda r: r[1]) == got and len(got) == len(msgs) + b.derived_messages
+    if encoding == "msgpack":
+        assert sorted(got) == sorted((k, t, d) for k, d, t in shuffled)
+    assert sorted((m.topic, m.log_time, m.data) for m in b.messages) == sorted((k, t, d) for k, d, t in shuffled)
+
+
+def _must_not_be_called(*a):
+    raise AssertionError("write_many fell back to write")
 
 
 def test_write_many_without_the_batch_path_is_write_one_by_one(tmp_path, monkeypatch):

@@ -1,0 +1,412 @@
+"""The record's encoding: nashnet wire messages (msgpack) to JSON with a JSON Schema, and back.
+
+The wire over Zenoh stays msgpack (docs/protocol.md). The MCAP record is for people and their
+tools, and Foxglove, Lichtblick and every MCAP reader decode ``json`` channels with a
+``jsonschema`` schema; none of them decodes msgpack. So the recorder writes each message as
+JSON, on a channel whose schema is the message kind's (``nashnet.est``, ``nashnet.bundle``, ...,
+derived from :data:`nashnet.core.wire.SCHEMA` with its msgpack ``bin`` fields turned into arrays
+of numbers, so that a plot of ``nashnet/RUN/out/3.x[0]`` works as is).
+
+The conversion is exact both ways for every message the protocol's encoders produce: the JSON
+object keeps the msgpack map's key order, floats print as Python's shortest round-trip repr,
+and the bin fields (``x``: little-endian float64, ``psi_in`` / ``psi_out``: int8) are rebuilt
+from their arrays, so :func:`to_msgpack` of :func:`to_json` gives back the very bytes that came
+over the wire (tests/test_recorder_mcap.py checks it). What cannot be JSON (not msgpack, not a
+map of the kind its key carries, non-finite floats, ``bin`` values inside a free ``data`` map)
+is written on a second channel of the same topic with the ``nashnet.raw`` schema: the bytes in
+base64. Replay turns those back into the bytes too, and counts them as it counts every message.
+
+Events also go out as Foxglove's well-known ``foxglove.Log`` (:func:`log_event`) on the
+``P/log`` topic, so that Foxglove's Log panel lists the jammer's attacks and the reports.
+"""
+
+from __future__ import annotations
+
+import base64
+import copy
+import json
+import struct
+from array import array
+from typing import Any
+
+import msgpack
+
+from nashnet.core import wire
+
+__all__ = [
+    "JSON_ENCODING",
+    "MSGPACK_ENCODING",
+    "RAW_SCHEMA",
+    "LOG_SCHEMA",
+    "LOG_TOPIC",
+    "kind_of_topic",
+    "schema_for",
+    "to_json",
+    "to_msgpack",
+    "raw_json",
+    "raw_bytes",
+    "log_event",
+]
+
+JSON_ENCODING = "json"
+MSGPACK_ENCODING = "msgpack"
+RAW_SCHEMA = "nashnet.raw"
+LOG_SCHEMA = "foxglove.Log"
+LOG_TOPIC = "log"  # under the run's prefix: nashnet/RUN/log
+
+# key kind (nashnet/RUN/<kind>/...) -> the record kind it carries (nashnet.core.wire._KEY_KINDS)
+_KEY_TO_KIND = {"out": "est", "in": "bundle", "flag": "flag", "jam": "attack", "status": "status",
+                "report": "report", "ctl": "start", "tap": "tap"}
+
+
+def kind_of_topic(topic: str) -> str | None:
+    """The record kind a nashnet key carries (``nashnet/r1/out/3`` -> ``est``), or None."""
+    parts = topic.split("/", 3)
+    if len(parts) < 3:
+        return None
+    if len(parts) == 4 and parts[2] == LOG_TOPIC:
+        return None
+    if len(parts) == 3 and parts[2] == LOG_TOPIC:
+        return "log"
+    return _KEY_TO_KIND.get(parts[2])
+
+
+# -- schemas -----------------------------------------------------------------------------------
+
+_BIN_AS_ARRAY = {
+    "x": {"type": "array", "items": {"type": "number"}, "minItems": 1,
+          "description": "x^j(k): the sender's estimate of the whole action profile (float64)"},
+    "psi_in": {"type": "array", "items": {"enum": [0, 1]}, "minItems": 1,
+               "description": "psi(j, m) as receiver j holds it, m = 1..N (1: step k from m missed)"},
+    "psi_out": {"type": "array", "items": {"enum": [0, -1]}, "minItems": 1,
+                "description": "-1 where j was told channel (m, j) is jammed, m = 1..N"},
+}
+
+
+def _json_def(kind: str) -> dict:
+    d = copy.deepcopy(wire.SCHEMA["$defs"][kind])
+    props = d["properties"]
+    for name, spec in _BIN_AS_ARRAY.items():
+        if name in props:
+            props[name] = copy.deepcopy(spec)
+    if kind == "bundle":  # the estimates inline (no $ref: Foxglove reads a schema's fields from it)
+        props["est"] = dict(props["est"], items=_json_def("est"))
+    for name in ("data",):
+        if name in props:
+            props[name] = {"type": "object",
+                           "description": "free map (plain values; bin values are written as base64 strings)"}
+    return d
+
+
+_SCHEMAS: dict[str, tuple[str, bytes]] = {}
+
+
+def schema_for(kind: str) -> tuple[str, bytes]:
+    """(schema name, JSON Schema bytes) of the JSON channels of record kind ``kind``, or of
+    ``raw`` (:data:`RAW_SCHEMA`) and ``log`` (:data:`LOG_SCHEMA`)."""
+    got = _SCHEMAS.get(kind)
+    if got is not None:
+        return got
+    if kind == "raw":
+        s = {"title": RAW_SCHEMA, "type": "object", "required": ["base64"], "additionalProperties": False,
+             "description": "a message that is not a well-formed nashnet record of its key's kind, byte for byte",
+             "properties": {"base64": {"type": "string", "contentEncoding": "base64",
+                                       "description": "the message bytes as they arrived"}}}
+        name = RAW_SCHEMA
+    elif kind == "log":
+        s = _LOG_JSONSCHEMA
+        name = LOG_SCHEMA
+    else:
+        s = _json_def(kind)
+        s["title"] = name = f"nashnet.{kind}"
+        s["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+        s["description"] = (f"nashnet wire v{wire.VERSION} '{kind}' record (docs/protocol.md), as JSON; "
+                            "the wire carries it as msgpack")
+    got = _SCHEMAS[kind] = (name, json.dumps(s, separators=(",", ":"), sort_keys=True).encode())
+    return got
+
+
+# foxglove.Log as Foxglove publishes it (https://docs.foxglove.dev/docs/sdk/schemas/log, the
+# jsonschema in foxglove/schemas): level 0 UNKNOWN, 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL
+_TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
+                                                           "nsec": {"type": "integer", "minimum": 0,
+                                                                    "maximum": 999999999}}}
+_LOG_JSONSCHEMA = {
+    "title": "foxglove.Log",
+    "description": "A log message",
+    "$comment": "Generated by https://github.com/foxglove/foxglove-sdk",
+    "type": "object",
+    "properties": {
+        "timestamp": dict(_TIME, description="Timestamp of log message"),
+        "level": {"title": "foxglove.LogLevel", "description": "Log level",
+                  "oneOf": [{"title": t, "const": i} for i, t in
+                            enumerate(("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"))]},
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+}
+
+
+# -- msgpack -> JSON ---------------------------------------------------------------------------
+
+_unpackb = msgpack.unpackb
+_dumps = json.JSONEncoder(ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode
+_loads = json.loads
+_EST_FIELDS = wire.Estimate._FIELDS
+_FIELDS = {k: frozenset(c._FIELDS) for k, c in wire.KINDS.items()}
+
+
+def _est_obj(obj: Any) -> dict | None:
+    if type(obj) is not dict or obj.get("kind") != "est" or len(obj) != len(_EST_FIELDS):
+        return None
+    xb, pin, pout = obj.get("x"), obj.get("psi_in"), obj.get("psi_out")
+    if type(xb) is not bytes or type(pin) is not bytes or type(pout) is not bytes or len(xb) & 7 or not xb:
+        return None
+    out = dict(obj)
+    out["x"] = struct.unpack(f"<{len(xb) >> 3}d", xb)
+    out["psi_in"] = list(pin)
+    out["psi_out"] = array("b", pout).tolist()
+    return out
+
+
+# The estimate's JSON, fast: the recorder writes ~10 of them a step (out/* and inside every
+# in/* bundle). Python's float repr is most of the cost, so an estimate's JSON is kept by its
+# bytes for a while: a bundle carries its estimates byte for byte as they went out on out/*,
+# which the recorder has just converted.
+_EST_ORDER = list(_EST_FIELDS)
+_EST_TPL = '{"v":%d,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%s,"x":[%s],"psi_in":%s,"psi_out":%s}'
+_EST_CACHE: dict[bytes, str] = {}
+_EST_CACHE_MAX = 8192
+_SMALL: dict[Any, str] = {}  # run ids and psi vectors: few distinct values
+_frepr = float.__repr__
+_isfinite = __import__("math").isfinite
+
+
+def _small(key: Any, make, arg: Any) -> str | None:
+    got = _SMALL.get(key, _SMALL)
+    if got is _SMALL:
+        if len(_SMALL) > 4096:
+            _SMALL.clear()
+        got = _SMALL[key] = make(arg)
+    return got
+
+
+def _psi_in(b: bytes) -> str | None:
+    return "[" + ",".join(map(str, b)) + "]" if not b.translate(None, b"\x00\x01") and b else None
+
+
+def _psi_out(b: bytes) -> str | None:
+    return "[" + ",".join(map(str, array("b", b))) + "]" if not b.translate(None, b"\x00\xff") and b else None
+
+
+def _est_str(obj: Any) -> str | None:
+    """An est map's JSON text, or None when it is not the protocol's est map (any doubt: None)."""
+    if type(obj) is not dict or list(obj) != _EST_ORDER or obj["kind"] != "est":
+        return None
+    v, run, st, src, k, t, xb = obj["v"], obj["run"], obj["stamp"], obj["from"], obj["k"], obj["t"], obj["x"]
+    if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
+            or type(src) is not int or type(k) is not int or type(t) is not float or not _isfinite(t)
+            or type(xb) is not bytes or not xb or len(xb) & 7):
+        return None
+    pin, pout = obj["psi_in"], obj["psi_out"]
+    if type(pin) is not bytes or type(pout) is not bytes:
+        return None
+    spin, spout = _small((0, pin), _psi_in, pin), _small((1, pout), _psi_out, pout)
+    if spin is None or spout is None:
+        return None
+    xs = struct.unpack(f"<{len(xb) >> 3}d", xb)
+    if not all(map(_isfinite, xs)):
+        return None
+    return _EST_TPL % (v, _small(run, _dumps, run), st, src, k, _frepr(t), ",".join(map(_frepr, xs)), spin, spout)
+
+
+def _est_bytes(data: bytes, obj: Any = None) -> str | None:
+    """The JSON of an est message's bytes, through the cache (keyed by the bytes: exact)."""
+    got = _EST_CACHE.get(data)
+    if got is None:
+        if obj is None:
+            try:
+                obj = _unpackb(data)
+            except Exception:
+                return None
+        if type(obj) is not dict or list(obj) != _EST_ORDER or type(obj["t"]) is not float or type(obj["v"]) is not int:
+            return None
+        got = _est_str(obj)
+        if got is not None:
+            if len(_EST_CACHE) >= _EST_CACHE_MAX:
+                _EST_CACHE.clear()
+            _EST_CACHE[data] = got
+    return got
+
+
+_BUNDLE_ORDER = ["v", "kind", "run", "stamp", "to", "k", "jam", "est"]
+_BUNDLE_TPL = '{"v":%d,"kind":"bundle","run":%s,"stamp":%d,"to":%d,"k":%d,"jam":[%s],"est":[%s]}'
+_EST_KEY = b"\xa3est"
+_PSI_OUT = b"\xa7psi_out\xc4"  # an est map's last key, then its bin8 value
+
+
+def _bundle_str(data: bytes) -> str | None:
+    """A bundle's JSON without decoding its estimates again: a bundle carries them byte for
+    byte as they went out on out/* (:meth:`nashnet.core.wire.Bundle.assemble`), where the
+    recorder has just converted them. The head is decoded on its own and must take exactly the
+    bytes before the ``est`` array; each item must be a cached estimate's bytes, the items
+    back to back up to the end: anything else (None) takes the general path."""
+    if not data or data[0] != 0x88:
+        return None
+    i = data.find(_EST_KEY, 1)
+    while i > 0:
+        if i + 4 < len(data) and 0x90 <= data[i + 4] <= 0x9F:
+            break
+        i = data.find(_EST_KEY, i + 1)
+    else:
+        return None
+    try:
+        head = _unpackb(b"\x87" + data[1:i])
+    except Exception:
+        return None
+    if type(head) is not dict or list(head) != _BUNDLE_ORDER[:-1] or head["kind"] != "bundle":
+        return None
+    n = data[i + 4] & 0x0F
+    pos, end = i + 5, len(data)
+    parts = []
+    get = _EST_CACHE.get
+    for _ in range(n):
+        j = data.find(_PSI_OUT, pos)
+        if j < 0 or j + 10 > end:
+            return None
+        stop = j + 10 + data[j + 9]
+        got = get(data[pos:stop])
+        if got is None:
+            return None
+        parts.append(got)
+        pos = stop
+    if pos != end:
+        return None
+    v, run, st, to, k, jam = head["v"], head["run"], head["stamp"], head["to"], head["k"], head["jam"]
+    if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
+            or type(to) is not int or type(k) is not int or type(jam) is not list
+            or not all(type(j) is int for j in jam)):
+        return None
+    return _BUNDLE_TPL % (v, _small(run, _dumps, run), st, to, k, ",".join(map(str, jam)), ",".join(parts))
+
+
+def _plain_ok(v: Any, depth: int = 0) -> bool:
+    """True when ``v`` (a free ``data`` value) is JSON as it is: no bin, no non-finite float."""
+    t = type(v)
+    if t is dict:
+        return depth < 32 and all(type(k) is str and _plain_ok(x, depth + 1) for k, x in v.items())
+    if t is list:
+        return depth < 32 and all(_plain_ok(x, depth + 1) for x in v)
+    if t is float:
+        return v == v and v not in (float("inf"), float("-inf"))
+    return v is None or t in (bool, int, str)
+
+
+def to_json(kind: str | None, data: bytes) -> bytes | None:
+    """The JSON of wire message ``data`` for a channel of record kind ``kind``, or None when it
+    is not a well-formed record of that kind (write it with :func:`raw_json` then)."""
+    if kind == "est":
+        got = _est_bytes(data)
+        if got is not None:
+            return got.encode()
+    elif kind == "bundle":
+        got = _bundle_str(data)
+        if got is not None:
+            return got.encode()
+    try:
+        obj = _unpackb(data)
+    except Exception:
+        return None
+    if kind == "bundle" and type(obj) is dict and type(obj.get("est")) is list:
+        for e in obj["est"]:  # bundles whose estimates were not seen on out/* (yet): cache them
+            if type(e) is dict:
+                _est_bytes(_packb(e), e)
+    if type(obj) is not dict or obj.get("kind") != kind or obj.keys() != _FIELDS.get(kind):
+        return None
+    if kind == "est":
+        obj = _est_obj(obj)
+        if obj is None:
+            return None
+    elif kind == "bundle":
+        items = obj.get("est")
+        if type(items) is not list:
+            return None
+        conv = [_est_obj(e) for e in items]
+        if any(e is None for e in conv):
+            return None
+        obj["est"] = conv
+    elif kind == "tap":
+        return None  # the recorder writes a tap's items, never the tap
+    elif "data" in obj and not _plain_ok(obj["data"]):
+        return None
+    st = obj.get("stamp")
+    if type(st) is not int or st < 0 or st >= 1 << 64:
+        return None
+    try:
+        return _dumps(obj).encode()
+    except (ValueError, TypeError):  # a non-finite float outside data, a bin value elsewhere
+        return None
+
+
+def raw_json(data: bytes) -> bytes:
+    return b'{"base64":"' + base64.b64encode(data) + b'"}'
+
+
+def raw_bytes(js: bytes) -> bytes:
+    return base64.b64decode(_loads(js)["base64"])
+
+
+# -- JSON -> msgpack ---------------------------------------------------------------------------
+
+_packb = msgpack.packb
+
+
+def _est_wire(obj: dict) -> dict:
+    x = obj["x"]
+    obj["x"] = struct.pack(f"<{len(x)}d", *x)
+    obj["psi_in"] = bytes(obj["psi_in"])
+    obj["psi_out"] = array("b", obj["psi_out"]).tobytes()
+    return obj
+
+
+def to_msgpack(kind: str | None, js: bytes) -> bytes:
+    """The wire bytes of a JSON record written by :func:`to_json` (the inverse)."""
+    obj = _loads(js)
+    if kind == "est":
+        _est_wire(obj)
+    elif kind == "bundle":
+        obj["est"] = [_est_wire(e) for e in obj["est"]]
+    return _packb(obj)
+
+
+# -- events as foxglove.Log --------------------------------------------------------------------
+
+def log_event(topic: str, data: bytes, log_time: int) -> bytes | None:
+    """A ``foxglove.Log`` message (JSON) for an attack or a report, or None for other messages."""
+    kind = kind_of_topic(topic)
+    if kind not in ("attack", "report"):
+        return None
+    try:
+        obj = _unpackb(data)
+    except Exception:
+        return None
+    if type(obj) is not dict:
+        return None
+    if kind == "attack":
+        edge = obj.get("edge")
+        if not (type(edge) is list and len(edge) == 2):
+            return None
+        verb = "jammed" if obj.get("on") else "restored"
+        msg = f"edge [{edge[0]}, {edge[1]}] (player {edge[0]} hears {edge[1]}) {verb} from step {obj.get('k')}, t = {obj.get('t')}"
+        level, name = (3 if obj.get("on") else 2), "jammer"
+    else:
+        d = obj.get("data") if type(obj.get("data")) is dict else {}
+        name = str(obj.get("from", "?"))
+        facts = ", ".join(f"{k} {d[k]}" for k in ("steps", "relative_error", "total") if k in d and not isinstance(d[k], (dict, list)))
+        msg = f"{name} reported" + (f": {facts}" if facts else "")
+        level = 2
+    t = obj.get("stamp") if type(obj.get("stamp")) is int else log_time
+    return _dumps({"timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}, "level": level,
+                   "message": msg, "name": name, "file": topic, "line": 0}).encode()
