@@ -591,6 +591,7 @@ class McapLog:
     derived_messages: int = 0  # messages on channels derived from others (foxglove.Log on P/log): not read
     undecodable: int = 0  # messages on a json channel whose JSON would not turn back into wire bytes
     encodings: dict[str, int] = field(default_factory=dict)  # message encoding -> channels
+    _channel_ids: set = field(default_factory=set, repr=False)
     error: str | None = None  # why reading stopped before a footer, if it did
     summary_messages: int | None = None  # message count in the summary (clean files)
     dropped_metadata: list[str] = field(default_factory=list)  # crafted or oversized fields, ignored
@@ -662,7 +663,9 @@ def _decoder(ch: Channel, schemas: Mapping[int, Schema], log: McapLog) -> Any:
     """How a channel's messages turn back into wire bytes: None (msgpack: as they are), a
     function (json: :func:`transcode.to_msgpack` for the kind, or the raw schema's base64), or
     ``_DERIVED`` (foxglove.Log: written beside the messages it tells of, not read back)."""
-    log.encodings[ch.message_encoding] = log.encodings.get(ch.message_encoding, 0) + 1
+    if ch.id not in log._channel_ids:  # a clean file repeats its channels in the summary
+        log._channel_ids.add(ch.id)
+        log.encodings[ch.message_encoding] = log.encodings.get(ch.message_encoding, 0) + 1
     if ch.message_encoding != transcode.JSON_ENCODING:
         return None
     sc = schemas.get(ch.schema_id)

@@ -12,9 +12,9 @@ object keeps the msgpack map's key order, floats print as Python's shortest roun
 and the bin fields (``x``: little-endian float64, ``psi_in`` / ``psi_out``: int8) are rebuilt
 from their arrays, so :func:`to_msgpack` of :func:`to_json` gives back the very bytes that came
 over the wire (tests/test_recorder_mcap.py checks it). What cannot be JSON (not msgpack, not a
-map of the kind its key carries, non-finite floats, ``bin`` values inside a free ``data`` map)
-is written on a second channel of the same topic with the ``nashnet.raw`` schema: the bytes in
-base64. Replay turns those back into the bytes too, and counts them as it counts every message.
+map of the kind its key carries, non-finite floats) is written on a second channel of the same
+topic with the ``nashnet.raw`` schema: the bytes in base64. A ``bin`` value inside a free
+``data`` map (a report's trajectory) is ``{"$bytes": base64}``. Replay turns those back into the bytes too, and counts them as it counts every message.
 
 Events also go out as Foxglove's well-known ``foxglove.Log`` (:func:`log_event`) on the
 ``P/log`` topic, so that Foxglove's Log panel lists the jammer's attacks and the reports.
@@ -94,7 +94,7 @@ def _json_def(kind: str) -> dict:
     for name in ("data",):
         if name in props:
             props[name] = {"type": "object",
-                           "description": "free map (plain values; bin values are written as base64 strings)"}
+                           "description": 'free map of plain values; a msgpack bin value is {"$bytes": base64}'}
     return d
 
 
@@ -292,16 +292,52 @@ def _bundle_str(data: bytes) -> str | None:
     return _BUNDLE_TPL % (v, _small(run, _dumps, run), st, to, k, ",".join(map(str, jam)), ",".join(parts))
 
 
-def _plain_ok(v: Any, depth: int = 0) -> bool:
-    """True when ``v`` (a free ``data`` value) is JSON as it is: no bin, no non-finite float."""
+class _NotJson(Exception):
+    pass
+
+
+_BYTES = "$bytes"  # a bin value inside a free data map, as JSON: {"$bytes": base64}
+_INF = (float("inf"), float("-inf"))
+
+
+def _data_json(v: Any, depth: int = 0) -> Any:
+    """A free ``data`` value as JSON: bin values as ``{"$bytes": base64}`` (the reports' float64
+    trajectories); a non-finite float, a non-str key, or a map that already looks like such a
+    bin value raises :class:`_NotJson` (the message is then written raw, byte for byte)."""
     t = type(v)
     if t is dict:
-        return depth < 32 and all(type(k) is str and _plain_ok(x, depth + 1) for k, x in v.items())
+        if depth > 32 or (len(v) == 1 and _BYTES in v):
+            raise _NotJson
+        out = {}
+        for k, x in v.items():
+            if type(k) is not str:
+                raise _NotJson
+            out[k] = _data_json(x, depth + 1)
+        return out
     if t is list:
-        return depth < 32 and all(_plain_ok(x, depth + 1) for x in v)
+        if depth > 32:
+            raise _NotJson
+        return [_data_json(x, depth + 1) for x in v]
+    if t is bytes:
+        return {_BYTES: base64.b64encode(v).decode()}
     if t is float:
-        return v == v and v not in (float("inf"), float("-inf"))
-    return v is None or t in (bool, int, str)
+        if v != v or v in _INF:
+            raise _NotJson
+        return v
+    if v is None or t in (bool, int, str):
+        return v
+    raise _NotJson
+
+
+def _data_wire(v: Any) -> Any:
+    t = type(v)
+    if t is dict:
+        if len(v) == 1 and type(v.get(_BYTES)) is str:
+            return base64.b64decode(v[_BYTES])
+        return {k: _data_wire(x) for k, x in v.items()}
+    if t is list:
+        return [_data_wire(x) for x in v]
+    return v
 
 
 def to_json(kind: str | None, data: bytes) -> bytes | None:
@@ -339,8 +375,11 @@ def to_json(kind: str | None, data: bytes) -> bytes | None:
         obj["est"] = conv
     elif kind == "tap":
         return None  # the recorder writes a tap's items, never the tap
-    elif "data" in obj and not _plain_ok(obj["data"]):
-        return None
+    elif "data" in obj:
+        try:
+            obj["data"] = _data_json(obj["data"])
+        except _NotJson:
+            return None
     st = obj.get("stamp")
     if type(st) is not int or st < 0 or st >= 1 << 64:
         return None
@@ -378,6 +417,8 @@ def to_msgpack(kind: str | None, js: bytes) -> bytes:
         _est_wire(obj)
     elif kind == "bundle":
         obj["est"] = [_est_wire(e) for e in obj["est"]]
+    elif "data" in obj:
+        obj["data"] = _data_wire(obj["data"])
     return _packb(obj)
 
 

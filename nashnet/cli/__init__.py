@@ -103,6 +103,12 @@ def cmd_replay(args) -> int:
     return replay.replay_main(args)
 
 
+def cmd_export(args) -> int:
+    from ..recorder import export
+
+    return export.export_main(args)
+
+
 def cmd_player(args) -> int:
     from ..agents import player
 
@@ -169,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, mod, attr, helptext, fn in [
         ("replay", "recorder.replay", "add_replay_args", "MCAP log to Rerun (viewer, or --save FILE.rrd)", cmd_replay),
+        ("export", "recorder.export", "add_export_args", "an MCAP log in another encoding (json | msgpack)", cmd_export),
         ("player", "agents.player", "add_player_args", "one player process", cmd_player),
         ("jammer", "attacker.jammer", "add_jammer_args", "the jammer process", cmd_jammer),
         ("recorder", "recorder.process", "add_recorder_args", "the recorder process", cmd_recorder),

@@ -1,0 +1,116 @@
+"""``nashnet export FILE.mcap --encoding json|msgpack [-o OUT]``: an MCAP log in the other encoding.
+
+Every message is read back to its wire bytes (:class:`mcap_log.McapLogReader`: clean or
+truncated files, either encoding) and written again by :class:`mcap_log.McapLogWriter` in the
+encoding asked for, with its topic, log time, publish time and per-channel order; the metadata
+records (but the ``counts`` record, which the writer writes anew from what it wrote) and the
+attachments are copied. So a file from before issue 22 (msgpack) becomes one Foxglove and
+Lichtblick decode, and ``--encoding msgpack`` gives the old format back, byte for byte in its
+messages.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from .mcap_log import COUNTS_METADATA, ENCODINGS, McapLogReader, McapLogWriter
+
+__all__ = ["export", "ExportResult", "add_export_args", "export_main"]
+
+
+@dataclass
+class ExportResult:
+    source: str
+    out: str
+    encoding: str
+    source_encodings: dict[str, int]  # message encoding -> channels, in the source
+    messages: int
+    raw_messages: int  # messages written on nashnet.raw channels (json: not a well-formed record)
+    source_closed_cleanly: bool
+    source_error: str | None
+    file_size: int
+    seconds: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def default_out(path: str, encoding: str) -> str:
+    stem = os.path.splitext(path)[0]
+    for enc in ENCODINGS:
+        if stem.endswith("." + enc):
+            stem = stem[: -len(enc) - 1]
+    return f"{stem}.{encoding}.mcap"
+
+
+def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLike | None = None) -> ExportResult:
+    """Write ``path``'s messages, metadata and attachments to ``out`` in ``encoding``."""
+    t0 = time.perf_counter()
+    path = os.fspath(path)
+    if encoding not in ENCODINGS:
+        raise ValueError(f"--encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
+    out = os.fspath(out) if out is not None else default_out(path, encoding)
+    if os.path.exists(out) and os.path.samefile(out, path):
+        raise ValueError(f"-o {out} is the input file: name another output file")
+    log = McapLogReader(path).read()
+    if log.error and log.recovered_bytes <= 8 and not log.messages:
+        raise ValueError(f"{path}: {log.error}")
+    md = {name: rec for name, rec in log.metadata.items() if name != COUNTS_METADATA}
+    w = McapLogWriter(out, md, log.attachments, encoding=encoding, flush_interval=3600)
+    try:
+        for topic, log_time, publish_time, _seq, data in log.messages:
+            w.write(topic, data, log_time, publish_time)
+    finally:
+        w.close()
+    return ExportResult(source=path, out=out, encoding=encoding, source_encodings=dict(log.encodings),
+                        messages=len(log.messages), raw_messages=getattr(w, "raw_messages", 0),
+                        source_closed_cleanly=log.closed_cleanly,
+                        source_error=None if log.closed_cleanly else log.error,
+                        file_size=os.path.getsize(out), seconds=time.perf_counter() - t0)
+
+
+def add_export_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("mcap", metavar="FILE.mcap", help="a nashnet MCAP log (json or msgpack, clean or truncated)")
+    parser.add_argument("--encoding", choices=list(ENCODINGS), default="json",
+                        help="json (default: what Foxglove, Lichtblick and MCAP readers decode) or msgpack "
+                             "(the wire's bytes, the format before 0.2)")
+    parser.add_argument("-o", "--out", metavar="OUT.mcap", help="output file (default: FILE.<encoding>.mcap beside it)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    return parser
+
+
+def export_main(args: argparse.Namespace) -> int:
+    try:
+        res = export(args.mcap, args.encoding, args.out)
+    except (OSError, ValueError) as e:
+        msg = str(e) if isinstance(e, ValueError) else f"{getattr(e, 'filename', None) or args.mcap}: {e.strerror or e}"
+        if args.json:
+            print(json.dumps({"ok": False, "problems": [msg]}))
+        print(f"nashnet export: error: {msg}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(dict(res.as_dict(), ok=True), sort_keys=True))
+    else:
+        src = ", ".join(f"{n} {e}" for e, n in sorted(res.source_encodings.items())) or "no"
+        print(f"{res.source} ({src} channels) -> {res.out}: {res.messages} messages in {res.encoding}, "
+              f"{res.file_size} bytes, {res.seconds:.2f} s"
+              + (f"; {res.raw_messages} not well-formed, kept as nashnet.raw (base64)" if res.raw_messages else ""))
+        if not res.source_closed_cleanly:
+            print(f"  the source was not closed cleanly ({res.source_error}): exported what it holds")
+    return 0 if res.source_closed_cleanly else 3
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nashnet export", description="An MCAP log in another message encoding.")
+    add_export_args(parser)
+    return export_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
