@@ -263,6 +263,21 @@ class _Writer(threading.Thread):
         self.drain_all()
 
 
+class _Fanout:
+    """The writer thread's one sink: the live Rerun view (or None) and the live Foxglove one."""
+
+    def __init__(self, rerun: Any, foxglove: Any) -> None:
+        self.rerun, self.foxglove = rerun, foxglove
+
+    def feed(self, batch: list) -> None:
+        if self.rerun is not None:
+            self.rerun.feed(batch)
+        try:
+            self.foxglove.feed(batch)
+        except Exception as e:  # a live view is best-effort; the MCAP is the record
+            self.foxglove.error = repr(e)
+
+
 async def run_recorder(
     session: zenoh.Session,
     keys: Keys,
@@ -293,6 +308,9 @@ async def run_recorder(
     metadata:   MCAP metadata records {name: {key: str}} (see :func:`mcap_log.run_metadata`),
                 written at once; ``attachments``: files / (name, bytes[, media type]) to attach.
     rerun_sink: a started :class:`nashnet.recorder.live.LiveSink` (or None); it is closed here.
+    foxglove:   a :class:`nashnet.recorder.foxglove_live.FoxgloveSink` (or None): the live Foxglove
+                WebSocket server, fed the same messages; it is stopped here (stats in the report).
+    encoding:   the MCAP's message encoding, ``json`` (default) or ``msgpack`` (mcap_log.ENCODINGS).
     stop:       set it to stop early (the file is still closed cleanly).
     timeout:    give up waiting for reports after this many seconds (None: never).
     idle_timeout: stop when nothing has arrived for this long (None: never).
@@ -314,6 +332,8 @@ async def run_recorder(
     writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync,
                            encoding=encoding)
     writer.count_only = os.environ.get("NASHNET_RECORDER_COUNT_ONLY") == "1"
+    if foxglove is not None:  # the live Foxglove view is fed beside the live Rerun one
+        rerun_sink = _Fanout(rerun_sink, foxglove)
     if feed not in ("direct", "tap"):
         writer.close()
         raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
@@ -370,6 +390,8 @@ async def run_recorder(
         "error": None if wt.error is None else repr(wt.error),
         "feed": feed,
         **({"tap": wt.tap_stats()} if feed == "tap" else {}),
+        # the run is over: the live Foxglove server stops, and says what it served
+        **({"foxglove": foxglove.close()} if foxglove is not None else {}),
     }
     if publish_report:
         report = wire.Report(keys.run, ROLE, data).encode()
@@ -390,6 +412,8 @@ async def run_recorder(
             pass
     wt.drain_all()
     live_stats = None
+    if foxglove is not None:
+        rerun_sink = rerun_sink.rerun
     if rerun_sink is not None:
         try:
             live_stats = rerun_sink.close()
@@ -466,6 +490,13 @@ def add_recorder_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
                              "jammer's mirror (start the jammer with --tap), which spares every hot put a "
                              "second destination")
     parser.add_argument("--fsync", action="store_true", help="fsync at every flush (survive power loss too)")
+    env_fox = os.environ.get("NASHNET_RECORD_FOXGLOVE")  # how `nashnet run --foxglove PORT` asks its recorder
+    parser.add_argument("--foxglove", nargs="?", type=int, const=8765,
+                        default=int(env_fox) if env_fox and env_fox.isdigit() else None, metavar="PORT",
+                        help="serve the run live to Foxglove / Lichtblick over a Foxglove WebSocket server "
+                             "(foxglove-sdk) on PORT (default 8765; 0: any free port)")
+    parser.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
+                        help="interface of the Foxglove server (default 127.0.0.1)")
     parser.add_argument("--encoding", choices=["json", "msgpack"], default=os.environ.get("NASHNET_RECORD_ENCODING", "json"),
                         help="the MCAP's message encoding: json (default; a JSON Schema per record kind, what Foxglove, "
                              "Lichtblick and MCAP readers decode) or msgpack (the wire's bytes, the format before 0.2; "
@@ -564,6 +595,24 @@ def recorder_main(args: argparse.Namespace) -> int:
             target = os.path.splitext(args.out)[0] + ".rrd"
         md, atts = _load_metadata(args)
         conf = config_from_args(args)
+        if args.foxglove is not None:
+            from .foxglove_live import available
+
+            why = available()
+            if why:
+                raise ValueError(f"--foxglove: {why}")
+            if not 0 <= args.foxglove <= 65535:
+                raise ValueError(f"--foxglove {args.foxglove}: a port is 0..65535")
+            from .foxglove_live import FoxgloveSink
+
+            try:
+                fox = FoxgloveSink(args.foxglove, args.foxglove_host, run=args.run)
+            except Exception as e:  # the port in use, an address not of this host
+                raise ValueError(f"--foxglove {args.foxglove}: the Foxglove server did not start on "
+                                 f"{args.foxglove_host}:{args.foxglove} ({e}); pick another port, or 0 for any") from None
+            print(f"recorder: Foxglove WebSocket server on ws://{fox.host}:{fox.port}", file=sys.stderr, flush=True)
+        else:
+            fox = None
     except (ValueError, OSError) as e:
         print(f"nashnet recorder: {e}", file=sys.stderr)
         return 2
@@ -586,7 +635,7 @@ def recorder_main(args: argparse.Namespace) -> int:
             return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
                                       timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
                                       flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
-                                      feed=args.feed, encoding=args.encoding)
+                                      feed=args.feed, encoding=args.encoding, foxglove=fox)
         finally:
             session.close()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -18,6 +19,9 @@ def add_run_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--rerun", default="save" if demo else "none",
                    help="live Rerun: none | spawn | save (FILE.rrd beside the MCAP) | connect URL")
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+                   help="live view in Foxglove / Lichtblick: the recorder serves the run's channels over a "
+                        "Foxglove WebSocket server on 127.0.0.1:PORT (default 8765; needs foxglove-sdk)")
     p.add_argument("--port", type=int, help="the launcher's seed port on 127.0.0.1 (default: a free one)")
     p.add_argument("--insecure", action="store_true",
                    help="no per-run certificates and no access control: anyone who reaches the run's "
@@ -101,8 +105,31 @@ def _fail(args, command: str, problem: str, code: int) -> int:
     return code
 
 
+def _foxglove(args, command: str) -> int | None:
+    """``--foxglove PORT``: the recorder (a child) is asked through its environment; an exit code
+    if the request cannot be met."""
+    if args.foxglove is None:
+        return None
+    from ..recorder.foxglove_live import available
+
+    why = ("it is served by the recorder: drop --no-record" if args.no_record else
+           "with --attach the recorder runs elsewhere: start it with `nashnet recorder --foxglove PORT`"
+           if getattr(args, "attach", False) else available())
+    if not why and not 0 < args.foxglove <= 65535:
+        why = f"{args.foxglove} is not a port (1..65535)"
+    if why:
+        return _fail(args, command, f"--foxglove: {why}", 2)
+    os.environ["NASHNET_RECORD_FOXGLOVE"] = str(args.foxglove)
+    if not args.json:
+        print(f"Foxglove: ws://127.0.0.1:{args.foxglove} (in Foxglove or Lichtblick: Open connection, "
+              "Foxglove WebSocket)", flush=True)
+    return None
+
+
 def run_main(args) -> int:
     sc = _apply_overrides(_scenario(args.scenario), args)
+    if (code := _foxglove(args, "run")) is not None:
+        return code
     zc = None
     if args.attach:
         if not args.run_id:
@@ -138,6 +165,8 @@ def demo_main(args) -> int:
     from ..core import scenario as scn
 
     sc = scn.load(scn.bundled("energy"))
+    if (code := _foxglove(args, "demo")) is not None:
+        return code
     try:
         res = run(sc, out_dir=args.out, record=not args.no_record, rerun="none", tol=args.tol,
                   timeout=args.timeout, progress=not args.json, compare_baseline=not args.no_baseline,
