@@ -33,6 +33,7 @@ information flows, from j to i.
 from __future__ import annotations
 
 import json
+import os
 import re
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -110,6 +111,9 @@ class RunInfo:
     edges: list[tuple[int, int]] | None = None
     step: float | None = None  # h
     scenario: str | None = None
+    raw: dict | None = None  # the scenario file's tables (TOML, or JSON as `nashnet run` writes it)
+    path: str | None = None  # where the scenario file was
+    algorithm: dict | None = None  # the metadata's algorithm record (values JSON or strings)
 
     @classmethod
     def from_metadata(cls, md: Mapping[str, Mapping[str, str]]) -> RunInfo:
@@ -117,16 +121,23 @@ class RunInfo:
         scen = None
         if "scenario" in md and md["scenario"].get("toml"):
             info.scenario = md["scenario"]["toml"]
+            info.path = md["scenario"].get("path")
             try:
                 scen = tomllib.loads(info.scenario)
             except Exception:
-                scen = None
+                try:  # `nashnet run` hands its recorder the scenario as JSON
+                    scen = json.loads(info.scenario)
+                except Exception:
+                    scen = None
+            info.raw = scen if isinstance(scen, dict) else None
+            scen = info.raw
         run = md.get("run", {})
         info.run = run.get("run") or run.get("id")
         info.name = run.get("name")
         alg = dict(md.get("algorithm", {}))
         if not alg and scen:
             alg = {k: str(v) for k, v in scen.get("algorithm", {}).items()}
+        info.algorithm = dict(alg)
         info.kind = alg.get("kind") or (scen or {}).get("algorithm", {}).get("kind")
         for key in ("step", "h"):
             if key in alg:
@@ -162,6 +173,41 @@ class RunInfo:
     @property
     def display_name(self) -> str:
         return self.name or self.kind or self.run or "run"
+
+    def properties(self) -> dict[str, Any]:
+        """The run's facts as Rerun recording properties (``rr.send_property``): scenario, law,
+        switching (when the scenario says), kappa, seed, N, step, attack kind, run id; what is
+        not known is left out."""
+        raw = self.raw or {}
+        alg = {}
+        for k, v in (self.algorithm or {}).items():  # the metadata record's strings, then the file's values
+            try:
+                alg[k] = json.loads(v) if isinstance(v, str) else v
+            except ValueError:
+                alg[k] = v
+        if isinstance(raw.get("algorithm"), dict):
+            alg.update(raw["algorithm"])
+        att = raw.get("attack", {}) if isinstance(raw.get("attack"), dict) else {}
+        law = self.kind or alg.get("kind")
+        if law == "baseline" and alg.get("on_loss"):
+            law = f"baseline/{alg['on_loss']}"
+        name = raw.get("name") if isinstance(raw.get("name"), str) else None
+        if name is None and self.path:
+            name = os.path.splitext(os.path.basename(self.path))[0]
+        props = {"scenario": name, "law": law, "switching": alg.get("switching"), "kappa": alg.get("kappa"),
+                 "seed": att.get("seed"), "N": self.n_players, "step": self.step if self.step is not None else alg.get("step"),
+                 "attack": att.get("kind"), "run_id": self.run}
+        return {k: v for k, v in props.items() if isinstance(v, (str, int, float)) and not isinstance(v, bool)}
+
+
+def send_run_properties(rec: rr.RecordingStream, name: str, info: RunInfo) -> dict[str, Any]:
+    """``rr.send_property(name, ...)``: each run in a recording keeps its own properties under its
+    name (``resilient``, ``baseline``, ...), so a recording of several runs, and a set of .rrd
+    files of a sweep, can be told apart and queried by them. Returns what was sent."""
+    props = info.properties()
+    if props:
+        rec.send_property(name, rr.AnyValues(**props))
+    return props
 
 
 class _Series:

@@ -17,6 +17,7 @@ Targets (``--rerun``): ``none``; ``spawn`` (start a viewer; needs a screen); ``s
 from __future__ import annotations
 
 import os
+import sys
 
 import collections
 import threading
@@ -76,6 +77,12 @@ def open_recording(mode: str, target: str | None, blueprint: Any, *, application
         rec.connect_grpc(target, default_blueprint=blueprint)
     elif mode == "spawn":
         rec.spawn(default_blueprint=blueprint)
+    elif mode == "stdout":  # `nashnet replay --stdout | rerun -`
+        rec.stdout(default_blueprint=blueprint)
+    elif mode == "serve":  # a gRPC server and the web viewer on it (rr.script_setup's --serve)
+        url = rec.serve_grpc(default_blueprint=blueprint)
+        rr.serve_web_viewer(web_port=9090, open_browser=False, connect_to=url)
+        print(f"Rerun: serving {url}; web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)", file=sys.stderr)
     else:
         raise ValueError(f"unknown rerun mode {mode!r}")
     return rec
@@ -119,6 +126,11 @@ class LiveSink:
         self.rec = open_recording(self.mode, self.target, bp, application_id=self.application_id,
                                   recording_id=self.info.run)
         self.entities = RunEntities(self.rec, self.info, self.name)
+        from .entities import send_run_properties
+
+        self.properties = send_run_properties(self.rec, self.name, self.info)
+        self.rec.send_recording_name(" ".join(str(v) for v in (self.properties.get("scenario"), self.name,
+                                                                 self.info.run) if v))
         self._thread = threading.Thread(target=self._loop, name="nashnet-live-rerun", daemon=True)
         self._thread.start()
         return self

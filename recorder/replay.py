@@ -23,7 +23,7 @@ from typing import Any
 import rerun as rr
 
 from .blueprint import default_blueprint
-from .entities import RunEntities, RunInfo, entity_name
+from .entities import RunEntities, RunInfo, entity_name, send_run_properties
 from .live import open_recording
 from .mcap_log import McapLogReader, check, format_check
 
@@ -92,6 +92,8 @@ def replay(
     names: Sequence[str] | None = None,
     application_id: str = "nashnet",
     recording_id: str | None = None,
+    serve: bool = False,
+    stdout: bool = False,
 ) -> ReplayResult:
     """Turn one or more MCAP logs into one Rerun recording.
 
@@ -119,7 +121,11 @@ def replay(
     spans = [s for s in (_t_span(log) for log in logs) if s is not None]
     t_range = (min(s[0] for s in spans), max(s[1] for s in spans)) if spans else None
     bp = default_blueprint([(nm, info.n_players or 0) for nm, info in zip(run_names, infos)], t_range=t_range)
-    if save is not None:
+    if stdout:
+        mode, target = "stdout", None
+    elif serve:
+        mode, target = "serve", None
+    elif save is not None:
         mode, target = "save", os.fspath(save)
     elif connect is not None:
         mode, target = "connect", connect
@@ -131,7 +137,11 @@ def replay(
                          recording_id=recording_id or (infos[0].run if len(infos) == 1 else None))
     runs: list[ReplayedRun] = []
     try:
-        for name, info, log in zip(run_names, infos, logs):
+        props = [send_run_properties(rec, name, info) for name, info in zip(run_names, infos)]
+        scen = sorted({p["scenario"] for p in props if p.get("scenario")})
+        rec.send_recording_name(" ".join(scen + [" vs ".join(run_names)]
+                                         + ([infos[0].run] if len(infos) == 1 and infos[0].run else [])))
+        for name, info, log, prop in zip(run_names, infos, logs, props):
             ents = RunEntities(rec, info, name)
             if info.scenario:
                 rec.log(f"{ents.p['root']}/scenario", rr.TextDocument(info.scenario, media_type="text/plain"), static=True)
@@ -151,11 +161,12 @@ def replay(
                                     closed_cleanly=log.closed_cleanly, file_size=log.file_size,
                                     recovered_bytes=log.recovered_bytes, messages=len(log.messages),
                                     chunks=log.chunks, bad_chunks=log.bad_chunks,
-                                    read_error=None if log.closed_cleanly else log.error, stats=stats))
+                                    read_error=None if log.closed_cleanly else log.error,
+                                    stats=dict(stats, properties=prop)))
             log.messages = []  # free memory before the next file
     finally:
         rec.flush()
-        if mode != "none":
+        if mode not in ("none", "serve"):  # a server keeps serving: replay_main waits for Ctrl-C
             rec.disconnect()
     return ReplayResult(runs=runs, rrd=target if mode == "save" else None, target=mode,
                         seconds=time.perf_counter() - t0, read_seconds=read_s)
@@ -192,9 +203,15 @@ def _guess_players(log) -> int | None:
 
 def add_replay_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("mcap", nargs="+", metavar="FILE.mcap", help="MCAP log(s); several files are overlaid as named runs")
-    parser.add_argument("--save", metavar="FILE.rrd", help="write a Rerun .rrd file instead of opening a viewer")
-    parser.add_argument("--connect", metavar="URL", help="send to a running Rerun viewer/server (e.g. rerun+http://127.0.0.1:9876/proxy)")
-    parser.add_argument("--no-spawn", action="store_true", help="do not start a viewer (only decode and summarise)")
+    # Rerun's own script flags (--headless, --connect, --serve, --url, --save, --stdout), as every
+    # Rerun example has them; --connect also takes the URL itself, as before, and --no-spawn stays
+    # as the old name of --headless
+    rr.script_add_args(parser)
+    parser._handle_conflict_resolve(None, [("--connect", parser._option_string_actions["--connect"])])
+    parser.add_argument("--connect", nargs="?", const="", default=None, metavar="URL",
+                        help="send to a running Rerun viewer/server (default URL: --url, else Rerun's "
+                             "rerun+http://127.0.0.1:9876/proxy)")
+    parser.add_argument("--no-spawn", dest="headless", action="store_true", help="the same as --headless")
     parser.add_argument("--name", action="append", default=None, metavar="NAME",
                         help="name of each run, in file order (default: the algorithm kind in the metadata)")
     parser.add_argument("--check", action="store_true",
@@ -213,6 +230,9 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
         pct = 100.0 * r.recovered_bytes / r.file_size if r.file_size else 0.0
         lines.append(f"  NOT closed cleanly: recovered {r.messages} messages from {r.recovered_bytes} of "
                      f"{r.file_size} bytes ({pct:.1f}%) in {r.chunks} complete chunks; {r.read_error}")
+    props = st.get("properties") or {}
+    if props:
+        lines.append("  properties: " + ", ".join(f"{k} {v}" for k, v in props.items()))
     kinds = ", ".join(f"{k} {n}" for k, n in st.get("by_kind", {}).items())
     lines.append(f"  by kind: {kinds or '-'}")
     steps = st.get("steps", {})
@@ -259,7 +279,10 @@ def replay_main(args: argparse.Namespace) -> int:
                 print(format_check(info) if "channels" in info else f"{info['path']}: {info['error']}")
         return code
     try:
-        res = replay(args.mcap, save=args.save, spawn=not args.no_spawn, connect=args.connect, names=args.name)
+        connect = args.connect if args.connect else (args.url or "rerun+http://127.0.0.1:9876/proxy"
+                                                     if args.connect is not None else None)
+        res = replay(args.mcap, save=args.save, spawn=not args.headless, connect=connect, names=args.name,
+                     serve=args.serve, stdout=args.stdout)
     except (OSError, ValueError) as e:
         if args.json:
             print(json.dumps({"error": str(e)}))
@@ -268,15 +291,23 @@ def replay_main(args: argparse.Namespace) -> int:
         return 1
     # a replay that lost messages (truncated file, corrupt chunks) is not a success
     code = 3 if any(not r.closed_cleanly or r.bad_chunks for r in res.runs) else 0
+    out = sys.stderr if args.stdout else sys.stdout  # with --stdout, stdout is the .rrd stream
     if args.json:
-        print(json.dumps(res.as_dict(), sort_keys=True))
+        print(json.dumps(res.as_dict(), sort_keys=True), file=out)
         return code
     for r in res.runs:
-        print("\n".join(_fmt_run(r)))
+        print("\n".join(_fmt_run(r)), file=out)
     where = {"save": f"saved to {res.rrd}", "connect": f"sent to {args.connect}", "spawn": "sent to a new viewer",
-             "none": "nothing sent (--no-spawn)"}[res.target]
+             "serve": "served (gRPC and web viewer) until Ctrl-C", "stdout": "written to stdout",
+             "none": "nothing sent (--headless)"}[res.target]
     print(f"replayed {sum(r.messages for r in res.runs)} messages in {res.seconds:.2f} s "
-          f"(reading {res.read_seconds:.2f} s); {where}")
+          f"(reading {res.read_seconds:.2f} s); {where}", file=out)
+    if res.target == "serve":
+        try:
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
     if code:
         print("nashnet replay: messages were lost (see above): exit 3", file=sys.stderr)
     return code

@@ -176,7 +176,8 @@ def _est_obj(obj: Any) -> dict | None:
 # bytes for a while: a bundle carries its estimates byte for byte as they went out on out/*,
 # which the recorder has just converted.
 _EST_ORDER = list(_EST_FIELDS)
-_EST_TPL = '{"v":%d,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%s,"x":[%s],"psi_in":%s,"psi_out":%s}'
+_EST_TPL = '{"v":%d,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%r,"x":[%s],"psi_in":%s,"psi_out":%s}'
+_EST_TPLS: dict[int, str] = {}
 _EST_CACHE: dict[bytes, str] = {}
 _EST_CACHE_MAX = 8192
 _SMALL: dict[Any, str] = {}  # run ids and psi vectors: few distinct values
@@ -216,10 +217,14 @@ def _est_str(obj: Any) -> str | None:
     spin, spout = _small((0, pin), _psi_in, pin), _small((1, pout), _psi_out, pout)
     if spin is None or spout is None:
         return None
-    xs = struct.unpack(f"<{len(xb) >> 3}d", xb)
+    n = len(xb) >> 3
+    xs = struct.unpack(f"<{n}d", xb)
     if not all(map(_isfinite, xs)):
         return None
-    return _EST_TPL % (v, _small(run, _dumps, run), st, src, k, _frepr(t), ",".join(map(_frepr, xs)), spin, spout)
+    tpl = _EST_TPLS.get(n)
+    if tpl is None:  # one % for the whole record: the floats by %r, Python's shortest round trip
+        tpl = _EST_TPLS[n] = _EST_TPL.replace("[%s]", "[" + ",".join(["%r"] * n) + "]")
+    return tpl % (v, _small(run, _dumps, run), st, src, k, t, *xs, spin, spout)
 
 
 def _est_bytes(data: bytes, obj: Any = None) -> str | None:

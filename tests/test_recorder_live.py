@@ -76,12 +76,17 @@ def test_recorder_streams_live_to_rrd(tmp_path, rerun_env):
     from rerun.chunk import RrdReader
 
     rows: dict[str, list] = {}
+    props = {}
     for c in RrdReader(str(rrd)).stream().to_chunks():
+        if c.entity_path == "/__properties/resilient":  # the run's properties (rr.send_property)
+            rb = c.to_record_batch()
+            props = {n: rb.column(n).to_pylist()[0][0] for n in rb.schema.names if not n.startswith("rerun.")}
         if c.is_static:
             continue
         rb = c.to_record_batch()
         if "Scalars:scalars" in rb.schema.names:
             rows.setdefault(c.entity_path, []).extend(zip(rb.column("step").to_pylist(), rb.column("Scalars:scalars").to_pylist()))
+    assert props == {"law": "resilient", "kappa": 10, "N": 5, "step": srun.h, "run_id": run}
     final = srun.final_estimates()
     for j in range(1, 6):
         est = sorted(rows[f"/resilient/estimates/p{j}"])

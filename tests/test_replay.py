@@ -192,3 +192,36 @@ def test_rejected_and_late_messages_become_events(tmp_path, rerun_home):
     assert any(t.startswith("late: player/2 got 3 messages from player 1") for t in texts)
     assert any(t.startswith("rejected: player/2 rejected 2 messages") for t in texts)
     assert sum(t.startswith("rejected message on ") for t in texts) == 2
+
+
+def test_replay_keeps_each_runs_rerun_properties_side_by_side(tmp_path, rerun_home):
+    """Two runs, one in today's JSON MCAP and one in the msgpack format before it, replayed into
+    one recording: each keeps its own properties (rr.send_property under the run's name), which
+    `rerun rrd print` lists and the .rrd holds with their values."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    ra, rb = SyntheticRun(steps=40, kind="resilient"), SyntheticRun(steps=40, kind="baseline")
+    rb.run = "synth-b"
+    for path, run, enc in ((a, ra, "json"), (b, rb, "msgpack")):
+        with ml.McapLogWriter(path, run.metadata(), encoding=enc) as w:
+            for key, data, t in run.messages():
+                w.write(key, data, t)
+    assert ml.read_log(a).encodings == {"json": len(ml.read_log(a).counts) + 1}  # + the foxglove.Log channel
+    assert ml.read_log(b).encodings == {"msgpack": len(ml.read_log(b).counts)}
+    rrd = tmp_path / "ab.rrd"
+    res = replay([a, b], save=rrd)
+    assert [r.stats["properties"]["law"] for r in res.runs] == ["resilient", "baseline"]
+    _verify(rrd, rerun_home)
+    p = subprocess.run([RERUN, "rrd", "print", str(rrd)], env=rerun_home, capture_output=True, text=True,
+                       timeout=120, start_new_session=True)
+    assert p.returncode == 0, p.stderr
+    for name in ("resilient", "baseline"):
+        line = next(x for x in p.stdout.splitlines() if f"/__properties/{name} " in x)
+        assert all(c in line for c in ("law", "kappa", "N", "run_id", "step")), line
+    props = {}
+    for path, chunks in _entities(rrd).items():
+        if path.startswith("/__properties/"):
+            rb_ = chunks[0].to_record_batch()
+            props[path] = {n: rb_.column(n).to_pylist()[0][0] for n in rb_.schema.names if not n.startswith("rerun.")}
+    assert props["/__properties/resilient"] == {"law": "resilient", "kappa": 10, "N": ra.N, "step": ra.h,
+                                                "run_id": ra.run}
+    assert props["/__properties/baseline"]["law"] == "baseline" and props["/__properties/baseline"]["run_id"] == "synth-b"
