@@ -949,6 +949,9 @@ def format_check(info: Mapping[str, Any]) -> str:
     if info.get("error") and not info["closed_cleanly"]:
         lines.append(f"  stopped: {info['error']}")
     lines.append(f"  metadata: {', '.join(info['metadata']) or '-'}; attachments: {', '.join(info['attachments']) or '-'}")
+    if info.get("encodings"):
+        lines.append("  message encoding: " + ", ".join(f"{e} ({n} channels)" for e, n in info["encodings"].items())
+                     + (f"; {info['derived_messages']} foxglove.Log lines beside them" if info.get("derived_messages") else ""))
     width = max((len(t) for t in info["channels"]), default=0)
     for topic, n in info["channels"].items():
         lines.append(f"  {topic:<{width}}  {n}")

@@ -1,0 +1,121 @@
+"""What recording costs a lockstep run's step rate, per MCAP encoding, in interleaved rounds.
+
+Each round runs the same N-player attack scenario three times, one after the other: without
+the recorder, with it writing JSON (the default since issue 22), with it writing msgpack (the
+format before; NASHNET_RECORD_ENCODING=msgpack). Rates are the slowest player's; ratios are to
+the no-recorder run of the same round, so the load of other work on the machine cancels out
+as far as it is steady over a round.
+
+    python bench/bench_record_cost.py [--players 5] [--steps 3000] [--rounds 4] [--json]
+    python bench/bench_record_cost.py --writer     # the MCAP writer alone, CPU per step and encoding
+
+The step rate on a shared machine swings more between runs than recording costs; ``--writer``
+measures what the encodings cost the recorder's writer thread (process CPU time, in-process,
+the jammer's tap batches of a lockstep run at N players: N estimates and N bundles a step).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_floor import nashnet_rate  # noqa: E402
+
+
+def with_encoding(enc: str | None, fn):
+    old = os.environ.get("NASHNET_RECORD_ENCODING")
+    if enc is None:
+        os.environ.pop("NASHNET_RECORD_ENCODING", None)
+    else:
+        os.environ["NASHNET_RECORD_ENCODING"] = enc
+    try:
+        return fn()
+    finally:
+        if old is None:
+            os.environ.pop("NASHNET_RECORD_ENCODING", None)
+        else:
+            os.environ["NASHNET_RECORD_ENCODING"] = old
+
+
+def writer_cpu(N: int, steps: int, rounds: int) -> dict:
+    import time
+
+    import numpy as np
+
+    from nashnet.core import wire
+    from nashnet.recorder import mcap_log as ml, transcode as tc
+
+    run, prefix = "b1", "nashnet/b1"
+    edges = [(i % N + 1, i) for i in range(1, N + 1)] + [(1, 2)]  # a cycle and one more edge
+    rng = np.random.default_rng(1)
+    items, t = [], time.time_ns()
+    for k in range(steps):
+        ests = {}
+        for j in range(1, N + 1):
+            ests[j] = e = wire.Estimate(run, j, k, k * 0.01, rng.standard_normal(N), np.zeros(N, np.int8),
+                                        np.zeros(N, np.int8), stamp=t).encode()
+            items.append((f"{prefix}/out/{j}", e, t))
+            t += 1000
+        for i in range(1, N + 1):
+            b = wire.Bundle.assemble(run, i, k, [ests[j] for a, j in edges if a == i], [], stamp=t)
+            items.append((f"{prefix}/in/{i}", b, t))
+            t += 1000
+    batches = [items[i:i + 200] for i in range(0, len(items), 200)]
+    out = {}
+    tmp = tempfile.mkdtemp(prefix="nashnet-bench-")
+    for rnd in range(rounds):
+        for enc in ("msgpack", "json"):
+            tc._EST_CACHE.clear()
+            with ml.McapLogWriter(os.path.join(tmp, f"w-{enc}.mcap"), encoding=enc) as w:
+                c0 = time.process_time()
+                for b in batches:
+                    w.write_many(b)
+                cpu = time.process_time() - c0
+            out.setdefault(enc, []).append(round(cpu / steps * 1e6, 1))
+            print(f"round {rnd + 1} writer {enc:<8} {cpu / steps * 1e6:6.1f} us CPU a step "
+                  f"({cpu / len(items) * 1e6:.2f} us a message)", flush=True)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--players", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--writer", action="store_true", help="only the MCAP writer, in-process, per encoding")
+    a = ap.parse_args()
+    if a.writer:
+        res = writer_cpu(a.players, a.steps, a.rounds)
+        for enc, v in res.items():
+            print(f"writer {enc:<8} us CPU a step: {' / '.join(map(str, v))} (median {statistics.median(v)})")
+        if a.json:
+            print(json.dumps({"N": a.players, "steps": a.steps, "writer_us_per_step": res}))
+        return
+    out = tempfile.mkdtemp(prefix="nashnet-bench-")
+    N, steps = a.players, a.steps
+    variants = [("no recorder", None, False), ("MCAP json", "json", True), ("MCAP msgpack", "msgpack", True)]
+    rows: dict[str, list[float]] = {v[0]: [] for v in variants}
+    for rnd in range(a.rounds):
+        for name, enc, record in variants:
+            r = with_encoding(enc, lambda: nashnet_rate(N, steps, True, record, out))
+            rows[name].append(r["steps_per_s"])
+            print(f"round {rnd + 1} N={N} {name:<13} {r['steps_per_s']:>7.0f} steps/s", flush=True)
+    base = rows["no recorder"]
+    summary = {}
+    for name, rates in rows.items():
+        ratios = [x / b for x, b in zip(rates, base)]
+        summary[name] = {"steps_per_s": [round(x) for x in rates], "ratio": [round(x, 2) for x in ratios],
+                         "median_ratio": round(statistics.median(ratios), 2)}
+        print(f"{name:<13} {' / '.join(str(round(x)) for x in rates):>28} steps/s   x no recorder "
+              f"{' / '.join(f'{x:.2f}' for x in ratios)} (median {statistics.median(ratios):.2f})")
+    if a.json:
+        print(json.dumps({"N": N, "steps": steps, **summary}))
+
+
+if __name__ == "__main__":
+    main()
