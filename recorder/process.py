@@ -94,7 +94,7 @@ def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": sys.version.split()[0]}
-    for pkg in ("nashnet", "eclipse-zenoh", "mcap", "rerun-sdk", "msgpack", "numpy", "zstandard"):
+    for pkg in ("nashnet", "eclipse-zenoh", "mcap", "rerun-sdk", "msgpack", "numpy", "zstandard", "orjson", "foxglove-sdk"):
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:

@@ -178,6 +178,10 @@ def _est_obj(obj: Any) -> dict | None:
 _EST_ORDER = list(_EST_FIELDS)
 _EST_TPL = '{"v":%d,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%r,"x":[%s],"psi_in":%s,"psi_out":%s}'
 _EST_TPLS: dict[int, str] = {}
+try:  # orjson (ryu) prints the same shortest round-trip floats as Python's repr, ~10x faster
+    import orjson as _orjson
+except ImportError:  # pragma: no cover - a dependency; without it the same JSON, slower
+    _orjson = None
 _EST_CACHE: dict[bytes, str] = {}
 _EST_CACHE_MAX = 8192
 _SMALL: dict[Any, str] = {}  # run ids and psi vectors: few distinct values
@@ -221,6 +225,12 @@ def _est_str(obj: Any) -> str | None:
     xs = struct.unpack(f"<{n}d", xb)
     if not all(map(_isfinite, xs)):
         return None
+    if _orjson is not None:  # Rust: the record in ~1 us where Python's float repr takes ~1 us a float
+        try:
+            return _orjson.dumps({"v": v, "kind": "est", "run": run, "stamp": st, "from": src, "k": k, "t": t, "x": xs,
+                                  "psi_in": list(pin), "psi_out": array("b", pout).tolist()}).decode()
+        except (TypeError, ValueError):  # an int beyond 64 bits: the general path says
+            return None
     tpl = _EST_TPLS.get(n)
     if tpl is None:  # one % for the whole record: the floats by %r, Python's shortest round trip
         tpl = _EST_TPLS[n] = _EST_TPL.replace("[%s]", "[" + ",".join(["%r"] * n) + "]")
@@ -252,29 +262,85 @@ _EST_KEY = b"\xa3est"
 _PSI_OUT = b"\xa7psi_out\xc4"  # an est map's last key, then its bin8 value
 
 
+_U16, _U32, _U64 = (struct.Struct(f">{c}").unpack_from for c in "HIQ")
+_BUNDLE_PREFIXES: dict[bytes, tuple[int, str]] = {}  # the bytes up to a run's stamp -> (v, run as JSON)
+
+
+def _bundle_fast(data: bytes) -> tuple | None:
+    """(v, run JSON, stamp, to, k, jam, offset of the first estimate, number of estimates) of a
+    bundle as :meth:`wire.Bundle.assemble` lays it out for a run seen before, read off the bytes
+    (each value in msgpack's shortest form, so that the JSON gives back these bytes), or None."""
+    for pre, (v, runj) in _BUNDLE_PREFIXES.items():
+        if data.startswith(pre):
+            break
+    else:
+        return None
+    p = len(pre)
+    st = _U64(data, p)[0]
+    if st < 1 << 32 or data[p + 8:p + 11] != b"\xa2to":
+        return None
+    to = data[p + 11]
+    if to > 0x7F or data[p + 12:p + 14] != b"\xa1k":
+        return None
+    c = data[p + 14]
+    if c <= 0x7F:
+        k, p = c, p + 15
+    elif c == 0xCC and data[p + 15] > 0x7F:
+        k, p = data[p + 15], p + 16
+    elif c == 0xCD and (k := _U16(data, p + 15)[0]) > 0xFF:
+        p += 17
+    elif c == 0xCE and (k := _U32(data, p + 15)[0]) > 0xFFFF:
+        p += 19
+    elif c == 0xCF and (k := _U64(data, p + 15)[0]) > 0xFFFFFFFF:
+        p += 23
+    else:
+        return None
+    if data[p:p + 4] != b"\xa3jam" or not 0x90 <= data[p + 4] <= 0x9F:
+        return None
+    nj = data[p + 4] & 0x0F
+    jam = data[p + 5:p + 5 + nj]
+    p += 5 + nj
+    if len(jam) != nj or max(jam, default=0) > 0x7F or data[p:p + 4] != _EST_KEY or not 0x90 <= data[p + 4] <= 0x9F:
+        return None
+    return v, runj, st, to, k, list(jam), p + 5, data[p + 4] & 0x0F
+
+
 def _bundle_str(data: bytes) -> str | None:
     """A bundle's JSON without decoding its estimates again: a bundle carries them byte for
     byte as they went out on out/* (:meth:`nashnet.core.wire.Bundle.assemble`), where the
-    recorder has just converted them. The head is decoded on its own and must take exactly the
-    bytes before the ``est`` array; each item must be a cached estimate's bytes, the items
-    back to back up to the end: anything else (None) takes the general path."""
+    recorder has just converted them. The head is read off the bytes for a run seen before
+    (:func:`_bundle_fast`), else decoded on its own and must take exactly the bytes before the
+    ``est`` array; each item must be a cached estimate's bytes, the items back to back up to
+    the end: anything else (None) takes the general path."""
     if not data or data[0] != 0x88:
         return None
-    i = data.find(_EST_KEY, 1)
-    while i > 0:
-        if i + 4 < len(data) and 0x90 <= data[i + 4] <= 0x9F:
-            break
-        i = data.find(_EST_KEY, i + 1)
+    fast = _bundle_fast(data)
+    if fast is not None:
+        v, runj, st, to, k, jam, pos, n = fast
     else:
-        return None
-    try:
-        head = _unpackb(b"\x87" + data[1:i])
-    except Exception:
-        return None
-    if type(head) is not dict or list(head) != _BUNDLE_ORDER[:-1] or head["kind"] != "bundle":
-        return None
-    n = data[i + 4] & 0x0F
-    pos, end = i + 5, len(data)
+        i = data.find(_EST_KEY, 1)
+        while i > 0:
+            if i + 4 < len(data) and 0x90 <= data[i + 4] <= 0x9F:
+                break
+            i = data.find(_EST_KEY, i + 1)
+        else:
+            return None
+        try:
+            head = _unpackb(b"\x87" + data[1:i])
+        except Exception:
+            return None
+        if type(head) is not dict or list(head) != _BUNDLE_ORDER[:-1] or head["kind"] != "bundle":
+            return None
+        v, run, st, to, k, jam = head["v"], head["run"], head["stamp"], head["to"], head["k"], head["jam"]
+        if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
+                or type(to) is not int or type(k) is not int or type(jam) is not list
+                or not all(type(j) is int for j in jam)):
+            return None
+        runj = _small(run, _dumps, run)
+        if len(_BUNDLE_PREFIXES) < 64 and v == 1:  # this run's next bundles take the fast way
+            _BUNDLE_PREFIXES[b"\x88\xa1v\x01\xa4kind\xa6bundle\xa3run" + _packb(run) + b"\xa5stamp\xcf"] = (v, runj)
+        n, pos = data[i + 4] & 0x0F, i + 5
+    end = len(data)
     parts = []
     get = _EST_CACHE.get
     for _ in range(n):
@@ -289,12 +355,7 @@ def _bundle_str(data: bytes) -> str | None:
         pos = stop
     if pos != end:
         return None
-    v, run, st, to, k, jam = head["v"], head["run"], head["stamp"], head["to"], head["k"], head["jam"]
-    if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
-            or type(to) is not int or type(k) is not int or type(jam) is not list
-            or not all(type(j) is int for j in jam)):
-        return None
-    return _BUNDLE_TPL % (v, _small(run, _dumps, run), st, to, k, ",".join(map(str, jam)), ",".join(parts))
+    return _BUNDLE_TPL % (v, runj, st, to, k, ",".join(map(str, jam)), ",".join(parts))
 
 
 class _NotJson(Exception):
