@@ -41,6 +41,21 @@ def with_encoding(enc: str | None, fn):
             os.environ["NASHNET_RECORD_ENCODING"] = old
 
 
+def with_env(kv: str | None, fn):
+    if kv is None:
+        return fn()
+    k, v = kv.split("=", 1)
+    old = os.environ.get(k)
+    os.environ[k] = v
+    try:
+        return fn()
+    finally:
+        if old is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = old
+
+
 def writer_cpu(N: int, steps: int, rounds: int) -> dict:
     import time
 
@@ -88,6 +103,9 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--writer", action="store_true", help="only the MCAP writer, in-process, per encoding")
+    ap.add_argument("--ab-env", action="append", default=[], metavar="KEY=VALUE",
+                    help="one more JSON variant with this environment variable set (repeatable), e.g. "
+                         "NASHNET_RECORDER_NICE=0")
     a = ap.parse_args()
     if a.writer:
         res = writer_cpu(a.players, a.steps, a.rounds)
@@ -99,10 +117,15 @@ def main() -> None:
     out = tempfile.mkdtemp(prefix="nashnet-bench-")
     N, steps = a.players, a.steps
     variants = [("no recorder", None, False), ("MCAP json", "json", True), ("MCAP msgpack", "msgpack", True)]
+    for kv in a.ab_env:  # one more JSON variant each, with this variable set
+        variants.append((f"MCAP json {kv}"[:40], ("json", kv), True))
     rows: dict[str, list[float]] = {v[0]: [] for v in variants}
     for rnd in range(a.rounds):
         for name, enc, record in variants:
-            r = with_encoding(enc, lambda: nashnet_rate(N, steps, True, record, out))
+            kv = None
+            if isinstance(enc, tuple):
+                enc, kv = enc
+            r = with_encoding(enc, lambda: with_env(kv, lambda: nashnet_rate(N, steps, True, record, out)))
             rows[name].append(r["steps_per_s"])
             print(f"round {rnd + 1} N={N} {name:<13} {r['steps_per_s']:>7.0f} steps/s", flush=True)
     base = rows["no recorder"]
