@@ -60,6 +60,10 @@ SPECS: tuple[Spec, ...] = (
          "`normal` keeps the OS's default scheduling policy instead of SCHED_BATCH for lockstep"),
     Spec("NASHNET_RECORD_FEED", "record_feed", "choice:tap|direct", "tap", "switch", "runtime/launcher.py",
          "`direct`: the recorder subscribes to the players itself instead of the jammer's tap"),
+    Spec("NASHNET_RECORD_ENCODING", "record_encoding", "choice:json|msgpack", "json", "deploy", "recorder/process.py",
+         "the MCAP's message encoding: `json` (Foxglove, Lichtblick decode it) or the wire's `msgpack` (`--encoding`)"),
+    Spec("NASHNET_RECORD_FOXGLOVE", "record_foxglove", "int", None, "internal", "recorder/process.py",
+         "the port of the recorder's live Foxglove server, set by `nashnet run --foxglove PORT`"),
     Spec("NASHNET_MCAP_BATCH", "mcap_batch", "bool", True, "switch", "recorder/mcap_log.py",
          "`0`: the MCAP writer writes message by message instead of its batched fast path"),
 )
@@ -86,6 +90,8 @@ class Settings:
     stall_timeout: float = 30.0
     sched: str = "batch"
     record_feed: str = "tap"
+    record_encoding: str = "json"
+    record_foxglove: int | None = None
     mcap_batch: bool = True
 
 

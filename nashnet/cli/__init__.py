@@ -177,6 +177,8 @@ COMMANDS: tuple[Command, ...] = (
             "nashnet.cli.reproduce:add_reproduce_args", "nashnet.cli.reproduce:reproduce_main"),
     Command("replay", "MCAP log to Rerun (viewer, or --save FILE.rrd)", "nashnet.recorder.replay:add_replay_args",
             "nashnet.recorder.replay:replay_main"),
+    Command("export", "an MCAP log in another encoding (json | msgpack)", "nashnet.recorder.export:add_export_args",
+            "nashnet.recorder.export:export_main"),
     Command("player", "one player process", "nashnet.agents.player:add_player_args",
             "nashnet.agents.player:player_main"),
     Command("jammer", "the jammer process", "nashnet.attacker.jammer:add_jammer_args",
