@@ -147,6 +147,15 @@ def get() -> Settings:
         return _cached[1]
 
 
+def hand_down(field: str, value) -> None:
+    """Set ``field`` for the processes this one starts from now on (their environment is this
+    one's): how ``nashnet run --foxglove PORT`` tells the recorder it spawns."""
+    spec = next((s for s in SPECS if s.field == field), None)
+    if spec is None:
+        raise KeyError(f"no setting {field!r}")
+    os.environ[spec.env] = str(value)
+
+
 def markdown_table() -> str:
     """The table of docs/settings.md, generated from ``SPECS`` and ``OTHER``."""
     rows = ["| variable | kind | default | read by | what |", "|---|---|---|---|---|"]

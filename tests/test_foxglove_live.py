@@ -19,6 +19,8 @@ from nashnet.runtime.zconf import free_ports
 
 from conftest import energy_dict
 
+pytestmark = pytest.mark.net  # real runs, node and rerun as subprocesses
+
 NODE_DIR = os.path.join(os.path.dirname(__file__), "node")
 
 

@@ -16,6 +16,8 @@ from nashnet.recorder import mcap_log as ml
 
 from conftest import energy_dict
 
+pytestmark = pytest.mark.net  # real runs, node and rerun as subprocesses
+
 NODE_DIR = os.path.join(os.path.dirname(__file__), "node")
 SCRIPT = os.path.join(NODE_DIR, "check_mcap.mjs")
 

@@ -197,6 +197,7 @@ def test_rejected_and_late_messages_become_events(tmp_path, rerun_home):
     assert sum(t.startswith("rejected message on ") for t in texts) == 2
 
 
+@pytest.mark.net  # rerun rrd verify/print as subprocesses
 def test_replay_keeps_each_runs_rerun_properties_side_by_side(tmp_path, rerun_home):
     """Two runs, one in today's JSON MCAP and one in the msgpack format before it, replayed into
     one recording: each keeps its own properties (rr.send_property under the run's name), which

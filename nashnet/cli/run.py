@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
+from .. import settings
 from ..core.scenario import Scenario
 from ..runtime import zconf
 from ..runtime.launcher import RunResult, run
@@ -119,7 +119,7 @@ def _foxglove(args, command: str) -> int | None:
         why = f"{args.foxglove} is not a port (1..65535)"
     if why:
         return _fail(args, command, f"--foxglove: {why}", 2)
-    os.environ["NASHNET_RECORD_FOXGLOVE"] = str(args.foxglove)
+    settings.hand_down("record_foxglove", args.foxglove)
     if not args.json:
         print(f"Foxglove: ws://127.0.0.1:{args.foxglove} (in Foxglove or Lichtblick: Open connection, "
               "Foxglove WebSocket)", flush=True)
