@@ -147,6 +147,8 @@ def test_resilient_law_converges_under_attacks_that_meet_the_conditions(quick):
     assert inside.theory.conditions_hold and inside.theory.kappa > inside.theory.kappa_min
     assert inside.sim.time_to_tol is not None and inside.decay_rate > 0
     assert not outside.theory.duration_ok and not outside.theory.conditions_hold
+    # as the paper's (b), "large frequency and duration": both bounds fail, not only the duration one
+    assert not outside.theory.frequency_ok and outside.theory.mu > 1 and outside.theory.Tf < outside.theory.Tf_min
     # outside the conditions it is far slower and does not reach 1e-6 in the same time
     assert outside.sim.time_to_tol is None and outside.sim.relative_error > 1e3 * inside.sim.relative_error
     # the paper's own kappa cannot meet them: kappa_min is above 10 for the energy game
@@ -222,6 +224,52 @@ def test_lossmap_against_the_theorem(quick):
     # the theorem's region is the band duty < lambda_a / (lambda_a + lambda_b)
     D = np.broadcast_to(d["duties"][:, None], holds.shape)
     assert np.array_equal(holds, D < d["duty_max"])
+
+
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
+def test_band_experiments_carry_k_seed_bands_into_the_tables(quick):
+    out, exps = quick
+    rows = {e["name"]: e["rows"] for e in json.loads((out / "results.json").read_text())}
+    md = (out / "results.md").read_text().splitlines()
+    for name in ("comparison", "gain", "players", "topology"):
+        assert rows[name] and len(rows[name]) == len(exps[name].runs)
+        for r, run in zip(rows[name], exps[name].runs):
+            assert r["seeds"] == E.SEEDS_QUICK
+            b = r["decay_rate_band"]
+            assert b["p05"] <= b["median"] <= b["p95"], (name, r["run"], b)
+            # seed 1 is the bundled schedule: its own fit is the single row's decay rate
+            assert run.band["per_seed"][0]["seed"] == 1 == run.scenario.raw["attack"]["seed"]
+            assert run.band["per_seed"][0]["decay_rate"] == pytest.approx(r["decay_rate"], rel=1e-5)  # batched: to round-off
+            t = r["time_to_1e-6_band"]
+            if r["seeds_reached"] == r["seeds"]:
+                assert t["p05"] <= t["median"] <= t["p95"]
+            line = next(x for x in md if x.startswith(f"| {name} | {r['run'].replace('|', '/')} |"))
+            assert f"K = {E.SEEDS_QUICK}: {b['median']:.4f} [{b['p05']:.4f}, {b['p95']:.4f}]" in line
+    for name in ("energy", "attacks", "lossmap"):  # one schedule (or a sweep): no band cell
+        assert all("seeds" not in r for r in rows[name])
+    # at kappa = 10 hold decays faster than the resilient law over the seeds (the finding the docs quote)
+    cmp = {r["run"]: r for r in rows["comparison"]}
+    assert cmp["baseline, on_loss = hold"]["decay_rate_band"]["median"] > cmp["resilient"]["decay_rate_band"]["median"]
+    assert cmp["baseline, on_loss = zero"]["seeds_reached"] == 0
+
+
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
+def test_worst_row_is_within_the_bounds_no_faster_than_bundled_and_above_the_guarantee(quick):
+    out, exps = quick
+    res = exps["worst"].data["results"]
+    assert [(r["scenario"], r["law"]) for r in res] == [("energy", "resilient"), ("energy", "hold"),
+                                                         ("attacks-inside", "resilient"), ("attacks-inside", "hold")]
+    for r in res:
+        assert r["bounds_ok"] and r["Tf"] >= r["bounds"]["Tf"] and r["Ta"] >= r["bounds"]["Ta"]
+        assert r["decay_rate"] <= r["bundled_decay_rate"] + 1e-12  # the bundled schedule is tried first
+    by = {(r["scenario"], r["law"]): r for r in res}
+    assert by[("energy", "resilient")]["guaranteed_rate"] is None  # kappa = 10 < kappa_min: no guarantee
+    g = by[("attacks-inside", "resilient")]
+    assert g["conditions_hold"] and 0 < g["guaranteed_rate"] <= g["decay_rate"]  # the theorem holds, conservatively
+    assert by[("attacks-inside", "hold")]["guaranteed_rate"] is None  # the theorem is not about hold
+    md = [x for x in (out / "results.md").read_text().splitlines() if x.startswith("| worst |")]
+    assert len(md) == 4 and f"eta/2 = {g['guaranteed_rate']:.4f}" in md[2]
+    assert f"worst found {g['decay_rate']:.4f}" in md[2]
 
 
 # ------------------------------------------------------------------- the CLI

@@ -61,7 +61,7 @@ def _check_defs(raw, N0, Tf, T0, Ta, rng):
     return bool(np.all(n <= N0 + L / Tf + tol)), bool(np.all(m <= T0 + L / Ta + tol))
 
 
-# --------------------------------------------------------------------------- Fig. 2, ties
+# --------------------------------------------------------------------------- Fig. 1, ties
 
 def test_paper_fig2_example():
     ivs = [(2.0, 3.0), (9.0, 1.0)]

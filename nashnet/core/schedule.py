@@ -10,7 +10,7 @@ Conventions for measurement (all windows half-open, [T1, T2)):
   * an *attack* is a maximal interval of the union of the given intervals; touching
     intervals ([a, b) and [b, c)) are one attack, since no instant separates them;
   * N_a(T1, T2) counts attack *starts* in [T1, T2): a start at T1 counts, one at T2 does
-    not, and an attack already running at T1 does not (Fig. 2: N_a(3, 10) = 1);
+    not, and an attack already running at T1 does not (Fig. 1: N_a(3, 10) = 1);
   * |Xi_a(T1, T2)| is the Lebesgue measure of the union within [T1, T2).
 The network-level attack sequence is the union over all edges (the paper's
 |Xi_a| = |U_(i,j) Xi_a^(i,j)|).

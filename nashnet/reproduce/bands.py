@@ -65,9 +65,9 @@ def seed_scenarios(sc: Scenario, K: int) -> list[Scenario]:
     return [variant(sc, attack={**attack, "seed": s}) for s in range(1, K + 1)]
 
 
-def bands(sc: Scenario, K: int, tol: float = 1e-6, chunk: int = 50) -> dict:
-    """Every law on seeds 1..K of the scenario's random schedule; per law the bands and each
-    seed's own numbers. The resilient law keeps the scenario's switching."""
+def bands(sc: Scenario, K: int, tol: float = 1e-6, chunk: int = 50, laws=LAWS) -> dict:
+    """Every law (of ``laws``, default all three) on seeds 1..K of the scenario's random schedule;
+    per law the bands and each seed's own numbers. The resilient law keeps the scenario's switching."""
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise ScenarioError("--tol", f"expected a positive number, got {tol!r}")
     scs = seed_scenarios(sc, K)
@@ -82,7 +82,7 @@ def bands(sc: Scenario, K: int, tol: float = 1e-6, chunk: int = 50) -> dict:
                      "N0, Tf, T0, Ta; decay rate: least squares on ln(error) from a tenth of its start to "
                      "1e-12 (reproduce's fit); quantiles: linear interpolation, an unreached tolerance as +inf",
            "laws": {}}
-    for label, alg in LAWS:
+    for label, alg in laws:
         law = variant(sc, algorithm=alg).law
         per_seed = []
         for c0 in range(0, K, chunk):  # a chunk at a time: (chunk, steps + 1) error curves in memory

@@ -33,6 +33,7 @@ class Run:
     net_sim: api.SimulationResult | None = None  # the simulator on the networked run's scenario
     net_diff: float | None = None
     rrd: str | None = None
+    band: dict | None = None  # bands.bands' entry for this run's law over K seeds (random schedules)
 
     @property
     def decay_rate(self) -> float | None:
@@ -45,7 +46,10 @@ class Run:
                 "decay_rate": self.decay_rate, "eta": _finite(th.eta), "kappa_ok": th.kappa_ok,
                 "frequency_ok": th.frequency_ok, "duration_ok": th.duration_ok,
                 "conditions_hold": th.conditions_hold, "Tf": _finite(th.Tf), "Ta": _finite(th.Ta),
-                "N0": th.N0, "T0": th.T0, "network_max_rel_diff": self.net_diff}
+                "N0": th.N0, "T0": th.T0, "network_max_rel_diff": self.net_diff,
+                **({"seeds": self.band["runs"], "decay_rate_band": self.band["decay_rate"],
+                    "time_to_1e-6_band": self.band["time_to_tol"], "seeds_reached": self.band["reached"]}
+                   if self.band else {})}
 
 
 @dataclass
@@ -104,6 +108,35 @@ def _conv(run: Run) -> str:
             else f"does not reach 1e-6 (relative error {run.sim.relative_error:.2g} at the horizon)")
 
 
+SEEDS, SEEDS_QUICK = 100, 10  # Monte-Carlo bands: random schedules (seeds 1..K) within the same bounds
+RESILIENT_ONLY = (("resilient", {"kind": "resilient"}),)
+
+
+def seeds(quick: bool) -> int:
+    return SEEDS_QUICK if quick else SEEDS
+
+
+def add_bands(runs: list[Run], quick: bool) -> None:
+    """Each (resilient) run gets the band of its own scenario over K seeds of its random schedule."""
+    from . import bands
+    for r in runs:
+        r.band = bands.bands(r.scenario, seeds(quick), laws=RESILIENT_ONLY)["laws"]["resilient"]
+
+
+def band_text(b: dict | None) -> str:
+    """'rate 0.246 [0.241, 0.250] 1/s, 1e-6 at 55.8 [54.9, 57.1] s (K seeds)' from a band entry."""
+    if not b:
+        return ""
+    def q(d, fmt):
+        if d is None:
+            return "--"
+        return " ".join([fmt.format(d["median"]) if d["median"] is not None else "not reached",
+                         "[" + ", ".join("not reached" if d[k] is None else fmt.format(d[k])
+                                         for k in ("p05", "p95")) + "]"])
+    t = ("1e-6 not reached" if b["reached"] == 0 else f"1e-6 at {q(b['time_to_tol'], '{:.1f}')} s")
+    return f"{b['runs']} seeds: rate {q(b['decay_rate'], '{:.3f}')} 1/s, {t} ({b['reached']}/{b['runs']} reached)"
+
+
 # --------------------------------------------------------------------- experiments
 
 def motivating(quick: bool = False) -> Experiment:
@@ -113,7 +146,7 @@ def motivating(quick: bool = False) -> Experiment:
     runs += [simulate_run(lbl, b) for lbl, b in _baselines(sc)]
     runs.append(simulate_run("resilient, attacks", sc))
     f = [f"{r.label}: {_conv(r)}" for r in runs]
-    return Experiment("motivating", "Nash-Cournot game: baseline vs resilient under DoS", "Figs. 3-4", runs, f)
+    return Experiment("motivating", "Nash-Cournot game: baseline vs resilient under DoS", "Figs. 2-3", runs, f)
 
 
 def energy(quick: bool = False) -> Experiment:
@@ -124,14 +157,22 @@ def energy(quick: bool = False) -> Experiment:
          f"the theorem: kappa = {th.kappa:g} {'>' if th.kappa_ok else '<='} kappa_min = {th.kappa_min:.4g}; "
          f"its conditions {'hold' if th.conditions_hold else 'do not hold'} for this schedule "
          f"(measured Tf = {th.Tf:.3g}, Ta = {th.Ta:.3g} with N0 = {th.N0:g}, T0 = {th.T0:g})"]
-    return Experiment("energy", "Energy game under DoS (Section V-A)", "Fig. 5", [r], f)
+    return Experiment("energy", "Energy game under DoS (Section V-A)", "Fig. 6", [r], f)
 
 
 def comparison(quick: bool = False) -> Experiment:
     sc = _bundled("energy")
     runs = [simulate_run(lbl, b) for lbl, b in _baselines(sc)] + [simulate_run("resilient", sc)]
-    f = [f"{r.label}: {_conv(r)}" for r in runs]
-    return Experiment("comparison", "Resilient vs baseline under the same DoS (Section V-B)", "Fig. 6", runs, f)
+    from . import bands
+    bd = bands.bands(sc, seeds(quick))["laws"]
+    for r, key in zip(runs, ("baseline/hold", "baseline/zero", "resilient")):
+        r.band = bd[key]
+    f = [f"{r.label}: {_conv(r)} (seed 1); {band_text(r.band)}" for r in runs]
+    res, hold = bd["resilient"]["per_seed"], bd["baseline/hold"]["per_seed"]
+    faster = sum(a["decay_rate"] is not None and b["decay_rate"] is not None and a["decay_rate"] > b["decay_rate"]
+                 for a, b in zip(res, hold))
+    f.append(f"the resilient law decays faster than hold on {faster} of {len(res)} seeds")
+    return Experiment("comparison", "Resilient vs baseline under the same DoS (Section V-B)", "Fig. 7", runs, f)
 
 
 def gain(quick: bool = False) -> Experiment:
@@ -140,8 +181,9 @@ def gain(quick: bool = False) -> Experiment:
     runs = [simulate_run(lbl, variant(sc, algorithm={"kappa": float(k)}))
             for lbl, k in (("kappa = 1", 1), ("kappa = 5", 5), ("kappa = 10", 10),
                            (f"kappa = kappa_min = {kmin:.1f}", kmin))]
-    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)}" for r in runs]
-    return Experiment("gain", "Controller gain kappa (Section V-C 1)", "Fig. 7", runs, f)
+    add_bands(runs, quick)
+    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)} (seed 1); {band_text(r.band)}" for r in runs]
+    return Experiment("gain", "Controller gain kappa (Section V-C 1)", "Fig. 8", runs, f)
 
 
 def players_scenario(base: Scenario, N: int) -> Scenario:
@@ -154,8 +196,9 @@ def players_scenario(base: Scenario, N: int) -> Scenario:
 def players(quick: bool = False) -> Experiment:
     base = _bundled("players")
     runs = [simulate_run(f"N = {N}", players_scenario(base, N)) for N in (3, 5, 10)]
-    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)}" for r in runs]
-    return Experiment("players", "Number of players on a directed cycle (Section V-C 2)", "Fig. 8", runs, f)
+    add_bands(runs, quick)
+    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)} (seed 1); {band_text(r.band)}" for r in runs]
+    return Experiment("players", "Number of players on a directed cycle (Section V-C 2)", "Fig. 9", runs, f)
 
 
 TOPOLOGIES = (("cycle", {"kind": "cycle"}),
@@ -172,18 +215,20 @@ def topology(quick: bool = False) -> Experiment:
         r = simulate_run(lbl, v)
         r.label = f"{lbl}: {len(v.graph.edges)} links, lambda2 = {v.graph.lambda2:.4f}"
         runs.append(r)
-    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)}" for r in runs]
-    return Experiment("topology", "Network topology (Section V-C 3)", "Fig. 9", runs, f)
+    add_bands(runs, quick)
+    f = [f"{r.label}: {_conv(r)}, decay rate {_fmt_rate(r.decay_rate)} (seed 1); {band_text(r.band)}" for r in runs]
+    return Experiment("topology", "Network topology (Section V-C 3)", "Fig. 10", runs, f)
 
 
 def attacks(quick: bool = False) -> Experiment:
     runs = [simulate_run("inside the conditions", _bundled("attacks-inside")),
             simulate_run("outside the conditions", _bundled("attacks-outside"))]
-    f = [f"{r.label} (Ta = {r.theory.Ta:.3g}, Ta_min = {r.theory.Ta_min:.3g}, conditions "
+    f = [f"{r.label} (Tf = {r.theory.Tf:.3g} {'>' if r.theory.frequency_ok else '<='} Tf_min = {r.theory.Tf_min:.3g}, "
+         f"Ta = {r.theory.Ta:.3g} {'>' if r.theory.duration_ok else '<='} Ta_min = {r.theory.Ta_min:.3g}, conditions "
          f"{'hold' if r.theory.conditions_hold else 'fail'}): {_conv(r)}" for r in runs]
     f.append(f"kappa = {runs[0].theory.kappa:g} (the paper's kappa = 10 is below kappa_min = "
              f"{runs[0].theory.kappa_min:.4g}, where no schedule meets the conditions)")
-    return Experiment("attacks", "Attack frequency and duration (Section V-C 4)", "Fig. 10", runs, f)
+    return Experiment("attacks", "Attack frequency and duration (Section V-C 4)", "Fig. 11", runs, f)
 
 
 def nonquadratic(quick: bool = False) -> Experiment:
@@ -193,7 +238,49 @@ def nonquadratic(quick: bool = False) -> Experiment:
     r = simulate_run("resilient, attacks", sc)
     f = ["NE from the printed costs: (" + ", ".join(f"{v:.4f}" for v in r.sim.ne) + ")",
          f"resilient: {_conv(r)}"]
-    return Experiment("nonquadratic", "Non-quadratic game, Example 2", "Fig. 11", [r], f)
+    return Experiment("nonquadratic", "Non-quadratic game, Example 2", "Fig. 12", [r], f)
+
+
+WORST_BUDGET, WORST_BUDGET_QUICK = 8.0, 1.0  # s of search per scenario and law
+
+
+def worst(quick: bool = False) -> Experiment:
+    """nashnet worst within a small budget: the slowest decay found per law, on the bundled
+    scenario's bounds, against the theorem's guaranteed rate for that schedule where it has one
+    (the theorem bounds the squared error by e^(-eta t): eta / 2 for the error itself)."""
+    from . import worst as W
+    budget = WORST_BUDGET_QUICK if quick else WORST_BUDGET
+    rows, f, data = [], [], {"results": []}
+    for name in ("energy", "attacks-inside"):
+        sc = _bundled(name)
+        for law in ("resilient", "hold"):
+            s = W.Search(sc, law, budget)
+            res = s.run(0)
+            th = core_theory(sc.game, sc.graph, s.build(*s.best[1]), kappa=sc.law.kappa,
+                             attack_gain=sc.law.attack_gain, N0=res["bounds"]["N0"], T0=res["bounds"]["T0"],
+                             x_star=sc.x_star, switching=sc.law.switching)
+            # the theorem is about the resilient law; for hold its eta is only what it would promise that law
+            guaranteed = th.eta / 2 if th.conditions_hold and law == "resilient" else None
+            res["guaranteed_rate"] = guaranteed
+            res["conditions_hold"] = th.conditions_hold
+            data["results"].append(res)
+            rows.append({"experiment": "worst", "run": f"{name}, {law}", "worst": True,
+                         "ne": [round(v, 4) for v in sc.x_star], "decay_rate": res["decay_rate"],
+                         "bundled_decay_rate": res["bundled_decay_rate"], "guaranteed_rate": guaranteed,
+                         "eta": _finite(th.eta), "kappa_ok": th.kappa_ok, "frequency_ok": th.frequency_ok,
+                         "duration_ok": th.duration_ok, "conditions_hold": th.conditions_hold,
+                         "Tf": res["Tf"], "Ta": res["Ta"], "N0": res["bounds"]["N0"], "T0": res["bounds"]["T0"],
+                         "budget_s": budget, "tried": sum(res["tried"].values()), "attacks": res["attacks"],
+                         "relative_error": None, "time_to_1e-6": None, "network_max_rel_diff": None})
+            g = (f"the theorem guarantees {guaranteed:.4f} 1/s (eta / 2, eta = {th.eta:.4f}) for it"
+                 if guaranteed is not None else "the theorem guarantees no rate (its conditions fail)"
+                 if not th.conditions_hold else "the theorem does not cover this law (it is about the resilient one)")
+            f.append(f"{name}, {law}: worst decay rate found {_fmt_rate(res['decay_rate'])} "
+                     f"({sum(res['tried'].values())} schedules in {budget:g} s; measured Tf = {res['Tf']:.3g}, "
+                     f"Ta = {res['Ta']:.4g}), bundled {_fmt_rate(res['bundled_decay_rate'])}; {g}")
+    data["rows"] = rows
+    return Experiment("worst", "Worst schedule found within the bounds, per law, against the theorem", "beyond the paper",
+                      [], f, data)
 
 
 LAWS = (("resilient", {"kind": "resilient"}),
@@ -289,21 +376,23 @@ def _registry(*specs: ExperimentSpec) -> dict[str, ExperimentSpec]:
 
 # Adding an experiment: its function above, its fig_<name> in figures.py, one entry here.
 EXPERIMENTS: dict[str, ExperimentSpec] = _registry(
-    ExperimentSpec("motivating", "Nash-Cournot game: baseline without/with attacks, resilient with (Figs. 3-4)",
+    ExperimentSpec("motivating", "Nash-Cournot game: baseline without/with attacks, resilient with (Figs. 2-3)",
                    motivating, figures.fig_motivating),
-    ExperimentSpec("energy", "energy game under DoS: attacks per channel, all estimates, relative error (Fig. 5)",
+    ExperimentSpec("energy", "energy game under DoS: attacks per channel, all estimates, relative error (Fig. 6)",
                    energy, figures.fig_energy),
-    ExperimentSpec("comparison", "resilient vs baseline (on_loss = hold and zero) under the same DoS (Fig. 6)",
+    ExperimentSpec("comparison", "resilient vs baseline (on_loss = hold and zero) under the same DoS (Fig. 7)",
                    comparison, figures.fig_comparison),
-    ExperimentSpec("gain", "kappa = 1, 5, 10 and the theorem's kappa_min (Fig. 7)", gain, figures.fig_gain),
-    ExperimentSpec("players", "N = 3, 5, 10 on a directed cycle, b_i = 5 i + 5 (Fig. 8)", players,
+    ExperimentSpec("gain", "kappa = 1, 5, 10 and the theorem's kappa_min (Fig. 8)", gain, figures.fig_gain),
+    ExperimentSpec("players", "N = 3, 5, 10 on a directed cycle, b_i = 5 i + 5 (Fig. 9)", players,
                    figures.fig_players),
-    ExperimentSpec("topology", "digraphs with fewer and more links, lambda2 in the legend (Fig. 9)", topology,
+    ExperimentSpec("topology", "digraphs with fewer and more links, lambda2 in the legend (Fig. 10)", topology,
                    figures.fig_topology),
-    ExperimentSpec("attacks", "attacks inside and outside the theorem's conditions, kappa = 200 (Fig. 10)", attacks,
+    ExperimentSpec("attacks", "attacks inside and outside the theorem's conditions, kappa = 200 (Fig. 11)", attacks,
                    figures.fig_attacks),
-    ExperimentSpec("nonquadratic", "Example 2, NE from the printed costs (Fig. 11)", nonquadratic,
+    ExperimentSpec("nonquadratic", "Example 2, NE from the printed costs (Fig. 12)", nonquadratic,
                    figures.fig_nonquadratic),
+    ExperimentSpec("worst", "beyond the paper: the worst schedule found within the bounds, per law, against eta / 2",
+                   worst, figures.fig_worst),
     ExperimentSpec("lossmap", "beyond the paper: attack period x duty sweep, all three laws, theorem region", lossmap,
                    figures.fig_lossmap),
 )

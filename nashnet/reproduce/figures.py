@@ -72,10 +72,22 @@ def estimates(ax, run, title=None):
     ax.grid(alpha=0.3)
 
 
+# curves drawn later are thinner and dashed, so one that coincides with an earlier one stays visible
+STYLES = (("-", 2.6), ("--", 1.9), ("-.", 1.5), ((0, (1, 1.2)), 1.5), ((0, (5, 1, 1, 1, 1, 1)), 1.2))
+
+
+def band_label(run, label=None) -> str:
+    """The run's label, and with a Monte-Carlo band (run.band) its K-seed numbers beneath."""
+    from .experiments import band_text
+    label = label or run.label
+    return f"{label} (seed 1)\n{band_text(run.band)}" if getattr(run, "band", None) else label
+
+
 def errors(ax, runs, labels=None, title=None, tol=1e-6):
     for k, run in enumerate(runs):
-        ax.semilogy(run.sim.t, np.maximum(run.sim.error, 1e-17), lw=1.3,
-                    label=(labels[k] if labels else run.label))
+        ls, lw = STYLES[k % len(STYLES)]
+        ax.semilogy(run.sim.t, np.maximum(run.sim.error, 1e-17), ls=ls, lw=lw,
+                    label=band_label(run, labels[k] if labels else None))
     ax.axhline(tol, color="grey", ls=":", lw=1, label=f"{tol:g}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ERR_LABEL, fontsize=8)
@@ -131,7 +143,7 @@ def _fig(plt, w, h, title):
 
 
 def fig_motivating(exp, plt):
-    fig = _fig(plt, 11, 9.5, "Motivating example: Nash-Cournot game, 6 firms (Figs. 3-4)")
+    fig = _fig(plt, 11, 9.5, "Motivating example: Nash-Cournot game, 6 firms (Figs. 2-3)")
     gs = fig.add_gridspec(3, 3)
     digraph(fig.add_subplot(gs[0, 0]), exp.runs[0].scenario.graph, "undirected ring (each link both ways)")
     for k, pos in enumerate([gs[0, 1], gs[0, 2], gs[1, 0], gs[1, 1]]):
@@ -152,15 +164,15 @@ def _fig5(exp, plt, title):
 
 
 def fig_energy(exp, plt):
-    return _fig5(exp, plt, "Energy game under DoS, kappa = 10 (Fig. 5): (a) attacks, (b) estimates, (c) error")
+    return _fig5(exp, plt, "Energy game under DoS, kappa = 10 (Fig. 6): (a) attacks, (b) estimates, (c) error")
 
 
 def fig_nonquadratic(exp, plt):
-    return _fig5(exp, plt, "Non-quadratic game, Example 2 (Fig. 11): (a) attacks, (b) estimates, (c) error")
+    return _fig5(exp, plt, "Non-quadratic game, Example 2 (Fig. 12): (a) attacks, (b) estimates, (c) error")
 
 
 def fig_comparison(exp, plt):
-    fig = _fig(plt, 12, 7.5, "Resilient law vs the baseline under the same DoS (Fig. 6)")
+    fig = _fig(plt, 12, 7.5, "Resilient law vs the baseline under the same DoS (Fig. 7)")
     gs = fig.add_gridspec(2, 3)
     for k, run in enumerate(exp.runs):
         actions(fig.add_subplot(gs[0, k]), run, f"({'abc'[k]}) {run.label}")
@@ -169,7 +181,7 @@ def fig_comparison(exp, plt):
 
 
 def fig_gain(exp, plt):
-    fig = _fig(plt, 12, 8, "Controller gain kappa, energy game under DoS (Fig. 7)")
+    fig = _fig(plt, 12, 8, "Controller gain kappa, energy game under DoS (Fig. 8)")
     n = len(exp.runs)
     gs = fig.add_gridspec(2, n)
     for k, run in enumerate(exp.runs):
@@ -179,13 +191,14 @@ def fig_gain(exp, plt):
 
 
 def fig_players(exp, plt):
-    fig = _fig(plt, 12, 8, "Number of players on a directed cycle, b_i = 5 i + 5 (Fig. 8)")
+    fig = _fig(plt, 12, 8, "Number of players on a directed cycle, b_i = 5 i + 5 (Fig. 9)")
     gs = fig.add_gridspec(2, 3, height_ratios=[1, 1.5])
     for k, run in enumerate(exp.runs):
         digraph(fig.add_subplot(gs[0, k]), run.scenario.graph, f"(a) cycle digraph, {run.label}")
     ax = fig.add_subplot(gs[1, :2])
-    for run in exp.runs:
-        ax.plot(run.sim.t, run.sim.error, lw=1.3, label=run.label)
+    for k, run in enumerate(exp.runs):
+        ls, lw = STYLES[k % len(STYLES)]
+        ax.plot(run.sim.t, run.sim.error, ls=ls, lw=lw, label=run.label)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ERR_LABEL, fontsize=8)
     ax.set_title("(b) relative error", fontsize=10)
@@ -196,7 +209,7 @@ def fig_players(exp, plt):
 
 
 def fig_topology(exp, plt):
-    fig = _fig(plt, 12, 7, "Network topology, energy game under DoS (Fig. 9)")
+    fig = _fig(plt, 12, 7, "Network topology, energy game under DoS (Fig. 10)")
     n = len(exp.runs)
     gs = fig.add_gridspec(2, n, height_ratios=[1.6, 1])
     errors(fig.add_subplot(gs[0, :]), exp.runs, title="(a) relative error (log scale); legend: lambda2 of each digraph")
@@ -207,14 +220,15 @@ def fig_topology(exp, plt):
 
 
 def fig_attacks(exp, plt):
-    fig = _fig(plt, 12, 9, f"Attack frequency and duration, kappa = {exp.runs[0].theory.kappa:g} (Fig. 10)")
+    fig = _fig(plt, 12, 9, f"Attack frequency and duration, kappa = {exp.runs[0].theory.kappa:g} (Fig. 11)")
     gs = fig.add_gridspec(3, 2, height_ratios=[1, 1.2, 1])
     for k, run in enumerate(exp.runs):
         th = run.theory
         net = network_intervals(run.scenario.schedule)
         timeline(fig.add_subplot(gs[0, k]), run,
-                 f"({'ab'[k]}) {run.label}: Ta = {th.Ta:.3g} {'>' if th.duration_ok else '<='} "
-                 f"Ta_min = {th.Ta_min:.3g}\n{len(net)} attacks; some channel denied "
+                 f"({'ab'[k]}) {run.label}: Tf = {th.Tf:.3g} {'>' if th.frequency_ok else '<='} "
+                 f"Tf_min = {th.Tf_min:.3g}, Ta = {th.Ta:.3g} {'>' if th.duration_ok else '<='} "
+                 f"Ta_min = {th.Ta_min:.3g} (mu = {th.mu:g})\n{len(net)} attacks; some channel denied "
                  f"{100 * sum(d for _, d in net) / run.scenario.duration:.0f} % of the time")
         actions(fig.add_subplot(gs[1, k]), run, f"players' actions, {run.label}")
     errors(fig.add_subplot(gs[2, :]), exp.runs)
@@ -313,6 +327,37 @@ def exact_rate_panels(fig, d, plt):
                                                                  and np.nanmin(ex[k]["orbit_min"]) > 1e-9)],
                       shrink=0.9)
     cb.set_label("-ln(rho)/P (1/s)")
+
+
+def fig_worst(exp, plt):
+    """Per scenario: the worst decay rate found per law, the bundled schedule's, and the theorem's
+    guarantee (eta / 2) where its conditions hold."""
+    res = exp.data["results"]
+    scen = list(dict.fromkeys(r["scenario"] for r in res))
+    fig = _fig(plt, 11, 4.8, "The worst schedule found within the bounds, per law (nashnet worst)")
+    axes = fig.subplots(1, len(scen))
+    for ax, name in zip(np.atleast_1d(axes), scen):
+        rs = [r for r in res if r["scenario"] == name]
+        x = np.arange(len(rs))
+        w = 0.38
+        ax.bar(x - w / 2, [r["bundled_decay_rate"] or 0 for r in rs], w, color="tab:blue", label="bundled schedule")
+        ax.bar(x + w / 2, [r["decay_rate"] or 0 for r in rs], w, color="tab:red", label="worst found")
+        for k, r in enumerate(rs):
+            ax.text(k + w / 2, (r["decay_rate"] or 0), f"{r['decay_rate']:.4f}" if r["decay_rate"] is not None
+                    else "none", ha="center", va="bottom", fontsize=8)
+            if r["guaranteed_rate"] is not None:
+                ax.hlines(r["guaranteed_rate"], k - w, k + w, color="k", ls="--", lw=1.5,
+                          label="theorem's guarantee eta/2" if k == 0 else None)
+        ax.set_xticks(x, [f"{r['law']}\n({r['switching']})" if r["law"] == "resilient" else r["law"] for r in rs])
+        ax.set_ylabel("decay rate of the relative error (1/s)")
+        g = rs[0]["guaranteed_rate"]
+        ax.set_title(f"{name}: N0 = {rs[0]['bounds']['N0']:g}, Tf = {rs[0]['bounds']['Tf']:g}, T0 = "
+                     f"{rs[0]['bounds']['T0']:g}, Ta = {rs[0]['bounds']['Ta']:g}\n"
+                     + ("theorem: no guarantee (its conditions fail)" if g is None else
+                        f"theorem: eta/2 = {g:.4f} 1/s"), fontsize=9)
+        ax.legend(fontsize=8, loc="lower right")
+        ax.grid(alpha=0.3, axis="y")
+    return fig
 
 
 def save_figure(exp, path) -> str:
