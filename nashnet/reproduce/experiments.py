@@ -242,6 +242,7 @@ def nonquadratic(quick: bool = False) -> Experiment:
 
 
 WORST_BUDGET, WORST_BUDGET_QUICK = 8.0, 1.0  # s of search per scenario and law
+WORST_QUICK_HORIZON = 40.0  # s, with --quick
 
 
 def worst(quick: bool = False) -> Experiment:
@@ -253,6 +254,8 @@ def worst(quick: bool = False) -> Experiment:
     rows, f, data = [], [], {"results": []}
     for name in ("energy", "attacks-inside"):
         sc = _bundled(name)
+        if quick:  # half the horizon: each candidate schedule costs half as much
+            sc = variant(sc, algorithm={"duration": WORST_QUICK_HORIZON})
         for law in ("resilient", "hold"):
             s = W.Search(sc, law, budget)
             res = s.run(0)
