@@ -254,6 +254,22 @@ def test_band_experiments_carry_k_seed_bands_into_the_tables(quick):
 
 
 @pytest.mark.slow  # the module fixture `quick` runs every quick experiment
+def test_comparison_draws_each_law_distinguishably_with_its_band_in_the_legend(quick):
+    from nashnet.reproduce import figures
+    plt = figures.pyplot()
+    exp = quick[1]["comparison"]
+    fig = E.EXPERIMENTS["comparison"].draw(exp, plt)
+    ax = fig.axes[-1]  # the error panel
+    lines = [ln for ln in ax.get_lines() if "seeds" in str(ln.get_label())]
+    assert len(lines) == len(exp.runs) == 3
+    # hold and resilient nearly coincide: different dash patterns and widths keep both visible
+    assert len({(str(ln.get_linestyle()), ln.get_linewidth()) for ln in lines}) == 3
+    hold = next(ln for ln in lines if ln.get_label().startswith("baseline, on_loss = hold"))
+    assert f"{E.SEEDS_QUICK} seeds: rate" in hold.get_label()
+    plt.close(fig)
+
+
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_worst_row_is_within_the_bounds_no_faster_than_bundled_and_above_the_guarantee(quick):
     out, exps = quick
     res = exps["worst"].data["results"]
