@@ -276,9 +276,19 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                                                             zenoh.handlers.Callback(on_alive, indirect=False)))
 
         # scouting/delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness
-        # barrier is what tells a participant that its peers are there
-        zargs = lambda port: ["-m", "peer", "-l", zconf.loopback_endpoint(port), "-e", seed,  # noqa: E731
-                              "--no-multicast-scouting", "--cfg", "scouting/delay:0"]
+        # barrier is what tells a participant that its peers are there. Links follow the run's
+        # topology (zconf.local_links): each child dials the launcher and whom it talks to, gossip
+        # off; NASHNET_LINKS=mesh: every child gossips and links to every other, as before.
+        mesh = zconf.links_layout() == "mesh"
+        nbrs = {player_role(i + 1): [player_role(j + 1) for j in set(sc.graph.in_neighbours(i).tolist())
+                                     | set(sc.graph.out_neighbours(i).tolist())] for i in range(N)}
+        dials = zconf.local_links(nbrs, rt.jammer, record)
+
+        def zargs(role):
+            eps = [seed] + ([] if mesh else [zconf.loopback_endpoint(port_of[r]) for r in dials[role]])
+            return ["-m", "peer", "-l", zconf.loopback_endpoint(port_of[role]), *[a for e in eps for a in ("-e", e)],
+                    "--no-multicast-scouting", "--cfg", "scouting/delay:0",
+                    *([] if mesh else ["--cfg", "scouting/gossip/enabled:false", "--cfg", zconf.FAST_RETRY])]
         base = [python, "-m", "nashnet.runtime.child"]  # `nashnet <cmd>` without the whole CLI's imports
         common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -291,19 +301,19 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         elif record:
             argv = base + ["recorder", *common, "--out", str(mcap_path), "--rerun", rerun,
                            "--feed", "tap" if tap else "direct",
-                           *[a for r in roles for a in ("--expect", r)], *zargs(port_of["recorder"])]
+                           *[a for r in roles for a in ("--expect", r)], *zargs("recorder")]
             children.spawn("recorder", argv, env)
         # who waits for whom before step 0: everyone it sends to must be known to it
         rec_role = ["recorder"] if record else []
         if rt.jammer and not attach:
             peers = ",".join([player_role(i) for i in range(1, N + 1)] + rec_role)
             children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *(["--tap"] if tap else []),
-                                             *zargs(port_of["jammer"])], env)
+                                             *zargs("jammer")], env)
         for i in range(1, N + 1) if not attach else ():
             nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
             peers = ",".join((["jammer"] if rt.jammer else []) + rec_role + [player_role(j + 1) for j in nb])
             children.spawn(player_role(i), base + ["player", *common, "--id", str(i), "--peers", peers,
-                                                   *zargs(port_of[player_role(i)])], env)
+                                                   *zargs(player_role(i))], env)
 
         # start barrier: every participant's token, then the shared epoch
         barrier = asyncio.ensure_future(wait_for_roles(session, keys, all_roles, timeout))

@@ -34,6 +34,7 @@ __all__ = [
     "loopback_config",
     "loopback_endpoint",
     "free_ports",
+    "local_links",
     "LOOPBACK",
 ]
 
@@ -178,6 +179,45 @@ def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), 
     for key, value in (extra or {}).items():
         _insert(conf, key, json.dumps(value), key)
     return secure(conf, creds) if creds is not None else conf
+
+
+# a child dials listeners that may not be up yet (its peers start beside it): Zenoh retries after
+# 1 s, then 2 s, 4 s; on loopback 0.1 s, up to 1 s, costs nothing and starts a run seconds sooner
+FAST_RETRY = "connect/retry:{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
+LINKS_ENV = "NASHNET_LINKS"  # "topology" (default) or "mesh": every process a gossiping peer, as before
+
+
+def links_layout() -> str:
+    """``NASHNET_LINKS``: "topology" (the default, :func:`local_links`) or "mesh"."""
+    value = os.environ.get(LINKS_ENV) or "topology"
+    if value not in ("topology", "mesh"):
+        raise ValueError(f"{LINKS_ENV}={value!r}: expected topology (links follow who talks to whom) or mesh")
+    return value
+
+
+def local_links(neighbours: dict[str, Iterable[str]], jammer: bool, recorder: bool) -> dict[str, list[str]]:
+    """Who dials whom in a local run, so that its links follow who talks to whom (no gossip).
+
+    ``neighbours``: player role -> the player roles it exchanges estimates or flags with (in-
+    and out-neighbours; symmetric). Returns role -> the roles whose listeners it connects to,
+    besides the launcher's, which every process dials (start, status, reports). A player dials the
+    jammer and the recorder, and each neighbour with a smaller number (one link a pair: the
+    other side listens); the jammer dials the recorder. Players talk to each other directly
+    only for flags (and, with no jammer, estimates): a Zenoh peer does not route between its
+    peers, so every pair that exchanges data needs its own link.
+    """
+    def num(role: str) -> int:
+        return int(role.split("/")[1])
+
+    plan: dict[str, list[str]] = {}
+    if recorder:
+        plan["recorder"] = []
+    if jammer:
+        plan["jammer"] = ["recorder"] if recorder else []
+    for role, nb in neighbours.items():
+        plan[role] = (["jammer"] if jammer else []) + (["recorder"] if recorder else []) + \
+            sorted((j for j in set(nb) if j != role and num(j) < num(role)), key=num)
+    return plan
 
 
 EPHEMERAL_RANGE_FILE = "/proc/sys/net/ipv4/ip_local_port_range"
