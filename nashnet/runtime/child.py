@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS = {  # command -> (module, add-args function, main function)
@@ -22,6 +23,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"usage: python -m nashnet.runtime.child {{{','.join(COMMANDS)}}} ARGS...", file=sys.stderr)
         return 2
     mod, add, fn = COMMANDS[argv[0]]
+    # one BLAS thread: a participant's arrays are a few numbers long; each idle OpenBLAS thread
+    # still holds a stack and a malloc arena
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     module = importlib.import_module(mod)
     p = argparse.ArgumentParser(prog=f"nashnet {argv[0]}")
     getattr(module, add)(p)

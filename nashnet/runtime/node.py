@@ -40,6 +40,7 @@ def open_session(args, mode: str | None = None) -> zenoh.Session:
     except ValueError as exc:  # a bad flag or credentials file: bad input, exit 2
         print(f"nashnet: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    tuning.session_config(conf)
     tuning.before_session(mode)
     return zenoh.open(conf)
 

@@ -21,14 +21,28 @@ each of these A/B). Three settings, all per process and all overridable:
   wakes up (a put wakes the process's own TX thread at once); a player's RX thread was
   preempted 1.3-1.5 times a step before, 0.6-0.8 after (bench/thread_cpu.py). Needs no
   privilege. Realtime runs keep the normal policy: their ticks must wake on time.
+
+Two more keep a process's resident set down (docs/performance.md, "Memory and links at scale"):
+
+- No Zenoh shared memory (``NASHNET_SHM=on`` keeps Zenoh's default). With it on, the first
+  message over 3 KB (every player's final report) makes Zenoh map and fill a 16 MB pool in each
+  process; nashnet's hot messages are all far smaller, and across hosts it never applies.
+- At most two glibc malloc arenas (``MALLOC_ARENA_MAX`` in the environment wins). Each thread
+  that allocates gets an arena of its own by default, and a Zenoh process runs several.
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 
 RUNTIME_ENV = "ZENOH_RUNTIME"
 ONE_RX_THREAD = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
 SCHED_ENV = "NASHNET_SCHED"
+SHM_ENV = "NASHNET_SHM"
+ARENA_ENV = "MALLOC_ARENA_MAX"
+ARENAS = 2
+_M_ARENA_MAX = -8  # glibc's mallopt parameter number (malloc.h)
 
 
 def one_rx_thread() -> None:
@@ -50,9 +64,29 @@ def batch_scheduling() -> bool:
     return True
 
 
+def few_arenas() -> bool:
+    """At most ARENAS malloc arenas for this process (glibc only), unless MALLOC_ARENA_MAX is
+    set (glibc then read it at start). Must run before the threads that would take new ones."""
+    if os.environ.get(ARENA_ENV):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(_M_ARENA_MAX, ARENAS))
+    except (OSError, AttributeError):  # not glibc
+        return False
+
+
+def session_config(conf) -> None:
+    """Settings of this process's ``zenoh.Config`` (see the module docstring): shared memory off
+    unless NASHNET_SHM=on."""
+    if os.environ.get(SHM_ENV, "off") != "on":
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+
+
 def before_session(mode: str | None) -> None:
     """Everything above, for a process about to open its Zenoh session; ``mode`` is the run's
     ``runtime.mode`` (None: not known, e.g. the recorder, which only ever sinks data)."""
     one_rx_thread()
+    few_arenas()
     if mode != "realtime":
         batch_scheduling()
