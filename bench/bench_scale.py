@@ -1,17 +1,27 @@
-"""Many players, one process each: steps per second and memory per player process.
+"""Many players, one process each: step rate, start-up, memory and links per process against N.
 
-    python bench/bench_scale.py [--players 20,50] [--steps 200]
+    python bench/bench_scale.py [--players 5,10,20,50,100,200] [--steps 300] [--plot docs/figures/scale.png]
 
 Each N runs the energy game on a ring-with-chords digraph through the jammer, under a bounded
-random attack schedule, with no recorder. "other s" is the wall time outside the steps:
-spawning, the start barrier, reports and shutdown. Memory is the largest resident set of any child
-process (getrusage RUSAGE_CHILDREN: the players, the jammer), read after the run; it is mostly
-the interpreter, numpy and the Zenoh runtime, which every player process carries."""
+random attack schedule, with no recorder, twice: a 10-step run and a ``--steps`` run. The rate
+is taken from the launcher's ``wall_s`` (start sent to last exit) of the long run minus that of
+the 10-step run, so start-up and shutdown are out of it:
+``steps/s = (steps - 10) / (wall_s(steps) - wall_s(10))``; player-steps/s is N times that, and
+"x N=5" its ratio to the first N's player-steps/s in the same invocation. "start s" is the
+10-step run's launch to step 0 (the last player's), "10-step s" its launch to exit.
+
+While each long run goes, a thread samples every child process (``/proc/PID/status``: VmRSS,
+RssAnon, Threads) and counts its established TCP connections (its socket inodes in
+``/proc/net/tcp``): the largest player and the jammer are reported at their peak. ``--detail``
+prints the per-role peaks. Memory and link counts do not depend on how loaded the machine is;
+the rates do, so compare rates only within one invocation on a quiet machine.
+"""
 import argparse
+import json
 import os
-import resource
 import sys
 import tempfile
+import threading
 import time
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -19,21 +29,245 @@ sys.path.insert(0, os.path.dirname(__file__))
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
+SHORT = 10
+
+
+def _role(pid: int) -> str | None:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            argv = fh.read().split(b"\0")
+    except OSError:
+        return None
+    if b"nashnet.runtime.child" not in argv:
+        return None
+    i = argv.index(b"nashnet.runtime.child")
+    cmd = argv[i + 1].decode() if len(argv) > i + 1 else "?"
+    if cmd == "player" and b"--id" in argv:
+        return f"player/{argv[argv.index(b'--id') + 1].decode()}"
+    return cmd
+
+
+def _status(pid: int) -> dict:
+    out = {}
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            k, _, v = line.partition(":")
+            if k in ("VmRSS", "RssAnon", "RssFile", "Threads"):
+                out[k] = int(v.split()[0])
+    return out
+
+
+def _established() -> set[str]:
+    """Inodes of the established TCP sockets in this network namespace."""
+    inodes = set()
+    for f in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            with open(f) as fh:
+                next(fh)
+                for line in fh:
+                    p = line.split()
+                    if p[3] == "01":
+                        inodes.add(p[9])
+        except OSError:
+            pass
+    return inodes
+
+
+def _links(pid: int, est: set[str]) -> int:
+    n = 0
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                t = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if t.startswith("socket:[") and t[8:-1] in est:
+                n += 1
+    except OSError:
+        pass
+    return n
+
+
+def _thread_names(pid: int) -> str:
+    """``rx-0 x1, python x3, ...``: the process's threads by name (Zenoh's are rx-, tx-, app-, ...)."""
+    names: dict[str, int] = {}
+    try:
+        for t in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{t}/comm") as fh:
+                n = fh.read().strip()
+            names[n] = names.get(n, 0) + 1
+    except OSError:
+        pass
+    return ", ".join(f"{n} x{c}" for n, c in sorted(names.items()))
+
+
+class Sampler(threading.Thread):
+    """Peak VmRSS/RssAnon/Threads/links per role of this process's children, every ``period`` s."""
+
+    def __init__(self, period: float = 0.5, threads: bool = False):
+        super().__init__(daemon=True)
+        self.period, self.peak, self.stop_ev, self.threads = period, {}, threading.Event(), threads
+        self.me = os.getpid()
+
+    def children(self):
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                try:
+                    with open(f"/proc/{d}/stat") as fh:
+                        ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError, IndexError):
+                    continue
+                if ppid == self.me:
+                    yield int(d)
+
+    def sample(self):
+        est = _established()
+        for pid in list(self.children()):
+            role = _role(pid)
+            if role is None:
+                continue
+            try:
+                st = _status(pid)
+            except OSError:
+                continue
+            st["links"] = _links(pid, est)
+            try:  # USS: what this process alone holds (shared libraries' pages count once per machine)
+                with open(f"/proc/{pid}/smaps_rollup") as fh:
+                    st["Private"] = sum(int(ln.split()[1]) for ln in fh if ln.startswith("Private_"))
+            except OSError:
+                pass
+            pk = self.peak.setdefault(role, {})
+            if st.get("VmRSS", 0) > pk.get("VmRSS", 0) and self.threads:
+                pk["thread_names"] = _thread_names(pid)
+            for k, v in st.items():
+                pk[k] = max(pk.get(k, 0), v)
+        pk = self.peak.setdefault("launcher", {})
+        pk["links"] = max(pk.get("links", 0), _links(self.me, est))
+
+    def run(self):
+        while not self.stop_ev.wait(self.period):
+            self.sample()
+
+
+def one(N: int, steps: int, out: str, sample: bool, threads: bool = False):
+    sampler = Sampler(threads=threads) if sample else None
+    if sampler:
+        sampler.start()
+    t0 = time.monotonic()
+    try:
+        res = run(scenario(N, steps, True), out_dir=out, record=False, timeout=900, progress=False)
+    finally:
+        if sampler:
+            sampler.stop_ev.set()
+            sampler.join()
+    return res, time.monotonic() - t0, (sampler.peak if sampler else {})
+
+
+def sim_equal(N: int, steps: int, res) -> float:
+    """Largest |x_run - x_simulated| over the players' final estimates."""
+    import numpy as np
+
+    import nashnet
+
+    sim = nashnet.simulate(scenario(N, steps, True))
+    return float(np.max(np.abs(np.asarray(res.final_estimates) - np.asarray(sim.final_estimates))))
+
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--players", default="20,50")
-    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--players", default="5,10,20,50,100,200")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--plot", metavar="PNG", help="write player-steps/s and memory against N")
+    ap.add_argument("--detail", action="store_true", help="print every role's peak RSS, threads and links")
+    ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     args = ap.parse_args()
+    if args.steps <= SHORT:
+        ap.error(f"--steps: must be more than {SHORT} (the short run's), e.g. --steps 300")
+    try:
+        Ns = [int(x) for x in args.players.split(",")]
+    except ValueError:
+        ap.error(f"--players: expected comma-separated integers, got {args.players!r}")
     out = tempfile.mkdtemp(prefix="nashnet-scale-")
-    print(f"{'N':>3} {'steps':>6} {'steps/s':>8} {'wall s':>7} {'other s':>10} {'max RSS MB':>10} {'ok':>3}")
-    for N in (int(x) for x in args.players.split(",")):
-        t0 = time.monotonic()
-        res = run(scenario(N, args.steps, True), out_dir=out, record=False, timeout=900, progress=False)
-        wall = time.monotonic() - t0
-        rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # kB on Linux
-        print(f"{N:>3} {res.steps:>6} {res.steps_per_s:>8.1f} {wall:>7.1f} {wall - res.wall_s:>10.1f} "
-              f"{rss_mb:>10.0f} {'yes' if res.ok else 'NO':>3}", flush=True)
+    print(f"{'N':>4} {'steps/s':>8} {'pl-steps/s':>10} {'x N0':>5} {'start s':>7} {'10-step s':>9} "
+          f"{'player MB':>9} {'jammer MB':>9} {'pl links':>8} {'jam links':>9} {'|run-sim|':>9} {'ok':>3}")
+    rows = []
+    for N in Ns:
+        short, short_wall, _ = one(N, SHORT, out, False)
+        long, _, peak = one(N, args.steps, out, True, args.detail)
+        dt = long.wall_s - short.wall_s
+        rate = (args.steps - SHORT) / dt if dt > 0 else float("nan")
+        players = {r: v for r, v in peak.items() if r.startswith("player/")}
+        top = max(players.values(), key=lambda v: v.get("VmRSS", 0), default={})
+        jam = peak.get("jammer", {})
+        try:
+            diff = sim_equal(N, args.steps, long)
+        except Exception as e:  # noqa: BLE001 - a failed run has no estimates
+            diff = float("nan")
+            print(f"  (N = {N}: no comparison with the simulator: {e})")
+        row = {"N": N, "steps_per_s": rate, "player_steps_per_s": N * rate,
+               "startup_s": short.startup_s, "short_wall_s": short_wall,
+               "player_rss_mb": top.get("VmRSS", 0) / 1024, "player_anon_mb": top.get("RssAnon", 0) / 1024,
+               "player_private_mb": max((v.get("Private", 0) for v in players.values()), default=0) / 1024,
+               "jammer_private_mb": jam.get("Private", 0) / 1024,
+               "jammer_rss_mb": jam.get("VmRSS", 0) / 1024, "player_threads": top.get("Threads"),
+               "jammer_threads": jam.get("Threads"),
+               "player_links": max((v.get("links", 0) for v in players.values()), default=0),
+               "jammer_links": jam.get("links", 0), "launcher_links": peak.get("launcher", {}).get("links", 0),
+               "sim_diff": diff, "ok": bool(short.ok and long.ok), "load": os.getloadavg()[0],
+               "problems": (short.problems + long.problems)[:3]}
+        rows.append(row)
+        row["ratio"] = row["player_steps_per_s"] / rows[0]["player_steps_per_s"]
+        st = f"{row['startup_s']:.1f}" if row["startup_s"] is not None else "-"
+        print(f"{N:>4} {rate:>8.1f} {N * rate:>10.0f} {row['ratio']:>5.2f} {st:>7} {short_wall:>9.1f} "
+              f"{row['player_rss_mb']:>9.1f} {row['jammer_rss_mb']:>9.1f} {row['player_links']:>8} "
+              f"{row['jammer_links']:>9} {diff:>9.1e} {'yes' if row['ok'] else 'NO':>3}", flush=True)
+        if row["problems"]:
+            print(f"  problems: {row['problems']}")
+        if args.detail:
+            for role in sorted(peak, key=lambda r: (not r.startswith("j"), len(r), r)):
+                v = peak[role]
+                print(f"  {role:<10} VmRSS {v.get('VmRSS', 0) / 1024:6.1f} MB  RssAnon {v.get('RssAnon', 0) / 1024:6.1f} MB"
+                      f"  private {v.get('Private', 0) / 1024:6.1f} MB  threads {v.get('Threads', '-'):>3}"
+                      f"  links {v.get('links', 0):>3}  [{v.get('thread_names', '')}]")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    if args.plot:
+        plot(rows, args.plot)
+        print(f"figure: {args.plot}")
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    Ns = [r["N"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(Ns, [r["player_steps_per_s"] for r in rows], "o-", label="nashnet, through the jammer")
+    a.set_xscale("log")
+    a.set_xlabel("players N")
+    a.set_ylabel("player-steps/s (start-up excluded)")
+    a.legend()
+    b.plot(Ns, [r["player_rss_mb"] for r in rows], "o-", label="largest player")
+    b.plot(Ns, [r["jammer_rss_mb"] for r in rows], "s-", label="jammer")
+    b.axhline(40, ls=":", c="grey", label="40 MB")
+    b.set_xscale("log")
+    b.set_xlabel("players N")
+    b.set_ylabel("peak resident set, VmRSS (MB)")
+    b.set_ylim(bottom=0)
+    b.legend()
+    for ax in (a, b):
+        ax.set_xticks(Ns, [str(n) for n in Ns])
+        ax.minorticks_off()
+    load = max(r.get("load", 0.0) for r in rows)
+    fig.suptitle(f"bench_scale.py, {time.strftime('%Y-%m-%d')}: load average up to {load:.1f} on {os.cpu_count()} "
+                 f"cores{' (rates are noise under load; memory is not)' if load > (os.cpu_count() or 1) else ''}",
+                 fontsize=9)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":
