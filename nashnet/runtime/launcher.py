@@ -277,8 +277,8 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
 
         # scouting/delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness
         # barrier is what tells a participant that its peers are there. Links follow the run's
-        # topology (zconf.local_links): each child dials the launcher and whom it talks to, gossip
-        # off; NASHNET_LINKS=mesh: every child gossips and links to every other, as before.
+        # topology (zconf.local_links): each child dials the launcher and whom it talks to, and
+        # connects to nobody gossip tells it of; NASHNET_LINKS=mesh: every child links to every other.
         mesh = zconf.links_layout() == "mesh"
         nbrs = {player_role(i + 1): [player_role(j + 1) for j in set(sc.graph.in_neighbours(i).tolist())
                                      | set(sc.graph.out_neighbours(i).tolist())] for i in range(N)}
@@ -288,7 +288,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             eps = [seed] + ([] if mesh else [zconf.loopback_endpoint(port_of[r]) for r in dials[role]])
             return ["-m", "peer", "-l", zconf.loopback_endpoint(port_of[role]), *[a for e in eps for a in ("-e", e)],
                     "--no-multicast-scouting", "--cfg", "scouting/delay:0",
-                    *([] if mesh else ["--cfg", "scouting/gossip/enabled:false", "--cfg", zconf.FAST_RETRY])]
+                    *([] if mesh else ["--cfg", zconf.NO_AUTOCONNECT, "--cfg", zconf.FAST_RETRY])]
         base = [python, "-m", "nashnet.runtime.child"]  # `nashnet <cmd>` without the whole CLI's imports
         common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}

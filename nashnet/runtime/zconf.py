@@ -184,6 +184,9 @@ def loopback_config(listen_port: int | None, connect_ports: Iterable[int] = (), 
 # a child dials listeners that may not be up yet (its peers start beside it): Zenoh retries after
 # 1 s, then 2 s, 4 s; on loopback 0.1 s, up to 1 s, costs nothing and starts a run seconds sooner
 FAST_RETRY = "connect/retry:{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
+# gossip stays on (a process still tells its peers where it listens: `nashnet attach` and tools
+# that know only the seed find the participants), but no child dials what gossip tells it of
+NO_AUTOCONNECT = "scouting/gossip/autoconnect:{router: [], peer: []}"
 LINKS_ENV = "NASHNET_LINKS"  # "topology" (default) or "mesh": every process a gossiping peer, as before
 
 
@@ -196,11 +199,12 @@ def links_layout() -> str:
 
 
 def local_links(neighbours: dict[str, Iterable[str]], jammer: bool, recorder: bool) -> dict[str, list[str]]:
-    """Who dials whom in a local run, so that its links follow who talks to whom (no gossip).
+    """Who dials whom in a local run, so that its links follow who talks to whom (no mesh).
 
     ``neighbours``: player role -> the player roles it exchanges estimates or flags with (in-
     and out-neighbours; symmetric). Returns role -> the roles whose listeners it connects to,
-    besides the launcher's, which every process dials (start, status, reports). A player dials the
+    besides the launcher's, which every process dials (start, status, reports); gossip stays on
+    but connects nobody (:data:`NO_AUTOCONNECT`). A player dials the
     jammer and the recorder, and each neighbour with a smaller number (one link a pair: the
     other side listens); the jammer dials the recorder. Players talk to each other directly
     only for flags (and, with no jammer, estimates): a Zenoh peer does not route between its
