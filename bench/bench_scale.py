@@ -192,8 +192,12 @@ def main():
           f"{'player MB':>9} {'jammer MB':>9} {'pl links':>8} {'jam links':>9} {'|run-sim|':>9} {'ok':>3}")
     rows = []
     for N in Ns:
-        short, short_wall, _ = one(N, SHORT, out, False)
-        long, _, peak = one(N, args.steps, out, True, args.detail)
+        try:
+            short, short_wall, _ = one(N, SHORT, out, False)
+            long, _, peak = one(N, args.steps, out, True, args.detail)
+        except (RuntimeError, TimeoutError) as e:  # a run that failed outright: say so, go on
+            print(f"{N:>4} failed: {e}", flush=True)
+            continue
         dt = long.wall_s - short.wall_s
         rate = (args.steps - SHORT) / dt if dt > 0 else float("nan")
         players = {r: v for r, v in peak.items() if r.startswith("player/")}
@@ -216,7 +220,7 @@ def main():
                "sim_diff": diff, "ok": bool(short.ok and long.ok), "load": os.getloadavg()[0],
                "problems": (short.problems + long.problems)[:3]}
         rows.append(row)
-        row["ratio"] = row["player_steps_per_s"] / rows[0]["player_steps_per_s"]
+        row["ratio"] = row["player_steps_per_s"] / rows[0]["player_steps_per_s"] if rows[0]["ok"] else float("nan")
         st = f"{row['startup_s']:.1f}" if row["startup_s"] is not None else "-"
         print(f"{N:>4} {rate:>8.1f} {N * rate:>10.0f} {row['ratio']:>5.2f} {st:>7} {short_wall:>9.1f} "
               f"{row['player_rss_mb']:>9.1f} {row['jammer_rss_mb']:>9.1f} {row['player_links']:>8} "
@@ -232,7 +236,7 @@ def main():
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)
-    if args.plot:
+    if args.plot and rows:
         plot(rows, args.plot)
         print(f"figure: {args.plot}")
 
