@@ -64,6 +64,10 @@ SPECS: tuple[Spec, ...] = (
          "the MCAP's message encoding: `json` (Foxglove, Lichtblick decode it) or the wire's `msgpack` (`--encoding`)"),
     Spec("NASHNET_RECORD_FOXGLOVE", "record_foxglove", "int", None, "internal", "recorder/process.py",
          "the port of the recorder's live Foxglove server, set by `nashnet run --foxglove PORT`"),
+    Spec("NASHNET_LINKS", "links", "choice:topology|mesh", "topology", "switch", "runtime/zconf.py, runtime/launcher.py",
+         "`mesh`: every local process a gossiping peer linked to every other, instead of links that follow the run's topology"),
+    Spec("NASHNET_SHM", "shm", "choice:off|on", "off", "switch", "runtime/tuning.py",
+         "`on` keeps Zenoh's shared memory (a 16 MB pool per process at the first large message)"),
     Spec("NASHNET_MCAP_BATCH", "mcap_batch", "bool", True, "switch", "recorder/mcap_log.py",
          "`0`: the MCAP writer writes message by message instead of its batched fast path"),
 )
@@ -92,6 +96,8 @@ class Settings:
     record_feed: str = "tap"
     record_encoding: str = "json"
     record_foxglove: int | None = None
+    links: str = "topology"
+    shm: str = "off"
     mcap_batch: bool = True
 
 

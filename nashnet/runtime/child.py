@@ -6,6 +6,7 @@ CPU at start, on the same two cores as everyone else's."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 CHILDREN = ("player", "jammer", "recorder")  # their entries in nashnet.cli.COMMANDS
@@ -21,6 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     from ..core.errors import ScenarioError
 
     command = COMMAND[argv[0]]
+    # one BLAS thread: a participant's arrays are a few numbers long; each idle OpenBLAS thread
+    # still holds a stack and a malloc arena
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     p = argparse.ArgumentParser(prog=f"nashnet {argv[0]}")
     try:
         command.add_args(p)
