@@ -26,7 +26,6 @@ import time
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from _common import parser, player_counts  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.runtime.launcher import run  # noqa: E402
 
