@@ -23,6 +23,8 @@ from nashnet.runtime.launcher import run
 
 from conftest import energy_dict
 
+DROP = zenoh.CongestionControl.DROP  # the intruders' puts: a forger must never block the test
+
 
 def rel(a, b):
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -76,7 +78,7 @@ def attack_run(tmp_path, sc, intruders, insecure=False):
         while t.is_alive():
             for s in sessions:
                 for key, payload in forgeries(run_id, sc, k % sc.steps, impersonate=not insecure):
-                    s.put(key, payload)
+                    s.put(key, payload, congestion_control=DROP)  # an intruder must never block
                     sent += 1
             k += 1
             time.sleep(0.01)
@@ -326,7 +328,9 @@ def race_run(tmp_path, sc, role, watch, forge, insecure=False, run_id="race"):
             if rec is None or getattr(rec, "k", sc.steps) >= sc.steps - 1:
                 continue
             for key, payload in forge(run_id, rec):
-                s.put(f"{keys.prefix}/{key}", payload)
+                # DROP: once the run's processes are gone a blocking put would wait on a dead link
+                # (seen under load: the test hung after the run had ended)
+                s.put(f"{keys.prefix}/{key}", payload, congestion_control=DROP)
                 ours.add(payload)
                 puts += 1
     finally:
