@@ -88,6 +88,120 @@ def relative_error(X: np.ndarray, x_star: np.ndarray) -> float:
     return float(num / denom) if denom > 0 else float(num)
 
 
+# ---------------------------------------------------------------- the law, stated once
+
+def attack_law_in_force(law: Law, up, attack: bool = False) -> bool:
+    """Whether a player uses the attack law at step k: the resilient law only, when one of its
+    own in-edges is denied (``up`` not all true) or, under ``switching = "global"``, when some
+    channel of the network is denied (``attack``). The baseline never switches."""
+    if law.kind != "resilient":
+        return False
+    return not np.all(up) or (attack and law.switching == "global")
+
+
+def edge_coefficients(law: Law, weights, up, attack: bool = False) -> tuple[np.ndarray, bool]:
+    """Per in-edge coefficient c_e and whether the attack law is in force. Normal law:
+    c_e = kappa * a_ij; attack law: c_e = attack_gain for an edge that delivered, 0 for a
+    denied one. This is the reference every faster form is checked against."""
+    up = np.asarray(up, bool)
+    if attack_law_in_force(law, up, attack):
+        return law.attack_gain * up.astype(float), True
+    return law.kappa * np.asarray(weights, float), False
+
+
+def euler_step(law: Law, weights, x, nbr, up, attack, grad_own, own, held=None):
+    """THE update, for one player, as plainly as it can be written (the reference, not the fast
+    path): x^i(k+1) = x^i(k) + h * (sum_e c_e (src_e - x^i(k)) - grad_i J_i(x^i(k))) on the
+    player's own coordinates ``own``. ``nbr``: the in-neighbours' estimates as rows; ``up``:
+    which delivered; ``attack``: some channel of the network denied. The baseline reads a
+    denied neighbour as its last delivered row (``held``, hold) or as zero (zero). Returns
+    (x^i(k+1), the new held rows or None); pure: nothing passed in is changed.
+
+    The sum over rows runs in row order and ``sum c_e`` is taken apart, as
+    ``PlayerRule.step`` does, so the two agree to the bit; ``simulate_arrays``,
+    ``FloatStep``, ``simulate_batch`` and ``exact.step_map`` are checked against this
+    function when they are imported or built (``check_law`` and its callers)."""
+    x = np.asarray(x, float)
+    nbr = np.asarray(nbr, float)
+    up = np.asarray(up, bool)
+    src = nbr
+    if law.kind == "baseline":
+        if law.on_loss == "hold":
+            held = np.where(up[:, None], nbr, held)
+            src = held
+        else:
+            src = np.where(up[:, None], nbr, 0.0)
+    c, _ = edge_coefficients(law, weights, up, attack)
+    e = (c[:, None] * src).sum(axis=0) - float(c.sum()) * x
+    e[own] -= grad_own(x)
+    return x + law.h * e, held
+
+
+def reference_run(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    """X after ``len(denied)`` steps of ``euler_step``, player by player (slow, plain): what the
+    vectorised loops must equal. ``attack`` is ``denied[k].any()``, the paper's announcement."""
+    X = np.array(X0, float)
+    ins = [graph.in_neighbours(i) for i in range(game.N)]
+    held = [np.repeat(X[i][None], len(s), axis=0) for i, s in enumerate(ins)]
+    eidx = [np.flatnonzero(graph.edges[:, 0] == i) for i in range(game.N)]  # graph.edges order = senders order
+    grads = [game.local(i) for i in range(game.N)]
+    for k in range(len(denied)):
+        attack = bool(np.any(denied[k]))
+        nxt = np.empty_like(X)
+        for i, s in enumerate(ins):
+            nxt[i], held[i] = euler_step(law, graph.A[i, s], X[i], X[s], ~denied[k][eidx[i]], attack, grads[i],
+                                         slice(game.offsets[i], game.offsets[i + 1]), held[i])
+        X = nxt
+    return X
+
+
+LAWS = tuple(Law(kind="resilient", switching=sw, attack_gain=g) for sw, g in (("global", 1.0), ("local", 2.5))) + \
+    tuple(Law(kind="baseline", on_loss=o) for o in ON_LOSS)  # every branch of the law, for the checks
+
+
+def probe_case(seed: int = 3):
+    """A tiny random case for the checks: (game, graph, denied (steps, E), X0). Energy game,
+    4 players on a ring with chords, a random mask with all-up and all-down steps in it."""
+    from .games import EnergyGame
+    rng = np.random.default_rng(seed)
+    game = EnergyGame(rng.uniform(0.5, 2, 4), rng.normal(size=4) * 10, 0.3, 1.5)
+    graph = Graph.from_edges([[2, 1], [3, 2], [4, 3], [1, 4], [3, 1], [1, 3]], N=4)
+    steps = 8
+    denied = rng.random((steps, len(graph.edges))) < 0.4
+    denied[0], denied[1] = False, True
+    return game, graph, denied, rng.normal(size=(4, 4)) * 5
+
+
+_PROBE: list = []  # the probe case and the reference's answers, computed once for every check
+_REFERENCE: dict = {}
+
+
+class LawMismatch(RuntimeError):
+    """A faster form of the update disagrees with ``euler_step`` on the probe case."""
+
+
+def check_law(name: str, run, rtol: float = 0.0) -> None:
+    """Run ``run(game, graph, law, denied, X0) -> X`` (a faster form) on the probe case under
+    every law of LAWS and raise LawMismatch naming the form and the law when it differs from
+    ``reference_run`` by more than ``rtol`` (0: to the bit)."""
+    if not _PROBE:
+        _PROBE.extend(probe_case())
+    game, graph, denied, X0 = _PROBE
+    for law in LAWS:
+        want = _REFERENCE.get(law)
+        if want is None:
+            want = _REFERENCE[law] = reference_run(game, graph, law, denied, X0)
+        got = np.asarray(run(game, graph, law, denied, X0), float)
+        if rtol == 0.0:
+            ok = got.tobytes() == want.tobytes()
+        else:
+            ok = got.shape == want.shape and bool(np.all(np.abs(got - want) <= rtol * (1 + np.abs(want))))
+        if not ok:
+            raise LawMismatch(f"{name} disagrees with dynamics.euler_step under {law}: max difference "
+                              f"{float(np.max(np.abs(got - want))):.3g} (a change to one form of the law "
+                              f"not made to the other)")
+
+
 # ------------------------------------------------------------------ one player's update
 
 @dataclass
@@ -122,16 +236,12 @@ class PlayerRule:
         """Whether player i uses the attack law at step k: ``up`` its in-edges that delivered,
         ``attack`` whether some channel of the network is denied at step k (as announced; see
         docs/protocol.md). A denied in-edge of its own is itself such a channel."""
-        law = self.law
-        if law.kind != "resilient":
-            return False
-        return not up.all() or (attack and law.switching == "global")
+        return attack_law_in_force(self.law, up, attack)
 
     def coefficients(self, up: np.ndarray, attack: bool = False):
-        """Per in-edge coefficient c_e and whether the attack law is in force."""
-        if self.under_attack(up, attack):
-            return self.law.attack_gain * up.astype(float), True
-        return self.law.kappa * self.weights, False
+        """Per in-edge coefficient c_e and whether the attack law is in force (``edge_coefficients``;
+        computed once per pattern, see ``_coef``)."""
+        return edge_coefficients(self.law, self.weights, up, attack)
 
     def step(self, x: np.ndarray, nbr: np.ndarray, up, attack: bool = False) -> np.ndarray:
         """x^i(k+1) from x^i(k), the neighbours' estimates (rows; a denied row is ignored),
@@ -284,3 +394,29 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
                      samples=samples, attacked=attacked, denied_pairs=int(denied.sum()),
                      steps=steps, h=h, tol=tol,
                      time_to_tol=float(t[below[0]]) if len(below) else None)
+
+
+# ------------------------------------------- the faster forms, checked against the law at import
+
+def _run_rules(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    """``reference_run`` through ``PlayerRule.step``, the up pattern as bytes (as a networked
+    player receives it)."""
+    X = np.array(X0, float)
+    rules = [PlayerRule.build(game, graph, law, i, x0=X[i]) for i in range(game.N)]
+    eidx = [np.flatnonzero(graph.edges[:, 0] == i) for i in range(game.N)]
+    for k in range(len(denied)):
+        attack = bool(denied[k].any())
+        X = np.array([r.step(X[i], X[r.senders], (~denied[k][eidx[i]]).tobytes(), attack)
+                      for i, r in enumerate(rules)])
+    return X
+
+
+def _run_simulator(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    return simulate_arrays(game, graph, law, denied, X0, np.zeros(game.n)).final
+
+
+# A networked player's step is the reference to the bit; the simulator's vectorised loop too
+# (its sums are laid out in the same order): a change to one form of the law and not to the
+# others fails here, when nashnet is imported, not only in a test.
+check_law("PlayerRule.step", _run_rules)
+check_law("simulate_arrays", _run_simulator)

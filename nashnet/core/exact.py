@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import Law
+from .dynamics import Law, check_law
 from .games import CournotGame, EnergyGame, Game, LinearGame
 from .graph import Graph
 
@@ -255,3 +255,17 @@ def step_period(denied: np.ndarray, P: int) -> np.ndarray:
     if not np.array_equal(denied, denied[k % P]):
         raise ValueError(f"the mask is not periodic with {P} steps")
     return denied[:P]
+
+
+def _run_maps(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    loop = Loop(game, graph, law)
+    z = loop.state(X0)
+    for row in denied:
+        A, b = step_map(loop, row)
+        z = A @ z + b
+    return loop.estimates(z)
+
+
+# The step map is the law written as a matrix: checked against dynamics.euler_step at import (a
+# matrix product rounds differently from the player's row sums, hence a tolerance).
+check_law("exact.step_map", _run_maps, rtol=1e-12)

@@ -20,7 +20,7 @@ import struct
 
 import numpy as np
 
-from .dynamics import PlayerRule
+from .dynamics import PlayerRule, euler_step
 
 MAX_N = 64  # beyond this, numpy's per-call cost is small against the arithmetic: stay with it
 
@@ -117,7 +117,7 @@ def float_step(rule: PlayerRule, game, n: int) -> FloatStep | None:
     """The float step for this rule, or None where numpy is the one to use: vector actions or
     a game without ``local_parts``, n above MAX_N, no in-neighbours, a baseline that holds with
     no initial memory, or a probe whose bits differ: the gradient from the simulator's
-    ``partials``, or the step from ``rule.step`` (run on a copy: the baseline's memory changes)."""
+    ``partials``, or the step from the law's reference ``dynamics.euler_step``."""
     parts = game.local_parts(rule.i) if game.dims[rule.i] == 1 else None
     m = len(rule.senders)
     hold = rule.law.kind == "baseline" and rule.law.on_loss == "hold"
@@ -126,6 +126,7 @@ def float_step(rule: PlayerRule, game, n: int) -> FloatStep | None:
     ref = dataclasses.replace(rule, held=None if rule.held is None else rule.held.copy(), _coef_cache={},
                               _coef_attack={})
     fs = FloatStep(ref, parts, n)
+    held = None if rule.held is None else rule.held.copy()
     rng = np.random.default_rng(7)
     patterns = [bytes([1] * m), bytes([0] * m), bytes([1] + [0] * (m - 1)), bytes([0] + [1] * (m - 1))]
     for trial in range(16):
@@ -136,7 +137,8 @@ def float_step(rule: PlayerRule, game, n: int) -> FloatStep | None:
         own = float(game.partials(np.broadcast_to(x, (game.N, n)))[rule.own.start])  # the simulator's
         if parts(float(x[rule.own.start]), numpy_sum(x.tolist())) != own:
             return None
-        want = ref.step(x, nbr, up, attack)
+        want, held = euler_step(rule.law, rule.weights, x, nbr, np.frombuffer(up, bool), attack, rule.grad,
+                                rule.own, held)  # the law itself (dynamics.euler_step), not a copy of it
         got = fs.step(tuple(x.tolist()), tuple(nbr.ravel().tolist()), up, attack)
         if fs.pack(*got) != want.tobytes():
             return None

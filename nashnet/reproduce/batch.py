@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import schedule as sched
-from ..core.dynamics import Law
+from ..core.dynamics import Law, check_law
 from ..core.games import CournotGame, EnergyGame, Game, LinearGame
 from ..core.graph import Graph
 
@@ -94,3 +94,12 @@ def periodic_masks(edges, periods, duties, h: float, steps: int, horizon: float)
         s = sched.periodic(edges, float(P), float(duty), 0.0, horizon, attacked=[edges[0]])
         out[b] = sched.denied_steps(s, h, steps, edges)[:, 0]
     return out
+
+
+def _run_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    return simulate_batch(game, graph, law, np.stack([denied, denied]), X0, np.zeros(game.n))[0][1]
+
+
+# The batched loop is the law over a batch axis: checked against dynamics.euler_step at import
+# (its sums over in-edges go through reduceat, which may round differently: a tolerance).
+check_law("simulate_batch", _run_batch, rtol=1e-12)
