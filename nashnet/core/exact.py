@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import Law, check_law
-from .games import CournotGame, EnergyGame, Game, LinearGame
+from .games import Game
 from .graph import Graph
 
 MARGIN = 1e-9  # |ln rho| below this per period: marginal (e.g. a permanent blackout), not convergence
@@ -37,7 +37,7 @@ MARGIN = 1e-9  # |ln rho| below this per period: marginal (e.g. a permanent blac
 
 def affine_gradient(game: Game) -> tuple[np.ndarray, np.ndarray]:
     """(G, g0) with F(x) = G x + g0, for the games whose pseudo-gradient is affine."""
-    if not isinstance(game, (EnergyGame, CournotGame, LinearGame)):
+    if not game.quadratic:
         raise ValueError(f"exact analysis needs an affine pseudo-gradient (energy, cournot or linear game), "
                          f"not {game.kind}")
     return np.asarray(game.jacobian(None), float), game.F(np.zeros(game.n))

@@ -9,8 +9,12 @@ stacked bold-F of the paper, evaluated for all players at once with no Python lo
 """
 from __future__ import annotations
 
+import ast
 import importlib
+import inspect
+import textwrap
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -79,45 +83,125 @@ class Game:
         ``partials``' operations in its order (the same bits as the simulator); None otherwise."""
         return None
 
+    def batched(self):
+        """``X (B, N, n) -> (B, n)``: ``partials`` for every batch member with the same
+        arithmetic (the loss map's batched simulator), or None where the game has no such form."""
+        return None
+
     def describe(self) -> dict:
         return {"kind": self.kind, "players": self.N, "n": self.n}
 
 
-class EnergyGame(Game):
+class AggregativeGame(Game):
+    """A game with scalar actions whose partial dJ_i/dx_i depends on player i's estimate only
+    through its own action and the sum of all actions: written ONCE, as ``gradient(p, own,
+    total)`` with numpy broadcasting (p: the game, whose per-player parameters are vectors of
+    length N, or one player's parameters as floats). The simulator's ``partials``, the batched
+    form and a networked player's float form (``local_parts``) are all this one function, given
+    arrays of shape (N,), (B, N) or floats; ``check_forms`` confirms they agree to the bit.
+
+    Subclasses set ``VECTORS`` (names of per-player parameters) and ``SCALARS`` (shared ones)
+    as attributes of the instance, and define the static method ``gradient``."""
+
+    VECTORS: tuple[str, ...] = ()
+    SCALARS: tuple[str, ...] = ()
+
+    @staticmethod
+    def gradient(p, own, total):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def partials(self, X):
+        return self.gradient(self, np.diagonal(X), X.sum(axis=1))
+
+    def batched(self):
+        g = self.gradient
+        return lambda X: g(self, np.diagonal(X, axis1=1, axis2=2), X.sum(axis=2))
+
+    def player(self, i: int) -> SimpleNamespace:
+        """Player i's parameters as Python floats."""
+        return SimpleNamespace(**{k: float(getattr(self, k)[i]) for k in self.VECTORS},
+                               **{k: float(getattr(self, k)) for k in self.SCALARS})
+
+    def local_parts(self, i: int):
+        """``gradient`` on player i's parameters, in floats: the same operations in the same
+        order as ``partials``, so the same bits as the simulator, without numpy's scalar types.
+        A networked player calls it every step, so where ``gradient`` is one ``return`` of an
+        expression it is compiled with player i's parameters in place (``_specialise``): one
+        call, no attribute look-ups; otherwise it is ``gradient`` itself on the floats."""
+        g, p = self.gradient, self.player(i)
+        fast = _specialise(g, vars(p))
+        return fast if fast is not None else (lambda own, total: g(p, own, total))
+
+    def jacobian(self, x=None):
+        if not self.quadratic:
+            return super().jacobian(x)
+        # an affine F: its columns are F(e_c) - F(0), exactly up to rounding
+        f0 = self.F(np.zeros(self.n))
+        return np.stack([self.F(np.eye(self.n)[c]) - f0 for c in range(self.n)], axis=1)
+
+    def describe(self):
+        return {**super().describe(), **{k: getattr(self, k).tolist() for k in self.VECTORS},
+                **{k: getattr(self, k) for k in self.SCALARS}}
+
+
+def _specialise(gradient, params: dict):
+    """``lambda own, total: <gradient's return expression>`` with every ``p.name`` replaced by
+    that parameter's float (the same operations in the same order, so the same bits), or None
+    when ``gradient`` is not a single ``return`` of an expression or reads ``p`` otherwise."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(gradient)))
+    except (OSError, TypeError, SyntaxError):
+        return None
+    fn = tree.body[0] if tree.body else None
+    if not isinstance(fn, ast.FunctionDef) or len(fn.args.args) != 3:
+        return None
+    body = [b for b in fn.body if not (isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant))]  # docstring
+    if len(body) != 1 or not isinstance(body[0], ast.Return) or body[0].value is None:
+        return None
+    pname, own, total = (a.arg for a in fn.args.args)
+
+    class Bind(ast.NodeTransformer):
+        def visit_Attribute(self, node):
+            if isinstance(node.value, ast.Name) and node.value.id == pname and node.attr in params:
+                return ast.copy_location(ast.Constant(float(params[node.attr])), node)
+            return self.generic_visit(node)
+
+    expr = Bind().visit(body[0].value)
+    if any(isinstance(n, ast.Name) and n.id == pname for n in ast.walk(expr)):
+        return None
+    lam = ast.Expression(ast.Lambda(ast.arguments(posonlyargs=[], args=[ast.arg(own), ast.arg(total)],
+                                                  kwonlyargs=[], kw_defaults=[], defaults=[]), expr))
+    code = compile(ast.fix_missing_locations(lam), f"<{gradient.__qualname__} specialised>", "eval")
+    return eval(code, dict(gradient.__globals__))  # noqa: S307 - the game's own code, parameters as floats
+
+
+class EnergyGame(AggregativeGame):
     """HVAC energy game: J_i = a_i (x_i - b_i)^2 + (c * sum_j x_j + d) x_i."""
 
     kind = "energy"
     quadratic = True
+    VECTORS, SCALARS = ("a", "b"), ("c", "d")
 
     def __init__(self, a, b, c, d):
         a, b = np.asarray(a, float), np.asarray(b, float)
         super().__init__(np.ones(len(a), int))
         self.a, self.b, self.c, self.d = a, b, float(c), float(d)
 
-    def partials(self, X):
-        own = np.diagonal(X)  # x^i_i
-        return 2 * self.a * (own - self.b) + self.c * X.sum(axis=1) + self.d + self.c * own
+    @staticmethod
+    def gradient(p, own, total):
+        return 2 * p.a * (own - p.b) + p.c * total + p.d + p.c * own
 
     def jacobian(self, x=None):
         return np.diag(2 * self.a) + self.c * (np.ones((self.N, self.N)) + np.eye(self.N))
 
-    def local_parts(self, i: int):
-        """Player i's partial alone (the generic ``local`` evaluates all N players' and keeps
-        one), in Python floats: the same operations in the same order as ``partials``, so the
-        same bits as the simulator, without numpy's scalar types."""
-        a, b, c, d = float(self.a[i]), float(self.b[i]), self.c, self.d
-        return lambda own, total: 2 * a * (own - b) + c * total + d + c * own
 
-    def describe(self):
-        return {**super().describe(), "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c, "d": self.d}
-
-
-class CournotGame(Game):
+class CournotGame(AggregativeGame):
     """Nash-Cournot: J_i = g_i(x_i) - x_i f(x), g_i = a_i + b_i (x_i - c_i) + d_i x_i^2,
     f = f0 - f1 * sum_j x_j.  dJ_i/dx_i = b_i + 2 d_i x_i - f0 + f1 sum_j x_j + f1 x_i."""
 
     kind = "cournot"
     quadratic = True
+    VECTORS, SCALARS = ("a", "b", "c", "d"), ("f0", "f1")
 
     def __init__(self, a, b, c, d, f0, f1):
         b = np.asarray(b, float)
@@ -129,21 +213,12 @@ class CournotGame(Game):
         self.d = np.broadcast_to(np.asarray(d, float), (N,)).copy()
         self.f0, self.f1 = float(f0), float(f1)
 
-    def partials(self, X):
-        own = np.diagonal(X)
-        return self.b + 2 * self.d * own - self.f0 + self.f1 * X.sum(axis=1) + self.f1 * own
+    @staticmethod
+    def gradient(p, own, total):
+        return p.b + 2 * p.d * own - p.f0 + p.f1 * total + p.f1 * own
 
     def jacobian(self, x=None):
         return np.diag(2 * self.d) + self.f1 * (np.ones((self.N, self.N)) + np.eye(self.N))
-
-    def local_parts(self, i: int):
-        """As EnergyGame.local_parts: ``partials``' operations in its order, in floats."""
-        b, d, f0, f1 = float(self.b[i]), float(self.d[i]), self.f0, self.f1
-        return lambda own, total: b + 2 * d * own - f0 + f1 * total + f1 * own
-
-    def describe(self):
-        return {**super().describe(), "a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist(),
-                "d": self.d.tolist(), "f0": self.f0, "f1": self.f1}
 
 
 class LinearGame(Game):
@@ -174,6 +249,10 @@ class LinearGame(Game):
     def partials(self, X):
         # coordinate c is row c of M applied to the estimate of c's owner
         return np.einsum("cn,cn->c", self.M, X[self.owner]) + self.r
+
+    def batched(self):
+        M, r, owner = self.M, self.r, self.owner
+        return lambda X: np.einsum("cn,bcn->bc", M, X[:, owner]) + r
 
     def jacobian(self, x=None):
         return self.M.copy()
@@ -267,6 +346,132 @@ def load_callable(spec: str, field: str = "game.gradient"):
     if not callable(fn):
         raise ScenarioError(field, f"{spec!r} is not callable")
     return fn
+
+
+# ----------------------------------------------------------------------- the game registry
+
+@dataclass(frozen=True)
+class GameKind:
+    """One kind of game as a scenario names it: ``[game] kind = name``. ``fields``: the keys
+    its table may have besides ``kind`` (any other is a one-line error listing these);
+    ``build(table, f)``: the game from its table, validating each field with the scenario's
+    helpers ``f`` (``f.vec``, ``f.num``, ``f.players``, ``f.numbers``, ``f.MAX_DIM``), whose
+    errors name the field."""
+
+    name: str
+    fields: frozenset
+    build: object
+
+
+GAMES: dict[str, GameKind] = {}
+
+
+def register_game(name: str, fields, build) -> GameKind:
+    """Make ``[game] kind = name`` known to scenario files. A kind is one module: a Game class
+    (an ``AggregativeGame`` writes its gradient once) plus this call. Every game built from a
+    scenario has its forms checked against each other (``check_forms``)."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a game kind is a name like 'energy', got {name!r}")
+    if name in GAMES:
+        raise ValueError(f"game kind {name!r} is already registered")
+    kind = GAMES[name] = GameKind(name, frozenset(fields) | {"kind"}, build)
+    return kind
+
+
+def unregister_game(name: str) -> None:
+    """Forget a kind (tests that register one clean up with this)."""
+    GAMES.pop(name)
+
+
+def build_game(kind: str, table: dict, f) -> Game:
+    game = GAMES[kind].build(table, f)
+    check_forms(game)
+    return game
+
+
+def check_forms(game: Game, seed: int = 5) -> None:
+    """The batched and per-player forms of the gradient against ``partials``, to the bit, on
+    random estimates: ValueError naming the kind and the form if one differs (a bug in the
+    game's code, not in the scenario)."""
+    batched = game.batched()
+    parts = [game.local_parts(i) for i in range(game.N)] if np.all(game.dims == 1) else []
+    if batched is None and all(p is None for p in parts):
+        return  # one form only (a python game's user code): nothing to compare, nothing called
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(2, game.N, game.n)) * 10.0 ** rng.uniform(-2, 2, size=(2, game.N, game.n))
+    want = np.stack([game.partials(X[0]), game.partials(X[1])])
+    if batched is not None and np.asarray(batched(X), float).tobytes() != want.tobytes():
+        raise ValueError(f"game kind {game.kind!r}: its batched gradient differs from partials")
+    for i, p in enumerate(parts):
+        if p is not None and p(float(X[0, i, i]), float(X[0, i].sum())) != want[0, i]:
+            raise ValueError(f"game kind {game.kind!r}: local_parts({i}) differs from partials")
+
+
+def _build_energy(g, f):
+    b = f.vec(g, "b", "game")
+    N = f.players(len(b), "game.b")
+    if N < 2:
+        raise ScenarioError("game.b", "need at least 2 players")
+    a = f.vec(g, "a", "game", length=N, scalar_ok=True, default=np.ones(N))
+    if np.any(a <= 0):
+        raise ScenarioError("game.a", "a_i must be > 0 (strict convexity)")
+    c = f.num(g, "c", "game", positive=True)
+    return EnergyGame(a, b, c, f.num(g, "d", "game"))
+
+
+def _build_cournot(g, f):
+    b = f.vec(g, "b", "game")
+    N = f.players(len(b), "game.b")
+    vec = lambda k: f.vec(g, k, "game", length=N, scalar_ok=True, default=np.zeros(N))  # noqa: E731
+    d = vec("d")
+    f1 = f.num(g, "f1", "game", positive=True)
+    if np.any(2 * d + 2 * f1 <= 0):
+        raise ScenarioError("game.d", "need 2 d_i + 2 f1 > 0 for strict convexity")
+    return CournotGame(vec("a"), b, vec("c"), d, f.num(g, "f0", "game"), f1)
+
+
+def _build_linear(g, f):
+    f.numbers(g.get("M"), "game.M", "a square matrix")
+    if isinstance(g.get("M"), list) and len(g["M"]) > f.MAX_DIM:
+        raise ScenarioError("game.M", f"{len(g['M'])} rows: at most {f.MAX_DIM} (the whole action profile)")
+    try:
+        M = np.asarray(g.get("M"), float)
+    except (TypeError, ValueError):
+        raise ScenarioError("game.M", "expected a square matrix (list of rows of numbers)") from None
+    if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] < 2:
+        raise ScenarioError("game.M", "expected a square matrix of size n >= 2 (list of rows)")
+    r = f.vec(g, "r", "game", length=M.shape[0])
+    dims = g.get("dims")
+    if dims is not None:
+        dims = f.vec(g, "dims", "game").astype(int)
+        if dims.sum() != M.shape[0] or np.any(dims < 1) or len(dims) < 2:
+            raise ScenarioError("game.dims", f"expected >= 2 positive integers summing to n = {M.shape[0]}")
+    return LinearGame(M, r, dims)
+
+
+def _build_python(g, f):
+    fn = load_callable(g.get("gradient"), "game.gradient")
+    players = f.num(g, "players", "game", integer=True)
+    if players < 2:
+        raise ScenarioError("game.players", "need at least 2 players")
+    f.players(players, "game.players")
+    dims = g.get("dims")
+    if dims is not None:
+        dims = f.vec(g, "dims", "game", length=players).astype(int)
+    game = PythonGame(fn, players, dims, spec=g["gradient"])
+    try:
+        out = game.F(np.zeros(game.n))
+    except Exception as exc:  # noqa: BLE001 - surface user-code errors as scenario errors
+        raise ScenarioError("game.gradient", f"calling {g['gradient']} failed: {exc!r}") from None
+    if out.shape != (game.n,) or not np.all(np.isfinite(out)):
+        raise ScenarioError("game.gradient", "must return dJ_i/dx_i (n_i finite numbers) for (i, x)")
+    return game
+
+
+register_game("energy", {"a", "b", "c", "d"}, _build_energy)
+register_game("cournot", {"a", "b", "c", "d", "f0", "f1", "players"}, _build_cournot)
+register_game("linear", {"M", "r", "dims"}, _build_linear)
+register_game("python", {"gradient", "players", "dims", "x0"}, _build_python)
 
 
 # --------------------------------------------------------------------------- NE solver

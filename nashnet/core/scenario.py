@@ -10,22 +10,18 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from . import schedule as sched
 from .dynamics import SWITCHINGS, Law, initial_estimates
 from .errors import ScenarioError
-from .games import (CournotGame, EnergyGame, Game, LinearGame, PythonGame, UserCodeError, load_callable,
-                    solve_ne)
+from .games import GAMES, Game, UserCodeError, build_game, solve_ne
 from .graph import Graph
 
 ALLOWED = {
     "": {"name", "description", "game", "graph", "algorithm", "attack", "runtime", "theory"},
-    "game.energy": {"kind", "a", "b", "c", "d"},
-    "game.cournot": {"kind", "a", "b", "c", "d", "f0", "f1", "players"},
-    "game.linear": {"kind", "M", "r", "dims"},
-    "game.python": {"kind", "gradient", "players", "dims", "x0"},
     "graph": {"edges", "weights", "kind", "n", "seed", "chords"},
     "algorithm": {"kind", "kappa", "step", "duration", "init_own", "init_others", "init",
                   "attack_gain", "on_loss", "switching"},
@@ -36,7 +32,6 @@ ALLOWED = {
     "runtime": {"mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms"},
     "theory": {"alpha", "beta", "N0", "T0", "eta_star"},
 }
-GAME_KINDS = ("energy", "cournot", "linear", "python")
 ATTACK_KINDS = ("none", "intervals", "periodic", "random")
 MODES = ("lockstep", "realtime")
 DETECTIONS = ("carrier", "timeout")
@@ -61,10 +56,11 @@ def _table(d, key, where):
 
 
 def _check_keys(tbl, allowed_key, where):
-    unknown = sorted(set(tbl) - ALLOWED[allowed_key])
+    allowed = GAMES[allowed_key[5:]].fields if allowed_key.startswith("game.") else ALLOWED[allowed_key]
+    unknown = sorted(set(tbl) - allowed)
     if unknown:
         name = unknown[0] if str(unknown[0]).isprintable() and len(str(unknown[0])) <= 60 else _short(unknown[0])
-        raise ScenarioError(f"{where}{name}", f"unknown field; allowed here: {', '.join(sorted(ALLOWED[allowed_key]))}")
+        raise ScenarioError(f"{where}{name}", f"unknown field; allowed here: {', '.join(sorted(allowed))}")
 
 
 def _num(tbl, key, where, default=None, positive=False, nonneg=False, integer=False):
@@ -220,67 +216,20 @@ class Scenario:
 
 
 def _build_game(g: dict) -> Game:
-    kind = _choice(g, "kind", "game", GAME_KINDS, "energy")
+    kind = _choice(g, "kind", "game", tuple(GAMES), "energy")
     _check_keys(g, f"game.{kind}", "game.")
-    if kind == "energy":
-        b = _vec(g, "b", "game")
-        N = _players(len(b), "game.b")
-        if N < 2:
-            raise ScenarioError("game.b", "need at least 2 players")
-        a = _vec(g, "a", "game", length=N, scalar_ok=True, default=np.ones(N))
-        if np.any(a <= 0):
-            raise ScenarioError("game.a", "a_i must be > 0 (strict convexity)")
-        c = _num(g, "c", "game", positive=True)
-        return EnergyGame(a, b, c, _num(g, "d", "game"))
-    if kind == "cournot":
-        b = _vec(g, "b", "game")
-        N = _players(len(b), "game.b")
-        vec = lambda k: _vec(g, k, "game", length=N, scalar_ok=True, default=np.zeros(N))  # noqa: E731
-        d = vec("d")
-        f1 = _num(g, "f1", "game", positive=True)
-        if np.any(2 * d + 2 * f1 <= 0):
-            raise ScenarioError("game.d", "need 2 d_i + 2 f1 > 0 for strict convexity")
-        return CournotGame(vec("a"), b, vec("c"), d, _num(g, "f0", "game"), f1)
-    if kind == "linear":
-        _numbers(g.get("M"), "game.M", "a square matrix")
-        if isinstance(g.get("M"), list) and len(g["M"]) > MAX_DIM:
-            raise ScenarioError("game.M", f"{len(g['M'])} rows: at most {MAX_DIM} (the whole action profile)")
-        try:
-            M = np.asarray(g.get("M"), float)
-        except (TypeError, ValueError):
-            raise ScenarioError("game.M", "expected a square matrix (list of rows of numbers)") from None
-        if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] < 2:
-            raise ScenarioError("game.M", "expected a square matrix of size n >= 2 (list of rows)")
-        r = _vec(g, "r", "game", length=M.shape[0])
-        dims = g.get("dims")
-        if dims is not None:
-            dims = _vec(g, "dims", "game").astype(int)
-            if dims.sum() != M.shape[0] or np.any(dims < 1) or len(dims) < 2:
-                raise ScenarioError("game.dims", f"expected >= 2 positive integers summing to n = {M.shape[0]}")
-        return LinearGame(M, r, dims)
-    # python
-    fn = load_callable(g.get("gradient"), "game.gradient")
-    players = _num(g, "players", "game", integer=True)
-    if players < 2:
-        raise ScenarioError("game.players", "need at least 2 players")
-    _players(players, "game.players")
-    dims = g.get("dims")
-    if dims is not None:
-        dims = _vec(g, "dims", "game", length=players).astype(int)
-    game = PythonGame(fn, players, dims, spec=g["gradient"])
-    try:
-        out = game.F(np.zeros(game.n))
-    except Exception as exc:  # noqa: BLE001 - surface user-code errors as scenario errors
-        raise ScenarioError("game.gradient", f"calling {g['gradient']} failed: {exc!r}") from None
-    if out.shape != (game.n,) or not np.all(np.isfinite(out)):
-        raise ScenarioError("game.gradient", "must return dJ_i/dx_i (n_i finite numbers) for (i, x)")
-    return game
+    return build_game(kind, g, FIELDS)
 
 
 def _players(N: int, fld: str) -> int:
     if N > MAX_PLAYERS:
         raise ScenarioError(fld, f"{N} players: at most {MAX_PLAYERS} (one process each over the network)")
     return N
+
+
+# The field helpers a game kind's ``build(table, f)`` validates with (games.register_game):
+# the same checks and one-line errors naming the field as every other table of the file.
+FIELDS = SimpleNamespace(vec=_vec, num=_num, numbers=_numbers, players=_players, MAX_DIM=MAX_DIM)
 
 
 def _build_graph(g: dict, N: int) -> Graph:

@@ -10,25 +10,17 @@ import numpy as np
 
 from ..core import schedule as sched
 from ..core.dynamics import Law, check_law
-from ..core.games import CournotGame, EnergyGame, Game, LinearGame
+from ..core.games import Game
 from ..core.graph import Graph
 
 
 def batched_partials(game: Game):
-    """X (B, N, n) -> (B, n): game.partials for every batch member, same arithmetic."""
-    if isinstance(game, EnergyGame):
-        def f(X):
-            own = np.diagonal(X, axis1=1, axis2=2)
-            return 2 * game.a * (own - game.b) + game.c * X.sum(axis=2) + game.d + game.c * own
-    elif isinstance(game, CournotGame):
-        def f(X):
-            own = np.diagonal(X, axis1=1, axis2=2)
-            return game.b + 2 * game.d * own - game.f0 + game.f1 * X.sum(axis=2) + game.f1 * own
-    elif isinstance(game, LinearGame):
-        def f(X):
-            return np.einsum("cn,bcn->bc", game.M, X[:, game.owner]) + game.r
-    else:
-        raise ValueError(f"batched simulation supports energy, cournot and linear games, not {game.kind}")
+    """X (B, N, n) -> (B, n): game.partials for every batch member, same arithmetic (the game's
+    own batched form, ``Game.batched``: an aggregative game derives it from its one gradient)."""
+    f = game.batched()
+    if f is None:
+        raise ValueError(f"batched simulation supports energy, cournot and linear games (any game with a "
+                         f"batched gradient, Game.batched), not {game.kind}")
     return f
 
 
