@@ -111,7 +111,7 @@ def test_the_float_form_is_the_gradient_compiled_with_the_players_numbers():
     g = aggregative_game.Aggregative([1.5, 2.0, 3.0], [1.0, -2.0, 3.0], 0.25)
     f = g.local_parts(1)
     assert f.__code__.co_filename == "<Aggregative.gradient specialised>"  # no call through p.q, p.r, p.s
-    assert 2.0 in f.__code__.co_consts and -2.0 in f.__code__.co_consts  # player 2's q and r, in place
+    assert [c.cell_contents for c in f.__closure__] == [2.0, -2.0, 0.25]  # player 2's q, r, s
     X = np.random.default_rng(1).normal(size=(3, 3))
     assert f(float(X[1, 1]), float(X[1].sum())) == g.partials(X)[1]
 

@@ -145,9 +145,23 @@ class AggregativeGame(Game):
 
 
 def _specialise(gradient, params: dict):
-    """``lambda own, total: <gradient's return expression>`` with every ``p.name`` replaced by
-    that parameter's float (the same operations in the same order, so the same bits), or None
-    when ``gradient`` is not a single ``return`` of an expression or reads ``p`` otherwise."""
+    """``lambda own, total: <gradient's return expression>`` with every ``p.name`` read from a
+    closure cell holding that parameter's float (the same operations in the same order, so the
+    same bits; the cost of a hand-written closure), or None when ``gradient`` is not a single
+    ``return`` of an expression or reads ``p`` otherwise. The source is parsed once per
+    gradient; each player is one call of the compiled factory."""
+    names = tuple(sorted(params))
+    key = (gradient, names)
+    if key not in _FACTORIES:
+        _FACTORIES[key] = _factory(gradient, names)
+    make = _FACTORIES[key]
+    return None if make is None else make(*(float(params[k]) for k in names))
+
+
+_FACTORIES: dict = {}
+
+
+def _factory(gradient, names):
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(gradient)))
     except (OSError, TypeError, SyntaxError):
@@ -159,20 +173,24 @@ def _specialise(gradient, params: dict):
     if len(body) != 1 or not isinstance(body[0], ast.Return) or body[0].value is None:
         return None
     pname, own, total = (a.arg for a in fn.args.args)
+    cell = {k: f"_p_{k}" for k in names}
 
     class Bind(ast.NodeTransformer):
         def visit_Attribute(self, node):
-            if isinstance(node.value, ast.Name) and node.value.id == pname and node.attr in params:
-                return ast.copy_location(ast.Constant(float(params[node.attr])), node)
+            if isinstance(node.value, ast.Name) and node.value.id == pname and node.attr in cell:
+                return ast.copy_location(ast.Name(cell[node.attr], ast.Load()), node)
             return self.generic_visit(node)
 
     expr = Bind().visit(body[0].value)
     if any(isinstance(n, ast.Name) and n.id == pname for n in ast.walk(expr)):
         return None
-    lam = ast.Expression(ast.Lambda(ast.arguments(posonlyargs=[], args=[ast.arg(own), ast.arg(total)],
-                                                  kwonlyargs=[], kw_defaults=[], defaults=[]), expr))
-    code = compile(ast.fix_missing_locations(lam), f"<{gradient.__qualname__} specialised>", "eval")
-    return eval(code, dict(gradient.__globals__))  # noqa: S307 - the game's own code, parameters as floats
+    args = lambda *a: ast.arguments(posonlyargs=[], args=[ast.arg(x) for x in a], kwonlyargs=[],  # noqa: E731
+                                    kw_defaults=[], defaults=[])
+    make = ast.Module([ast.FunctionDef("make", args(*cell.values()),
+                                       [ast.Return(ast.Lambda(args(own, total), expr))], [], None)], [])
+    env = dict(gradient.__globals__)
+    exec(compile(ast.fix_missing_locations(make), f"<{gradient.__qualname__} specialised>", "exec"), env)  # noqa: S102
+    return env["make"]
 
 
 class EnergyGame(AggregativeGame):
