@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import Law
-from .games import CournotGame, EnergyGame, Game, LinearGame
+from .dynamics import Law, check_law
+from .games import Game
 from .graph import Graph
 
 MARGIN = 1e-9  # |ln rho| below this per period: marginal (e.g. a permanent blackout), not convergence
@@ -37,7 +37,7 @@ MARGIN = 1e-9  # |ln rho| below this per period: marginal (e.g. a permanent blac
 
 def affine_gradient(game: Game) -> tuple[np.ndarray, np.ndarray]:
     """(G, g0) with F(x) = G x + g0, for the games whose pseudo-gradient is affine."""
-    if not isinstance(game, (EnergyGame, CournotGame, LinearGame)):
+    if not game.quadratic:
         raise ValueError(f"exact analysis needs an affine pseudo-gradient (energy, cournot or linear game), "
                          f"not {game.kind}")
     return np.asarray(game.jacobian(None), float), game.F(np.zeros(game.n))
@@ -255,3 +255,17 @@ def step_period(denied: np.ndarray, P: int) -> np.ndarray:
     if not np.array_equal(denied, denied[k % P]):
         raise ValueError(f"the mask is not periodic with {P} steps")
     return denied[:P]
+
+
+def _run_maps(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    loop = Loop(game, graph, law)
+    z = loop.state(X0)
+    for row in denied:
+        A, b = step_map(loop, row)
+        z = A @ z + b
+    return loop.estimates(z)
+
+
+# The step map is the law written as a matrix: checked against dynamics.euler_step at import (a
+# matrix product rounds differently from the player's row sums, hence a tolerance).
+check_law("exact.step_map", _run_maps, rtol=1e-12)

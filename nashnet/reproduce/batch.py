@@ -9,26 +9,18 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import schedule as sched
-from ..core.dynamics import Law
-from ..core.games import CournotGame, EnergyGame, Game, LinearGame
+from ..core.dynamics import Law, check_law
+from ..core.games import Game
 from ..core.graph import Graph
 
 
 def batched_partials(game: Game):
-    """X (B, N, n) -> (B, n): game.partials for every batch member, same arithmetic."""
-    if isinstance(game, EnergyGame):
-        def f(X):
-            own = np.diagonal(X, axis1=1, axis2=2)
-            return 2 * game.a * (own - game.b) + game.c * X.sum(axis=2) + game.d + game.c * own
-    elif isinstance(game, CournotGame):
-        def f(X):
-            own = np.diagonal(X, axis1=1, axis2=2)
-            return game.b + 2 * game.d * own - game.f0 + game.f1 * X.sum(axis=2) + game.f1 * own
-    elif isinstance(game, LinearGame):
-        def f(X):
-            return np.einsum("cn,bcn->bc", game.M, X[:, game.owner]) + game.r
-    else:
-        raise ValueError(f"batched simulation supports energy, cournot and linear games, not {game.kind}")
+    """X (B, N, n) -> (B, n): game.partials for every batch member, same arithmetic (the game's
+    own batched form, ``Game.batched``: an aggregative game derives it from its one gradient)."""
+    f = game.batched()
+    if f is None:
+        raise ValueError(f"batched simulation supports energy, cournot and linear games (any game with a "
+                         f"batched gradient, Game.batched), not {game.kind}")
     return f
 
 
@@ -94,3 +86,12 @@ def periodic_masks(edges, periods, duties, h: float, steps: int, horizon: float)
         s = sched.periodic(edges, float(P), float(duty), 0.0, horizon, attacked=[edges[0]])
         out[b] = sched.denied_steps(s, h, steps, edges)[:, 0]
     return out
+
+
+def _run_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np.ndarray) -> np.ndarray:
+    return simulate_batch(game, graph, law, np.stack([denied, denied]), X0, np.zeros(game.n))[0][1]
+
+
+# The batched loop is the law over a batch axis: checked against dynamics.euler_step at import
+# (its sums over in-edges go through reduceat, which may round differently: a tolerance).
+check_law("simulate_batch", _run_batch, rtol=1e-12)
