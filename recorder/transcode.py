@@ -257,7 +257,10 @@ def _est_bytes(data: bytes, obj: Any = None) -> str | None:
 
 
 _BUNDLE_ORDER = ["v", "kind", "run", "stamp", "to", "k", "jam", "est"]
-_BUNDLE_TPL = '{"v":%d,"kind":"bundle","run":%s,"stamp":%d,"to":%d,"k":%d,"jam":[%s],"est":[%s]}'
+_BUNDLE_ORDER_ATK = ["v", "kind", "run", "stamp", "to", "k", "atk", "jam", "est"]  # global switching
+_BUNDLE_TPL = '{"v":%d,"kind":"bundle","run":%s,"stamp":%d,"to":%d,"k":%d,%s"jam":[%s],"est":[%s]}'
+_ATK_JSON = {None: "", True: '"atk":true,', False: '"atk":false,'}
+_ATK_KEY = b"\xa3atk"
 _EST_KEY = b"\xa3est"
 _PSI_OUT = b"\xa7psi_out\xc4"  # an est map's last key, then its bin8 value
 
@@ -267,11 +270,14 @@ _BUNDLE_PREFIXES: dict[bytes, tuple[int, str]] = {}  # the bytes up to a run's s
 
 
 def _bundle_fast(data: bytes) -> tuple | None:
-    """(v, run JSON, stamp, to, k, jam, offset of the first estimate, number of estimates) of a
-    bundle as :meth:`wire.Bundle.assemble` lays it out for a run seen before, read off the bytes
-    (each value in msgpack's shortest form, so that the JSON gives back these bytes), or None."""
+    """(v, run JSON, stamp, to, k, atk, jam, offset of the first estimate, number of estimates)
+    of a bundle as :meth:`wire.Bundle.assemble` lays it out for a run seen before, read off the
+    bytes (each value in msgpack's shortest form, so that the JSON gives back these bytes), or
+    None. The prefixes are kept with an 8-entry map header; 9 entries is the same with ``atk``."""
+    head = data[0]
+    body = memoryview(data)[1:]
     for pre, (v, runj) in _BUNDLE_PREFIXES.items():
-        if data.startswith(pre):
+        if body[:len(pre) - 1] == pre[1:]:
             break
     else:
         return None
@@ -295,6 +301,11 @@ def _bundle_fast(data: bytes) -> tuple | None:
         p += 23
     else:
         return None
+    atk = None
+    if data[p:p + 4] == _ATK_KEY and data[p + 4] in (0xC2, 0xC3):
+        atk, p = data[p + 4] == 0xC3, p + 5
+    if head != (0x88 if atk is None else 0x89):
+        return None
     if data[p:p + 4] != b"\xa3jam" or not 0x90 <= data[p + 4] <= 0x9F:
         return None
     nj = data[p + 4] & 0x0F
@@ -302,7 +313,7 @@ def _bundle_fast(data: bytes) -> tuple | None:
     p += 5 + nj
     if len(jam) != nj or max(jam, default=0) > 0x7F or data[p:p + 4] != _EST_KEY or not 0x90 <= data[p + 4] <= 0x9F:
         return None
-    return v, runj, st, to, k, list(jam), p + 5, data[p + 4] & 0x0F
+    return v, runj, st, to, k, atk, list(jam), p + 5, data[p + 4] & 0x0F
 
 
 def _bundle_str(data: bytes) -> str | None:
@@ -312,11 +323,11 @@ def _bundle_str(data: bytes) -> str | None:
     (:func:`_bundle_fast`), else decoded on its own and must take exactly the bytes before the
     ``est`` array; each item must be a cached estimate's bytes, the items back to back up to
     the end: anything else (None) takes the general path."""
-    if not data or data[0] != 0x88:
+    if not data or data[0] not in (0x88, 0x89):
         return None
     fast = _bundle_fast(data)
     if fast is not None:
-        v, runj, st, to, k, jam, pos, n = fast
+        v, runj, st, to, k, atk, jam, pos, n = fast
     else:
         i = data.find(_EST_KEY, 1)
         while i > 0:
@@ -326,12 +337,14 @@ def _bundle_str(data: bytes) -> str | None:
         else:
             return None
         try:
-            head = _unpackb(b"\x87" + data[1:i])
+            head = _unpackb(bytes((data[0] - 1,)) + data[1:i])
         except Exception:
             return None
-        if type(head) is not dict or list(head) != _BUNDLE_ORDER[:-1] or head["kind"] != "bundle":
+        if (type(head) is not dict or list(head) not in (_BUNDLE_ORDER[:-1], _BUNDLE_ORDER_ATK[:-1])
+                or head["kind"] != "bundle" or type(head.get("atk", False)) is not bool):
             return None
         v, run, st, to, k, jam = head["v"], head["run"], head["stamp"], head["to"], head["k"], head["jam"]
+        atk = head.get("atk")
         if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
                 or type(to) is not int or type(k) is not int or type(jam) is not list
                 or not all(type(j) is int for j in jam)):
@@ -355,7 +368,7 @@ def _bundle_str(data: bytes) -> str | None:
         pos = stop
     if pos != end:
         return None
-    return _BUNDLE_TPL % (v, runj, st, to, k, ",".join(map(str, jam)), ",".join(parts))
+    return _BUNDLE_TPL % (v, runj, st, to, k, _ATK_JSON[atk], ",".join(map(str, jam)), ",".join(parts))
 
 
 class _NotJson(Exception):
@@ -425,7 +438,10 @@ def to_json(kind: str | None, data: bytes) -> bytes | None:
         for e in obj["est"]:  # bundles whose estimates were not seen on out/* (yet): cache them
             if type(e) is dict:
                 _est_bytes(_packb(e), e)
-    if type(obj) is not dict or obj.get("kind") != kind or obj.keys() != _FIELDS.get(kind):
+    if type(obj) is not dict or obj.get("kind") != kind:
+        return None
+    if obj.keys() != _FIELDS.get(kind) and not (  # a bundle's optional atk (global switching)
+            kind == "bundle" and obj.keys() == _FIELDS["bundle"] | {"atk"} and type(obj["atk"]) is bool):
         return None
     if kind == "est":
         obj = _est_obj(obj)
