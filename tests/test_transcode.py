@@ -13,8 +13,8 @@ from nashnet.recorder import transcode
 
 def _bundle(run: str, k: int, atk):
     est = [wire.Estimate(run=run, src=j, k=k, t=k * 0.01, x=np.array([1.5 * j, -2.0]),
-                         psi_in=bytes(3), psi_out=bytes(3)).encode() for j in (1, 3)]
-    return wire.Bundle.assemble(run, 2, k, est, [2], stamp=1_800_000_000_000_000_000 + k, atk=atk), est
+                         psi_in=bytes(4), psi_out=bytes(4)).encode() for j in (1, 3)]
+    return wire.Bundle.assemble(run, 2, k, est, [4], stamp=1_800_000_000_000_000_000 + k, atk=atk), est
 
 
 @pytest.mark.parametrize("atk", [None, True, False])
@@ -27,7 +27,7 @@ def test_a_bundle_round_trips_through_json_with_or_without_atk(atk):
         js = transcode.to_json("bundle", data)
         assert js is not None, (atk, k)
         obj = json.loads(js)
-        assert obj.get("atk") == atk and obj["k"] == k and obj["jam"] == [2]
+        assert obj.get("atk") == atk and obj["k"] == k and obj["jam"] == [4]
         assert ("atk" in obj) == (atk is not None)
         assert transcode.to_msgpack("bundle", js) == data
         assert wire.decode(data).atk == atk
