@@ -82,8 +82,11 @@ def test_launched_children_share_the_launchers_session_and_lead_their_own_groups
     try:
         for role in ("player/1", "jammer"):
             kids.spawn(role, sleeper)
-        for role, p in kids.procs.items():
-            assert p.stdout.readline().strip() == b"up", kids.tail(role)
+        for role, p in kids.procs.items():  # stdout is a file (a pipe nobody reads would block)
+            deadline = time.monotonic() + 60
+            while kids.output(role).strip() != "up":
+                assert time.monotonic() < deadline and p.poll() is None, kids.tail(role)
+                time.sleep(0.05)
             assert os.getpgid(p.pid) == p.pid, role  # its own group: what stop() signals
             assert os.getsid(p.pid) == os.getsid(0), role  # the launcher's session
             if _autogroup("self") is not None:  # one autogroup for the launcher and all its children
@@ -93,8 +96,6 @@ def test_launched_children_share_the_launchers_session_and_lead_their_own_groups
         assert len(grandchildren) == 2
     finally:
         kids.stop(grace=0.5)
-        for p in kids.procs.values():
-            p.stdout.close()
     assert all(p.poll() is not None for p in kids.procs.values())
     assert all(_gone(g) for g in grandchildren)  # the group's kill reached them too
 
