@@ -61,7 +61,9 @@ def test_a_foxglove_client_subscribes_to_a_live_run_and_receives_estimates(tmp_p
     assert client.returncode == 0, (client.stdout[-2000:], client.stderr[-2000:])
     refused = json.loads(old.stdout)  # only the old name: the handshake fails (HTTP 400), nothing arrives
     assert old.returncode == 1 and refused["subprotocol"] is None and refused["received"] == 0
-    assert "400" in (refused.get("last_error") or ""), refused
+    # any of its errors (its last may be ECONNREFUSED: it retries until its deadline, and a fast
+    # run has ended by then)
+    assert any("400" in e for e in refused.get("errors", [])), refused
     got = json.loads(client.stdout)
     assert got["subprotocol"] == "foxglove.sdk.v1"
     assert run.returncode == 0, err[-3000:]

@@ -72,7 +72,13 @@ function connect() {
       finish(0);
     }
   });
-  client.on("error", (e) => { result.last_error = String(e.message ?? e); });
+  client.on("error", (e) => {
+    const msg = String(e.message ?? e);
+    result.last_error = msg;
+    // every distinct error: once the run ends the retries see ECONNREFUSED, after the real answer
+    result.errors ??= [];
+    if (!result.errors.includes(msg)) result.errors.push(msg);
+  });
   client.on("close", () => {
     if (Date.now() > deadline) finish(1);
     if (result.received < want) setTimeout(connect, 200); // not up yet, or the run ended: try again
