@@ -165,9 +165,7 @@ class Node:
             msg = (f"{self.role}: my scenario ({scenario.path or scenario.name}, digest {scenario.digest()}) "
                    f"is not the coordinator's (digest {theirs}): start every participant with the same "
                    f"scenario file as `nashnet run` (on an --insecure run, someone else may be publishing starts)")
-            self.fail(msg)
-            await asyncio.sleep(0.2)  # closing the session at once could drop the report
-            raise RuntimeError(msg)
+            await self._refuse(msg)
         if scenario is not None:
             await self._check_schedule(scenario, start)
         if peers:
@@ -186,9 +184,13 @@ class Node:
             msg = (f"{self.role}: the attack schedule I built from the same scenario denies other (edge, step) "
                    f"pairs than the coordinator's (schedule digest {mine}, the coordinator's {theirs}): run every "
                    f"process with the same nashnet and numpy versions (here numpy {np.__version__})")
-            self.fail(msg)
-            await asyncio.sleep(0.2)  # closing the session at once could drop the report
-            raise RuntimeError(msg)
+            await self._refuse(msg)
+
+    async def _refuse(self, msg: str) -> None:
+        """Refuse to start: say why (status and stderr), give the report time to leave, raise."""
+        self.fail(msg)
+        await asyncio.sleep(0.2)  # closing the session at once could drop the report
+        raise RuntimeError(msg)
 
     def report(self, data: dict) -> None:
         data = {**data, "published": self.published()}
