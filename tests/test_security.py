@@ -315,7 +315,10 @@ def race_run(tmp_path, sc, role, watch, forge, insecure=False, run_id="race"):
             time.sleep(0.2)  # written whole
             creds = cr.load(f, role)
         s = zenoh.open(zconf.loopback_config(None, [seed], creds=creds))
-        sub = s.declare_subscriber(f"{keys.prefix}/{watch}")
+        # a ring, not the default bounded FIFO: the session hears its own puts, and with 40 of
+        # them for each message taken the FIFO filled and the next put waited on this very
+        # thread to drain it (the hang seen in CI); a ring drops the oldest instead
+        sub = s.declare_subscriber(f"{keys.prefix}/{watch}", zenoh.handlers.RingChannel(1 << 16))
         while t.is_alive():
             sample = sub.try_recv()
             if sample is None:
@@ -328,9 +331,7 @@ def race_run(tmp_path, sc, role, watch, forge, insecure=False, run_id="race"):
             if rec is None or getattr(rec, "k", sc.steps) >= sc.steps - 1:
                 continue
             for key, payload in forge(run_id, rec):
-                # DROP: once the run's processes are gone a blocking put would wait on a dead link
-                # (seen under load: the test hung after the run had ended)
-                s.put(f"{keys.prefix}/{key}", payload, congestion_control=DROP)
+                s.put(f"{keys.prefix}/{key}", payload, congestion_control=DROP)  # a forger never waits
                 ours.add(payload)
                 puts += 1
     finally:
