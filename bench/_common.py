@@ -97,6 +97,9 @@ def import_floor():
     exit with the reason it is missing."""
     path, why = anchor(FLOOR_TOOL)
     if path is None:
+        if {"-h", "--help"} & set(sys.argv[1:]):  # the help still works in a clone without the tool
+            print((sys.modules["__main__"].__doc__ or "").strip() + f"\n\n(this wrapper needs it: {why})")
+            raise SystemExit(0)
         raise SystemExit(f"skipped: {why}")
     d = os.path.dirname(path)
     if d not in sys.path:
