@@ -103,15 +103,27 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-class _Writer(threading.Thread):
-    """Drains the received samples into the MCAP writer (and the live sink).
+class _Writer:
+    """Drains the received samples into the MCAP writer (and the live sink), on a thread of its own.
 
     ``fifos``: Zenoh ``FifoChannel`` handlers, pulled with ``try_recv`` (samples wait in Rust,
     no GIL is taken on the Zenoh thread); ``buf``: the deque a callback appends to.
     ``tap`` (with ``keys``): messages on ``keys.tap()`` are the jammer's batches, unpacked into
-    their items, each written on its own topic (:meth:`McapLogWriter.write_many`)."""
+    their items, each written on its own topic (:meth:`McapLogWriter.write_many`).
+
+    ``priority="idle"``: the thread runs in the CPU's idle time (Linux SCHED_IDLE), so that on a
+    machine the run keeps busy a waking player takes the core from the writer at once; the record
+    waits in the FIFO meanwhile (bench/bench_floor.py --record, docs/performance.md). When other
+    work fills the machine and the idle writer gets no turn for ``STARVED_S``, the recorder's
+    asyncio thread (normal priority) drains in its place (:meth:`watch`) until it gets one again:
+    the record is never held back by more than that.
+    """
 
     BATCH = 4096
+    # An idle-time writer holds the lock for fewer messages: its stand-in waits for the lock
+    # at most that long, even when the idle writer is preempted inside it.
+    BATCH_IDLE = 256
+    STARVED_S = 0.25
     # Between drains. Each wake-up of this thread costs a context switch and the GIL on the
     # cores the run's players need: at 1 ms it woke about once a lockstep step (A/B in
     # bench/bench_floor.py --record). MCAP log times are when a drain took the message, so they
@@ -120,8 +132,10 @@ class _Writer(threading.Thread):
 
     def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
                  idle_timeout: float | None, linger: float, *, fifos: Sequence[Any] = (),
-                 buf: collections.deque | None = None, keys: Keys | None = None, tap: bool = False) -> None:
-        super().__init__(name="nashnet-recorder-writer", daemon=True)
+                 buf: collections.deque | None = None, keys: Keys | None = None, tap: bool = False,
+                 priority: str = "normal") -> None:
+        if priority not in ("idle", "normal"):
+            raise ValueError(f"priority must be 'idle' or 'normal', not {priority!r}")
         self.fifos = list(fifos)
         self.buf = buf
         self.writer = writer
@@ -138,7 +152,7 @@ class _Writer(threading.Thread):
         self.error: BaseException | None = None
         self.done = threading.Event()
         self.last_message = time.monotonic()
-        self.lock = threading.Lock()  # drain() may also be called from the asyncio side at the end
+        self.lock = threading.Lock()  # one drain at a time: the writer thread(s), the asyncio side at the end
         self.tap_key = keys.tap() if tap and keys is not None else None
         self.prefix = "" if keys is None else keys.prefix + "/"
         self.run_id = None if keys is None else keys.run
@@ -147,6 +161,100 @@ class _Writer(threading.Thread):
         self.tap_gaps = 0  # taps whose seq skipped ahead (one lost on the way)
         self.tap_next = 0
         self.tap_rejected = wire.RejectCounter()
+        self.priority = priority  # asked for
+        self.idle = False  # the writer thread runs in idle time
+        self.beat = time.monotonic()  # the writer thread's last turn
+        self.rescued = 0  # messages the asyncio thread wrote while the idle writer was starved
+        self._deadline: float | None = None
+        self._all_in_at: float | None = None
+
+    # -- the writer thread and its stand-in -----------------------------------------------------
+
+    def start(self) -> None:
+        self.beat = now = time.monotonic()
+        self._deadline = None if self.timeout is None else now + self.timeout
+        threading.Thread(target=self._thread, name="nashnet-recorder-writer", daemon=True).start()
+
+    def _thread(self) -> None:
+        if self.priority == "idle":
+            try:
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # this thread only (Linux)
+                self.idle = True
+            except (AttributeError, OSError):  # no such policy here: a normal writer
+                pass
+        limit = self.BATCH_IDLE if self.idle else self.BATCH
+        sleep = time.sleep
+        try:
+            while True:
+                with self.lock:
+                    self.beat = time.monotonic()
+                    n = self._turn(limit)
+                if n is None:
+                    return
+                if n < limit:  # else more is waiting: keep writing
+                    sleep(self.POLL_S)  # the FIFO holds what arrives meanwhile (its capacity: fifo_capacity)
+        except BaseException as e:
+            self._failed(e)
+
+    def watch(self) -> None:
+        """Called every few tens of ms from the recorder's asyncio thread (normal priority):
+        when the idle-time writer has had no turn for STARVED_S, write in its place."""
+        if not self.idle or self.done.is_set() or time.monotonic() - self.beat <= self.STARVED_S:
+            return
+        try:
+            with self.lock:
+                while True:
+                    n = self._turn(self.BATCH, rescue=True)
+                    if n is None or n < self.BATCH:
+                        return
+        except Exception as e:
+            self._failed(e)
+
+    def _failed(self, e: BaseException) -> None:
+        self.error = e  # never lose the file: the caller closes it
+        self.stopped_by = self.stopped_by or f"error: {e!r}"
+        self.done.set()
+
+    def _turn(self, limit: int, rescue: bool = False) -> int | None:
+        """One turn of the writer, under the lock: write what waits (at most ``limit``), then see
+        whether the run is over; None once it is (everything then written)."""
+        if self.done.is_set():
+            return None
+        n = self._drain(limit)
+        if rescue:
+            self.rescued += n
+        if n == limit:
+            return n  # check the rest every batch only
+        if self._should_stop(time.monotonic()):
+            while self._drain(self.BATCH):
+                pass
+            self.done.set()
+            return None
+        if n == 0:
+            self.writer.maybe_flush()
+        return n
+
+    def _should_stop(self, now: float) -> bool:
+        if self._all_in_at is None and not self.report_keys and self.reported:
+            self._all_in_at = now
+        if self.finish_event.is_set():
+            self.stopped_by = self.stopped_by or "stop"
+        elif self._all_in_at is not None and now - self._all_in_at >= self.linger:
+            self.stopped_by = "reports"
+        elif self.stop_event.is_set():
+            self.stopped_by = "stop"
+        elif self._deadline is not None and now >= self._deadline:
+            self.stopped_by = "timeout"
+        elif self.idle_timeout is not None and now - self.last_message >= self.idle_timeout:
+            self.stopped_by = "idle"
+        else:
+            return False
+        return True
+
+    def stats(self) -> dict:
+        return {"priority": "idle" if self.idle else "normal", "rescued": self.rescued}
+
+    # -- draining ---------------------------------------------------------------------------
 
     def _write(self, key: str, data: bytes, t: int, batch: list) -> None:
         if key == self.tap_key:
@@ -178,41 +286,43 @@ class _Writer(threading.Thread):
     def drain(self, limit: int | None = None) -> int:
         """Write what is waiting (at most ``limit`` messages); returns how many."""
         with self.lock:
-            batch: list = []
-            n = 0
-            limit = self.BATCH if limit is None else limit
-            if self.fifos:
-                now = time.time_ns
-                put = zenoh.SampleKind.PUT
-                for fifo in self.fifos:
-                    recv = fifo.try_recv
-                    while n < limit:
-                        try:
-                            smp = recv()
-                        except zenoh.ZError:  # undeclared and empty
-                            break
-                        if smp is None:
-                            break
-                        if smp.kind == put:
-                            self._write(str(smp.key_expr), smp.payload.to_bytes(), now(), batch)
-                        n += 1
-            else:
-                buf = self.buf
-                k = min(len(buf), limit)
-                if k > self.max_backlog:
-                    self.max_backlog = k
-                popleft = buf.popleft
-                for _ in range(k):
-                    key, data, t = popleft()
-                    self._write(key, data, t, batch)
-                n = k
-            if n:
-                if n > self.max_backlog:
-                    self.max_backlog = n
-                if self.sink is not None:
-                    self.sink.feed(batch)
-                self.last_message = time.monotonic()
-            return n
+            return self._drain(self.BATCH if limit is None else limit)
+
+    def _drain(self, limit: int) -> int:
+        batch: list = []
+        n = 0
+        if self.fifos:
+            now = time.time_ns
+            put = zenoh.SampleKind.PUT
+            for fifo in self.fifos:
+                recv = fifo.try_recv
+                while n < limit:
+                    try:
+                        smp = recv()
+                    except zenoh.ZError:  # undeclared and empty
+                        break
+                    if smp is None:
+                        break
+                    if smp.kind == put:
+                        self._write(str(smp.key_expr), smp.payload.to_bytes(), now(), batch)
+                    n += 1
+        else:
+            buf = self.buf
+            k = min(len(buf), limit)
+            if k > self.max_backlog:
+                self.max_backlog = k
+            popleft = buf.popleft
+            for _ in range(k):
+                key, data, t = popleft()
+                self._write(key, data, t, batch)
+            n = k
+        if n:
+            if n > self.max_backlog:
+                self.max_backlog = n
+            if self.sink is not None:
+                self.sink.feed(batch)
+            self.last_message = time.monotonic()
+        return n
 
     def drain_all(self) -> int:
         total = 0
@@ -221,47 +331,6 @@ class _Writer(threading.Thread):
             total += n
             if n == 0:
                 return total
-
-    def run(self) -> None:
-        try:
-            self._run()
-        except BaseException as e:  # never lose the file: the caller closes it
-            self.error = e
-            self.stopped_by = self.stopped_by or f"error: {e!r}"
-        finally:
-            self.done.set()
-
-    def _run(self) -> None:
-        t0 = time.monotonic()
-        deadline = None if self.timeout is None else t0 + self.timeout
-        all_in_at: float | None = None
-        sleep = time.sleep
-        while True:
-            n = self.drain()
-            if n == self.BATCH:
-                continue  # more waiting: keep writing, check the rest every batch only
-            now = time.monotonic()
-            if all_in_at is None and not self.report_keys and self.reported:
-                all_in_at = now
-            if self.finish_event.is_set():
-                self.stopped_by = self.stopped_by or "stop"
-                break
-            if all_in_at is not None and now - all_in_at >= self.linger:
-                self.stopped_by = "reports"
-                break
-            if self.stop_event.is_set():
-                self.stopped_by = "stop"
-                break
-            if deadline is not None and now >= deadline:
-                self.stopped_by = "timeout"
-                break
-            if self.idle_timeout is not None and now - self.last_message >= self.idle_timeout:
-                self.stopped_by = "idle"
-                break
-            if n == 0:
-                self.writer.maybe_flush()
-            sleep(self.POLL_S)  # the FIFO holds what arrives meanwhile (its capacity: fifo_capacity)
-        self.drain_all()
 
 
 class _Fanout:
@@ -302,6 +371,7 @@ async def run_recorder(
     feed: str = "direct",
     encoding: str = "json",
     foxglove: Any = None,
+    priority: str | None = None,
 ) -> RecorderResult:
     """Record everything under ``keys.all()`` into ``out_path`` until the run ends.
 
@@ -311,6 +381,8 @@ async def run_recorder(
     rerun_sink: a started :class:`nashnet.recorder.live.LiveSink` (or None); it is closed here.
     foxglove:   a :class:`nashnet.recorder.foxglove_live.FoxgloveSink` (or None): the live Foxglove
                 WebSocket server, fed the same messages; it is stopped here (stats in the report).
+    priority:   the writer thread's, ``idle`` or ``normal`` (None: NASHNET_RECORD_PRIORITY, default
+                idle): see :class:`_Writer`.
     encoding:   the MCAP's message encoding, ``json`` (default) or ``msgpack`` (mcap_log.ENCODINGS).
     stop:       set it to stop early (the file is still closed cleanly).
     timeout:    give up waiting for reports after this many seconds (None: never).
@@ -338,7 +410,8 @@ async def run_recorder(
         writer.close()
         raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
     exprs = keys.cold() if feed == "tap" else [keys.all()]
-    feed_kw = dict(keys=keys, tap=feed == "tap")
+    feed_kw = dict(keys=keys, tap=feed == "tap",
+                   priority=settings.get().record_priority if priority is None else priority)
     if receive == "fifo":
         subs = [session.declare_subscriber(e, zenoh.handlers.FifoChannel(fifo_capacity)) for e in exprs]
         wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger,
@@ -366,6 +439,7 @@ async def run_recorder(
         while not wt.done.is_set():
             if stop is not None and stop.is_set():
                 wt.stop_event.set()
+            wt.watch()
             await asyncio.sleep(0.02)
     except asyncio.CancelledError:
         wt.finish_event.set()
@@ -389,6 +463,7 @@ async def run_recorder(
         "max_backlog": wt.max_backlog,
         "error": None if wt.error is None else repr(wt.error),
         "feed": feed,
+        "writer": wt.stats(),
         **({"tap": wt.tap_stats()} if feed == "tap" else {}),
         # the run is over: the live Foxglove server stops, and says what it served
         **({"foxglove": foxglove.close()} if foxglove is not None else {}),
