@@ -172,20 +172,19 @@ def _est_obj(obj: Any) -> dict | None:
 
 
 # The estimate's JSON, fast: the recorder writes ~10 of them a step (out/* and inside every
-# in/* bundle). Python's float repr is most of the cost, so an estimate's JSON is kept by its
-# bytes for a while: a bundle carries its estimates byte for byte as they went out on out/*,
-# which the recorder has just converted.
-_EST_ORDER = list(_EST_FIELDS)
-_EST_TPL = '{"v":%d,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%r,"x":[%s],"psi_in":%s,"psi_out":%s}'
-_EST_TPLS: dict[int, str] = {}
+# in/* bundle), and it must not take the cores the run's players need. So the est and bundle
+# messages that nashnet itself lays out are read off their bytes (no msgpack decode, no dict),
+# and an estimate's JSON is kept by its bytes for a while: a bundle carries its estimates byte
+# for byte as they went out on out/*, which the recorder has just converted. Anything the byte
+# readers do not recognise exactly (another layout, a non-canonical width, a value the JSON
+# could not give back) takes the general path below them, which decides.
 try:  # orjson (ryu) prints the same shortest round-trip floats as Python's repr, ~10x faster
     import orjson as _orjson
 except ImportError:  # pragma: no cover - a dependency; without it the same JSON, slower
     _orjson = None
-_EST_CACHE: dict[bytes, str] = {}
+_EST_CACHE: dict[bytes, bytes] = {}  # an est message's bytes -> its JSON
 _EST_CACHE_MAX = 8192
 _SMALL: dict[Any, str] = {}  # run ids and psi vectors: few distinct values
-_frepr = float.__repr__
 _isfinite = __import__("math").isfinite
 
 
@@ -206,49 +205,159 @@ def _psi_out(b: bytes) -> str | None:
     return "[" + ",".join(map(str, array("b", b))) + "]" if not b.translate(None, b"\x00\xff") and b else None
 
 
-def _est_str(obj: Any) -> str | None:
-    """An est map's JSON text, or None when it is not the protocol's est map (any doubt: None)."""
+def _floats(xb: bytes) -> bytes | None:
+    """The JSON array of the little-endian float64s in ``xb``, or None (empty, ragged, non-finite)."""
+    n = len(xb) >> 3
+    if not n or len(xb) & 7:
+        return None
+    xs = struct.unpack(f"<{n}d", xb)
+    if _orjson is not None:
+        out = _orjson.dumps(xs)  # NaN and infinities would print as null: none may pass
+        return None if b"null" in out else out
+    if not all(map(_isfinite, xs)):
+        return None
+    return ("[" + ",".join(map(repr, xs)) + "]").encode()
+
+
+# Byte-level readers. Every value is checked to be in msgpack's shortest form for its type, so
+# that the JSON (packed again by to_msgpack) gives back these very bytes.
+_U16, _U32, _U64 = (struct.Struct(f">{c}").unpack_from for c in "HIQ")
+_F64 = struct.Struct(">d").unpack_from
+_RUN_JSON: dict[bytes, bytes] = {}  # a run id's msgpack bytes -> its JSON string
+
+
+def _run_at(data: bytes, p: int) -> tuple[bytes, int] | None:
+    """(the run id as JSON, the offset after it) of the msgpack str at ``p``."""
+    h = data[p]
+    if 0xA0 <= h <= 0xBF:
+        end = p + 1 + (h & 0x1F)
+    elif h == 0xD9 and data[p + 1] >= 32:
+        end = p + 2 + data[p + 1]
+    else:
+        return None
+    raw = data[p:end]
+    got = _RUN_JSON.get(raw)
+    if got is None:
+        try:
+            got = _dumps(_unpackb(raw)).encode()
+        except Exception:  # bad UTF-8, short
+            return None
+        if len(_RUN_JSON) < 256:
+            _RUN_JSON[raw] = got
+    return got, end
+
+
+def _uint_at(data: bytes, p: int) -> tuple[int, int] | None:
+    """(value, offset after) of the non-negative msgpack int at ``p``, in its shortest form."""
+    c = data[p]
+    if c <= 0x7F:
+        return c, p + 1
+    if c == 0xCC and data[p + 1] > 0x7F:
+        return data[p + 1], p + 2
+    if c == 0xCD and (k := _U16(data, p + 1)[0]) > 0xFF:
+        return k, p + 3
+    if c == 0xCE and (k := _U32(data, p + 1)[0]) > 0xFFFF:
+        return k, p + 5
+    if c == 0xCF and (k := _U64(data, p + 1)[0]) > 0xFFFFFFFF:
+        return k, p + 9
+    return None
+
+
+_EST_HEAD = b"\x8a\xa1v\x01\xa4kind\xa3est\xa3run"
+_EST_MID = b'","stamp":'
+
+
+def _est_fast(data: bytes) -> bytes | None:
+    """The JSON of an est message as :meth:`wire.Estimate.encode` lays it out, read off its
+    bytes, or None (then the general path decides)."""
+    try:
+        if not data.startswith(_EST_HEAD):
+            return None
+        got = _run_at(data, 17)
+        if got is None:
+            return None
+        runj, p = got
+        if data[p:p + 7] != b"\xa5stamp\xcf":
+            return None
+        st = _U64(data, p + 7)[0]
+        if st <= 0xFFFFFFFF or data[p + 15:p + 20] != b"\xa4from":
+            return None
+        src = data[p + 20]
+        if src > 0x7F or data[p + 21:p + 23] != b"\xa1k":
+            return None
+        got = _uint_at(data, p + 23)
+        if got is None:
+            return None
+        k, p = got
+        if data[p:p + 3] != b"\xa1t\xcb":
+            return None
+        t = _F64(data, p + 3)[0]
+        if not _isfinite(t) or data[p + 11:p + 14] != b"\xa1x\xc4":
+            return None
+        p += 14
+        xb = data[p + 1:p + 1 + data[p]]
+        p += 1 + data[p]
+        if data[p:p + 8] != b"\xa6psi_in\xc4":
+            return None
+        q = p + 9 + data[p + 8]
+        pin = data[p + 9:q]
+        if data[q:q + 9] != b"\xa7psi_out\xc4":
+            return None
+        end = q + 10 + data[q + 9]
+        pout = data[q + 10:end]
+        if end != len(data) or len(pin) != data[p + 8] or len(pout) != data[q + 9]:
+            return None
+    except (IndexError, struct.error):  # short
+        return None
+    xs = _floats(xb)
+    spin, spout = _small((0, pin), _psi_in, pin), _small((1, pout), _psi_out, pout)
+    if xs is None or spin is None or spout is None:
+        return None
+    return b'{"v":1,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%s,"x":%s,"psi_in":%s,"psi_out":%s}' % (
+        runj, st, src, k, repr(t).encode(), xs, spin.encode(), spout.encode())
+
+
+def _est_str(obj: Any) -> bytes | None:
+    """A decoded est map's JSON, or None when it is not the protocol's est map (any doubt: None)."""
     if type(obj) is not dict or list(obj) != _EST_ORDER or obj["kind"] != "est":
         return None
     v, run, st, src, k, t, xb = obj["v"], obj["run"], obj["stamp"], obj["from"], obj["k"], obj["t"], obj["x"]
     if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
             or type(src) is not int or type(k) is not int or type(t) is not float or not _isfinite(t)
-            or type(xb) is not bytes or not xb or len(xb) & 7):
+            or type(xb) is not bytes):
         return None
     pin, pout = obj["psi_in"], obj["psi_out"]
     if type(pin) is not bytes or type(pout) is not bytes:
         return None
+    xs = _floats(xb)
     spin, spout = _small((0, pin), _psi_in, pin), _small((1, pout), _psi_out, pout)
-    if spin is None or spout is None:
+    if xs is None or spin is None or spout is None:
         return None
-    n = len(xb) >> 3
-    xs = struct.unpack(f"<{n}d", xb)
-    if not all(map(_isfinite, xs)):
+    try:
+        return b'{"v":%d,"kind":"est","run":%s,"stamp":%d,"from":%d,"k":%d,"t":%s,"x":%s,"psi_in":%s,"psi_out":%s}' % (
+            v, _dumps(run).encode(), st, src, k, repr(t).encode(), xs, spin.encode(), spout.encode())
+    except (TypeError, ValueError):
         return None
-    if _orjson is not None:  # Rust: the record in ~1 us where Python's float repr takes ~1 us a float
-        try:
-            return _orjson.dumps({"v": v, "kind": "est", "run": run, "stamp": st, "from": src, "k": k, "t": t, "x": xs,
-                                  "psi_in": list(pin), "psi_out": array("b", pout).tolist()}).decode()
-        except (TypeError, ValueError):  # an int beyond 64 bits: the general path says
-            return None
-    tpl = _EST_TPLS.get(n)
-    if tpl is None:  # one % for the whole record: the floats by %r, Python's shortest round trip
-        tpl = _EST_TPLS[n] = _EST_TPL.replace("[%s]", "[" + ",".join(["%r"] * n) + "]")
-    return tpl % (v, _small(run, _dumps, run), st, src, k, t, *xs, spin, spout)
 
 
-def _est_bytes(data: bytes, obj: Any = None) -> str | None:
+_EST_ORDER = list(wire.Estimate._FIELDS)
+
+
+def _est_bytes(data: bytes, obj: Any = None) -> bytes | None:
     """The JSON of an est message's bytes, through the cache (keyed by the bytes: exact)."""
     got = _EST_CACHE.get(data)
     if got is None:
-        if obj is None:
-            try:
-                obj = _unpackb(data)
-            except Exception:
-                return None
-        if type(obj) is not dict or list(obj) != _EST_ORDER or type(obj["t"]) is not float or type(obj["v"]) is not int:
-            return None
-        got = _est_str(obj)
+        got = _est_fast(data)
+        if got is None:
+            if obj is None:  # bytes off the wire, in a layout of their own: kept only if exact
+                try:
+                    got = _est_str(_unpackb(data))
+                    if got is not None and to_msgpack("est", got) != data:
+                        got = None
+                except Exception:
+                    return None
+            else:  # the bytes are _packb(obj): msgpack's own shortest form
+                got = _est_str(obj)
         if got is not None:
             if len(_EST_CACHE) >= _EST_CACHE_MAX:
                 _EST_CACHE.clear()
@@ -258,106 +367,68 @@ def _est_bytes(data: bytes, obj: Any = None) -> str | None:
 
 _BUNDLE_ORDER = ["v", "kind", "run", "stamp", "to", "k", "jam", "est"]
 _BUNDLE_ORDER_ATK = ["v", "kind", "run", "stamp", "to", "k", "atk", "jam", "est"]  # global switching
-_BUNDLE_TPL = '{"v":%d,"kind":"bundle","run":%s,"stamp":%d,"to":%d,"k":%d,%s"jam":[%s],"est":[%s]}'
-_ATK_JSON = {None: "", True: '"atk":true,', False: '"atk":false,'}
-_ATK_KEY = b"\xa3atk"
+_BUNDLE_HEAD = b"\xa1v\x01\xa4kind\xa6bundle\xa3run"  # after the map header (8 entries, 9 with atk)
+_ATK_JSON = {None: b"", True: b'"atk":true,', False: b'"atk":false,'}
 _EST_KEY = b"\xa3est"
 _PSI_OUT = b"\xa7psi_out\xc4"  # an est map's last key, then its bin8 value
 
 
-_U16, _U32, _U64 = (struct.Struct(f">{c}").unpack_from for c in "HIQ")
-_BUNDLE_PREFIXES: dict[bytes, tuple[int, str]] = {}  # the bytes up to a run's stamp -> (v, run as JSON)
-
-
 def _bundle_fast(data: bytes) -> tuple | None:
-    """(v, run JSON, stamp, to, k, atk, jam, offset of the first estimate, number of estimates)
-    of a bundle as :meth:`wire.Bundle.assemble` lays it out for a run seen before, read off the
-    bytes (each value in msgpack's shortest form, so that the JSON gives back these bytes), or
-    None. The prefixes are kept with an 8-entry map header; 9 entries is the same with ``atk``."""
-    head = data[0]
-    body = memoryview(data)[1:]
-    for pre, (v, runj) in _BUNDLE_PREFIXES.items():
-        if body[:len(pre) - 1] == pre[1:]:
-            break
-    else:
+    """(run JSON, stamp, to, k, atk, jam, offset of the first estimate, number of estimates)
+    of a bundle as :meth:`wire.Bundle.assemble` lays it out, read off the bytes, or None."""
+    try:
+        head = data[0]
+        if head not in (0x88, 0x89) or data[1:20] != _BUNDLE_HEAD:
+            return None
+        got = _run_at(data, 20)
+        if got is None:
+            return None
+        runj, p = got
+        if data[p:p + 7] != b"\xa5stamp\xcf":
+            return None
+        st = _U64(data, p + 7)[0]
+        if st <= 0xFFFFFFFF or data[p + 15:p + 18] != b"\xa2to":
+            return None
+        to = data[p + 18]
+        if to > 0x7F or data[p + 19:p + 21] != b"\xa1k":
+            return None
+        got = _uint_at(data, p + 21)
+        if got is None:
+            return None
+        k, p = got
+        atk = None
+        if data[p:p + 4] == b"\xa3atk" and data[p + 4] in (0xC2, 0xC3):
+            atk, p = data[p + 4] == 0xC3, p + 5
+        if head != (0x88 if atk is None else 0x89):
+            return None
+        if data[p:p + 4] != b"\xa3jam" or not 0x90 <= data[p + 4] <= 0x9F:
+            return None
+        nj = data[p + 4] & 0x0F
+        jam = data[p + 5:p + 5 + nj]
+        p += 5 + nj
+        if len(jam) != nj or max(jam, default=0) > 0x7F or data[p:p + 4] != _EST_KEY or not 0x90 <= data[p + 4] <= 0x9F:
+            return None
+        return runj, st, to, k, atk, jam, p + 5, data[p + 4] & 0x0F
+    except (IndexError, struct.error):
         return None
-    p = len(pre)
-    st = _U64(data, p)[0]
-    if st < 1 << 32 or data[p + 8:p + 11] != b"\xa2to":
-        return None
-    to = data[p + 11]
-    if to > 0x7F or data[p + 12:p + 14] != b"\xa1k":
-        return None
-    c = data[p + 14]
-    if c <= 0x7F:
-        k, p = c, p + 15
-    elif c == 0xCC and data[p + 15] > 0x7F:
-        k, p = data[p + 15], p + 16
-    elif c == 0xCD and (k := _U16(data, p + 15)[0]) > 0xFF:
-        p += 17
-    elif c == 0xCE and (k := _U32(data, p + 15)[0]) > 0xFFFF:
-        p += 19
-    elif c == 0xCF and (k := _U64(data, p + 15)[0]) > 0xFFFFFFFF:
-        p += 23
-    else:
-        return None
-    atk = None
-    if data[p:p + 4] == _ATK_KEY and data[p + 4] in (0xC2, 0xC3):
-        atk, p = data[p + 4] == 0xC3, p + 5
-    if head != (0x88 if atk is None else 0x89):
-        return None
-    if data[p:p + 4] != b"\xa3jam" or not 0x90 <= data[p + 4] <= 0x9F:
-        return None
-    nj = data[p + 4] & 0x0F
-    jam = data[p + 5:p + 5 + nj]
-    p += 5 + nj
-    if len(jam) != nj or max(jam, default=0) > 0x7F or data[p:p + 4] != _EST_KEY or not 0x90 <= data[p + 4] <= 0x9F:
-        return None
-    return v, runj, st, to, k, atk, list(jam), p + 5, data[p + 4] & 0x0F
 
 
-def _bundle_str(data: bytes) -> str | None:
+def _bundle_str(data: bytes) -> bytes | None:
     """A bundle's JSON without decoding its estimates again: a bundle carries them byte for
     byte as they went out on out/* (:meth:`nashnet.core.wire.Bundle.assemble`), where the
-    recorder has just converted them. The head is read off the bytes for a run seen before
-    (:func:`_bundle_fast`), else decoded on its own and must take exactly the bytes before the
-    ``est`` array; each item must be a cached estimate's bytes, the items back to back up to
-    the end: anything else (None) takes the general path."""
-    if not data or data[0] not in (0x88, 0x89):
-        return None
+    recorder has just converted them. The head is read off the bytes (:func:`_bundle_fast`);
+    each item must be a cached estimate's bytes, the items back to back up to the end:
+    anything else (None) takes the general path."""
     fast = _bundle_fast(data)
-    if fast is not None:
-        v, runj, st, to, k, atk, jam, pos, n = fast
-    else:
-        i = data.find(_EST_KEY, 1)
-        while i > 0:
-            if i + 4 < len(data) and 0x90 <= data[i + 4] <= 0x9F:
-                break
-            i = data.find(_EST_KEY, i + 1)
-        else:
-            return None
-        try:
-            head = _unpackb(bytes((data[0] - 1,)) + data[1:i])
-        except Exception:
-            return None
-        if (type(head) is not dict or list(head) not in (_BUNDLE_ORDER[:-1], _BUNDLE_ORDER_ATK[:-1])
-                or head["kind"] != "bundle" or type(head.get("atk", False)) is not bool):
-            return None
-        v, run, st, to, k, jam = head["v"], head["run"], head["stamp"], head["to"], head["k"], head["jam"]
-        atk = head.get("atk")
-        if (type(v) is not int or type(run) is not str or type(st) is not int or not 0 <= st < 1 << 64
-                or type(to) is not int or type(k) is not int or type(jam) is not list
-                or not all(type(j) is int for j in jam)):
-            return None
-        runj = _small(run, _dumps, run)
-        if len(_BUNDLE_PREFIXES) < 64 and v == 1:  # this run's next bundles take the fast way
-            _BUNDLE_PREFIXES[b"\x88\xa1v\x01\xa4kind\xa6bundle\xa3run" + _packb(run) + b"\xa5stamp\xcf"] = (v, runj)
-        n, pos = data[i + 4] & 0x0F, i + 5
+    if fast is None:
+        return None
+    runj, st, to, k, atk, jam, pos, n = fast
     end = len(data)
     parts = []
     get = _EST_CACHE.get
+    find = data.find
     for _ in range(n):
-        j = data.find(_PSI_OUT, pos)
+        j = find(_PSI_OUT, pos)
         if j < 0 or j + 10 > end:
             return None
         stop = j + 10 + data[j + 9]
@@ -368,7 +439,8 @@ def _bundle_str(data: bytes) -> str | None:
         pos = stop
     if pos != end:
         return None
-    return _BUNDLE_TPL % (v, runj, st, to, k, _ATK_JSON[atk], ",".join(map(str, jam)), ",".join(parts))
+    return b'{"v":1,"kind":"bundle","run":%s,"stamp":%d,"to":%d,"k":%d,%s"jam":[%s],"est":[%s]}' % (
+        runj, st, to, k, _ATK_JSON[atk], b",".join(b"%d" % j for j in jam), b",".join(parts))
 
 
 class _NotJson(Exception):
@@ -425,11 +497,11 @@ def to_json(kind: str | None, data: bytes) -> bytes | None:
     if kind == "est":
         got = _est_bytes(data)
         if got is not None:
-            return got.encode()
+            return got
     elif kind == "bundle":
         got = _bundle_str(data)
         if got is not None:
-            return got.encode()
+            return got
     try:
         obj = _unpackb(data)
     except Exception:
@@ -466,8 +538,14 @@ def to_json(kind: str | None, data: bytes) -> bytes | None:
     if type(st) is not int or st < 0 or st >= 1 << 64:
         return None
     try:
-        return _dumps(obj).encode()
+        js = _dumps(obj).encode()
     except (ValueError, TypeError):  # a non-finite float outside data, a bin value elsewhere
+        return None
+    # msgpack reads more forms than it writes (an int in a wider form than it needs, a float32):
+    # JSON that would not give back these very bytes is no record of them
+    try:
+        return js if to_msgpack(kind, js) == data else None
+    except Exception:
         return None
 
 
