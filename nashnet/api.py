@@ -88,8 +88,7 @@ def simulate(scenario: Scenario, tol: float = 1e-6, max_samples: int = 2000, pro
     steps = scenario.steps if steps is None else steps
     denied = scenario.denied(steps)
     sim = _simulate(scenario, scenario.law, denied, x_star, tol=tol, max_samples=max_samples, progress=progress)
-    res = _wrap(scenario, scenario.law.kind if scenario.law.kind == "resilient"
-                else f"baseline/{scenario.law.on_loss}", sim)
+    res = _wrap(scenario, scenario.law.label, sim)
     if compare_baseline and scenario.law.kind == "resilient":
         for on_loss in ("hold", "zero"):
             b = scenario.with_changes(kind="baseline", on_loss=on_loss)
@@ -180,7 +179,7 @@ def theory(scenario: Scenario, **overrides):
         with np.errstate(all="ignore"):
             return _theory(scenario.game, scenario.graph, scenario.schedule, kappa=scenario.law.kappa,
                            attack_gain=scenario.law.attack_gain, switching=scenario.law.switching,
-                           **opts)
+                           kind=scenario.law.kind, **opts)
     except UserCodeError as exc:
         raise exc.at("theory: the NE and the game's constants around it", scenario.path) from None
 

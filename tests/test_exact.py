@@ -14,7 +14,7 @@ from nashnet.reproduce.experiments import variant
 from conftest import energy_dict
 
 LAWS = [{"kind": "resilient", "switching": "global"}, {"kind": "resilient", "switching": "local"},
-        {"kind": "baseline", "on_loss": "hold"}, {"kind": "baseline", "on_loss": "zero"}]
+        {"kind": "baseline", "on_loss": "hold"}, {"kind": "baseline", "on_loss": "zero"}, {"kind": "pavel"}]
 
 
 def _period(E, P, on, spared=()):
@@ -49,7 +49,7 @@ def test_period_map_equals_the_simulator_over_many_periods(alg, game):
 def test_the_ne_is_the_limit_of_resilient_and_hold_and_not_of_zero():
     sc = nashnet.bundled_scenario("lossmap")
     per = _period(len(sc.graph.edges), 200, 100)
-    for alg, at_ne in [(LAWS[0], True), (LAWS[2], True), (LAWS[3], False)]:
+    for alg, at_ne in [(LAWS[0], True), (LAWS[2], True), (LAWS[3], False), (LAWS[4], True)]:
         pm = exact.period_map(sc.game, sc.graph, variant(sc, algorithm=alg).law, per, sc.x_star)
         assert pm.converges
         lo, hi = pm.orbit_error

@@ -31,7 +31,7 @@ GAMES = {
 
 
 LAWS = {"resilient": Law(kappa=10, h=0.01), "baseline hold": Law(kind="baseline", kappa=10, h=0.01),
-        "baseline zero": Law(kind="baseline", kappa=10, h=0.01, on_loss="zero")}
+        "baseline zero": Law(kind="baseline", kappa=10, h=0.01, on_loss="zero"), "pavel": Law(kind="pavel", h=0.01)}
 
 
 @pytest.mark.parametrize("law", sorted(LAWS))

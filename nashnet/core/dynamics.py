@@ -3,7 +3,7 @@ update for one player (what a networked player runs).
 
 Forward Euler, step h:  x^i(k+1) = x^i(k) + h * ( -R_i^T grad_i J_i(x^i(k)) + e^i(k) ).
 
-Both laws are one weighted sum over in-edges: e^i = sum_e c_e (x^{j_e} - x^i). Normal law:
+Every law is one weighted sum over in-edges: e^i = sum_e c_e (x^{j_e} - x^i). Normal law:
 c_e = kappa * a_ij (a_ij = omega_i * abar_ij unless weights are explicit); attack law:
 c_e = attack_gain for the edges that are up, 0 for denied ones (the paper's a^Psi_ij, Section
 IV-A: 0 when psi(i, j) is 1 or -1, 1 when it is 0). When the attack law is in force is the
@@ -12,6 +12,13 @@ is denied at t_k, every player uses the attack law, a player with no denied in-e
 in-edges) or ``local`` (only a player with a denied in-edge of its own; not the paper's).
 The baseline always uses the normal law, with a denied neighbour's estimate replaced by
 ``on_loss``: its last received value (hold) or zero (zero); switching does not apply to it.
+
+``pavel`` is the law of the paper's reference [Pavel19TAC] (Gadjov and Pavel, IEEE TAC 64(3),
+2019) as the paper restates it (its Remark after (NE2) and Corollary 1): the Laplacian feedback
+e^i = -sum_j a_ij (x^i - x^j) on the graph's own 0/1 adjacency, with no gain kappa and no omega.
+It has no attack handling, so it runs on the network that exists: a denied channel is an edge
+that is not there at step k (c_e = 0), with no memory and no made-up signal; it never switches
+(docs/reproduce.md, "The baseline law of [Pavel19TAC]").
 """
 from __future__ import annotations
 
@@ -23,7 +30,7 @@ from .errors import ScenarioError
 from .games import Game
 from .graph import Graph
 
-KINDS = ("resilient", "baseline")
+KINDS = ("resilient", "baseline", "pavel")
 ON_LOSS = ("hold", "zero")
 SWITCHINGS = ("global", "local")
 
@@ -50,6 +57,11 @@ class Law:
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 fld = "algorithm.step" if name == "h" else f"algorithm.{name}"
                 raise ScenarioError(fld, f"expected a positive number, got {v!r}")
+
+    @property
+    def label(self) -> str:
+        """The law's name in results: resilient, baseline/hold, baseline/zero or pavel."""
+        return f"baseline/{self.on_loss}" if self.kind == "baseline" else self.kind
 
 
 def initial_estimates(game: Game, init_own=None, init_others=None, init=None) -> np.ndarray:
@@ -102,8 +114,12 @@ def attack_law_in_force(law: Law, up, attack: bool = False) -> bool:
 def edge_coefficients(law: Law, weights, up, attack: bool = False) -> tuple[np.ndarray, bool]:
     """Per in-edge coefficient c_e and whether the attack law is in force. Normal law:
     c_e = kappa * a_ij; attack law: c_e = attack_gain for an edge that delivered, 0 for a
-    denied one. This is the reference every faster form is checked against."""
+    denied one; pavel: c_e = abar_ij = 1 for an edge that delivered, 0 for a denied one (the
+    Laplacian of the graph that exists at step k). This is the reference every faster form is
+    checked against."""
     up = np.asarray(up, bool)
+    if law.kind == "pavel":
+        return up.astype(float), False
     if attack_law_in_force(law, up, attack):
         return law.attack_gain * up.astype(float), True
     return law.kappa * np.asarray(weights, float), False
@@ -156,7 +172,7 @@ def reference_run(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: np
 
 
 LAWS = tuple(Law(kind="resilient", switching=sw, attack_gain=g) for sw, g in (("global", 1.0), ("local", 2.5))) + \
-    tuple(Law(kind="baseline", on_loss=o) for o in ON_LOSS)  # every branch of the law, for the checks
+    tuple(Law(kind="baseline", on_loss=o) for o in ON_LOSS) + (Law(kind="pavel"),)  # every branch, for the checks
 
 
 def probe_case(seed: int = 3):
@@ -328,7 +344,8 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     valid = np.zeros((N, D), bool)
     valid[rcv, pos] = True
     KW = np.zeros((N, D))
-    KW[rcv, pos] = law.kappa * graph.A[rcv, snd]
+    pavel = law.kind == "pavel"  # unit weights on the graph that exists: c = 1 where up, 0 where denied
+    KW[rcv, pos] = 1.0 if pavel else law.kappa * graph.A[rcv, snd]
     kwsum = KW.sum(axis=1)
     owner, cols = game.owner, np.arange(game.n)
     h = law.h
@@ -345,8 +362,8 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     denom = denom if denom > 0 else 1.0
     resilient = law.kind == "resilient"
     everyone = resilient and law.switching == "global"  # the paper's switch: all players at once
-    zero_loss = law.on_loss == "zero"
-    hold = not resilient and not zero_loss
+    zero_loss = law.kind == "baseline" and law.on_loss == "zero"
+    hold = law.kind == "baseline" and not zero_loss
     gain = law.attack_gain
     any_denied = denied.any(axis=1)
     told = any_denied if announced is None else np.asarray(announced, bool)
@@ -375,11 +392,14 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
                 c = np.where(under[:, None], gain * (valid & ~dm), KW)
                 csum = c.sum(axis=1)
                 attacked[k] = int(under.sum())
+            elif pavel:
+                c = (valid & ~dm).astype(float)
+                csum = c.sum(axis=1)
             if hold:
                 up = ~dm
                 held[up] = Xs[up]
                 Xs = held
-            else:
+            elif not pavel:
                 Xs = np.where(dm[:, :, None], 0.0, Xs)
         elif hold:
             held = Xs

@@ -108,6 +108,9 @@ def step_map(loop: Loop, denied_row) -> tuple[np.ndarray, np.ndarray]:
         else:
             c = kw
         csum = np.bincount(rcv, c, N)
+    elif law.kind == "pavel":  # unit weights on the edges that are up ([Pavel19TAC], dynamics.py)
+        c = up.copy()
+        csum = np.bincount(rcv, c, N)
     elif law.on_loss == "zero":
         c, csum = kw * up, np.bincount(rcv, kw, N)  # a denied neighbour reads as 0; the weight stays
     else:

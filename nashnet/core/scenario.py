@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import schedule as sched
-from .dynamics import SWITCHINGS, Law, initial_estimates
+from .dynamics import KINDS, SWITCHINGS, Law, initial_estimates
 from .errors import ScenarioError
 from .games import GAMES, Game, UserCodeError, build_game, solve_ne
 from .graph import Graph
@@ -342,7 +342,7 @@ def _from_dict(d, source, text) -> Scenario:
     graph = _build_graph(_table(d, "graph", ""), game.N)
     alg = _table(d, "algorithm", "")
     _check_keys(alg, "algorithm", "algorithm.")
-    law = Law(kind=_choice(alg, "kind", "algorithm", ("resilient", "baseline"), "resilient"),
+    law = Law(kind=_choice(alg, "kind", "algorithm", KINDS, "resilient"),
               kappa=_num(alg, "kappa", "algorithm", 10.0, positive=True),
               h=_num(alg, "step", "algorithm", 0.01, positive=True),
               attack_gain=_num(alg, "attack_gain", "algorithm", 1.0, positive=True),

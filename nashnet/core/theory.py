@@ -13,6 +13,15 @@ c is ||L^Psi|| for the law the scenario simulates: the paper's global switch (ev
 on the attack law while any channel is denied), or with ``switching = "local"`` the rows of
 L^Psi for the players with a denied in-edge and kappa L for the rest (``c_mixed``).
 
+For ``kind = "pavel"`` (the law of the paper's reference [Pavel19TAC], nashnet.core.dynamics)
+Theorem 1 says nothing; what is evaluated instead is that reference's own condition as the
+paper restates it (Corollary 1 at kappa = 1, the "graph coupling condition" of its remarks):
+
+  lambda2(Lbar_hat) > pavel_lambda2_min = iota^2/epsilon + iota,   Lbar_hat = (Lbar + Lbar^T)/2,
+
+Lbar the Laplacian of the graph's 0/1 adjacency (the law's own weights), with no attacks and on
+an undirected graph (the reference's setting); ``conditions_hold`` is true only then.
+
 The paper prints the lambda_b line as "lambda_a = sigma_max(Q_b)/lambda_min(P_b)": a typo
 (lambda_a is defined in Step i); the formula used here is sigma_max(Q_b)/lambda_min(P_b).
 Note that lambda_a and lambda_b do not depend on alpha, beta (Q and P scale together), so
@@ -131,6 +140,10 @@ class Theory:
     eta: float
     conditions_hold: bool
     messages: tuple[str, ...]
+    kind: str = "resilient"         # the law the certificate is for (algorithm.kind)
+    pavel_lambda2: float = math.nan  # lambda2((Lbar + Lbar^T)/2): [Pavel19TAC]'s unit-weight Laplacian
+    pavel_lambda2_min: float = math.nan  # its graph coupling bound iota^2/epsilon + iota
+    pavel_ok: bool = False           # pavel_lambda2 > pavel_lambda2_min
 
     def to_dict(self) -> dict:
         out = {}
@@ -155,7 +168,7 @@ def _eta_star(lambda_a, lambda_b, mu, Tf, Ta):
 
 
 def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N0=1.0, T0=0.5,
-           eta_star=None, *, x_star=None, samples=200, seed=0, switching="global") -> Theory:
+           eta_star=None, *, x_star=None, samples=200, seed=0, switching="global", kind="resilient") -> Theory:
     """Theorem 1's quantities and conditions, for the law with this ``switching``. ``schedule``
     None means no attacks; its Tf, Ta are measured with the given N0, T0 (free constants of
     Definitions 1 and 2 that only enter the overshoot constant). ``eta_star`` None: chosen as
@@ -252,7 +265,26 @@ def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N
             msgs.append(f"attack duration: Ta = {Ta:.4g} is not above Ta_min = {Ta_min:.4g} "
                         f"(short by {Ta_min - Ta:.4g})")
     hold = bool(eps > 0 and kappa_ok and star_ok and frequency_ok and duration_ok)
-    if hold:
+    ev = np.linalg.eigvalsh((graph.Lbar + graph.Lbar.T) / 2)
+    pos = ev[ev > 1e-12 * max(1.0, float(np.abs(ev).max()))]
+    p_lam2 = float(pos.min()) if len(pos) else 0.0
+    p_min = iota ** 2 / eps + iota if eps > 0 else math.inf
+    p_ok = bool(p_lam2 > p_min)
+    if kind == "pavel":
+        undirected = bool(np.array_equal(graph.Abar, graph.Abar.T))
+        calm = math.isinf(Tf) and math.isinf(Ta)
+        pre = ["the scenario runs the law of [Pavel19TAC] (algorithm.kind = \"pavel\"): Theorem 1 and "
+               "kappa do not apply to it; its own condition is lambda2(Lbar_hat) > iota^2/epsilon + iota: "
+               f"{p_lam2:.4g} {'>' if p_ok else '<='} {p_min:.4g} ({'holds' if p_ok else 'fails'})"]
+        if not calm:
+            pre.append("the schedule attacks: [Pavel19TAC] has no result under attacks (no certificate)")
+        if not undirected:
+            pre.append("the graph is directed: [Pavel19TAC]'s theorem is for undirected graphs, so it "
+                       "certifies nothing here (lambda2 of the symmetric part is what the paper uses)")
+        pre.append("the Theorem 1 quantities below are the resilient law's at this kappa, not the law simulated")
+        msgs[:0] = pre
+        hold = bool(p_ok and undirected and calm)
+    elif hold:
         msgs.append(f"all conditions hold: exponential rate eta = {eta:.4g}")
     msgs.append("the theorem's conditions are sufficient, not necessary: the algorithm may still "
                 "converge when they fail")
@@ -261,4 +293,5 @@ def theory(game, graph, schedule, kappa, attack_gain=1.0, alpha=1.0, beta=1.0, N
         lambda2=lam2, kappa=kappa, kappa_min=kappa_min, kappa_ok=bool(kappa_ok), lambda_a=lambda_a,
         lambda_b=lambda_b, switching=switching, c=c, c_mixed=c_mixed, alpha=alpha, beta=beta, mu=mu, eta_star=eta_star,
         Tf_min=Tf_min, Ta_min=Ta_min, Tf=Tf, Ta=Ta, N0=N0, T0=T0, frequency_ok=frequency_ok,
-        duration_ok=duration_ok, eta=eta, conditions_hold=hold, messages=tuple(msgs))
+        duration_ok=duration_ok, eta=eta, conditions_hold=hold, messages=tuple(msgs), kind=str(kind),
+        pavel_lambda2=p_lam2, pavel_lambda2_min=p_min, pavel_ok=p_ok)

@@ -41,6 +41,10 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     X = np.repeat(np.asarray(X0, float)[None], B, axis=0)
     held = X[:, rcv].copy()  # the baseline's stand-in: own x^i(0) until the first delivery
     resilient, zero_loss = law.kind == "resilient", law.on_loss == "zero"
+    pavel = law.kind == "pavel"  # unit weights on the edges that are up ([Pavel19TAC], dynamics.py)
+    if pavel:
+        kw = np.ones(E)
+        kwsum = np.add.reduceat(kw, starts)
     everyone = law.switching == "global"  # resilient: every player switches while any edge is denied
     C = np.broadcast_to(kw, (B, E))
     Csum = np.broadcast_to(kwsum, (B, len(starts)))
@@ -60,6 +64,11 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
                 else:
                     under = np.logical_or.reduceat(d, starts, axis=1)[:, rcv]  # (B, E): receiver hit
                 c = np.where(under, law.attack_gain * ~d, kw)
+                Xs = np.where(d[:, :, None], 0.0, Xs)
+                csum = np.add.reduceat(c, starts, axis=1)
+        elif pavel:
+            if d.any():
+                c = (~d).astype(float)
                 Xs = np.where(d[:, :, None], 0.0, Xs)
                 csum = np.add.reduceat(c, starts, axis=1)
         elif zero_loss:

@@ -529,7 +529,7 @@ def _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record
         if rec is not None:
             messages["recorded_est"] = rec.get("est_out")
             problems += _check_recorded(rec.get("counts", {}), reports, start_count, rec.get("tap"))
-    algorithm = sc.law.kind if sc.law.kind == "resilient" else f"baseline/{sc.law.on_loss}"
+    algorithm = sc.law.label
     return RunResult(scenario=sc.name, algorithm=algorithm, run=run_id, ne=sc.x_star.tolist(),
                      final_estimates=finals, relative_error=final_err, time_to_tol=ttt, steps=steps, tol=tol,
                      messages=messages, mcap=str(mcap_path) if mcap_path else None, edges=edges,
