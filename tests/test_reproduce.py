@@ -261,9 +261,9 @@ def test_comparison_draws_each_law_distinguishably_with_its_band_in_the_legend(q
     fig = E.EXPERIMENTS["comparison"].draw(exp, plt)
     ax = fig.axes[-1]  # the error panel
     lines = [ln for ln in ax.get_lines() if "seeds" in str(ln.get_label())]
-    assert len(lines) == len(exp.runs) == 3
+    assert len(lines) == len(exp.runs) == 4  # hold, zero, [Pavel19TAC]'s law, resilient
     # hold and resilient nearly coincide: different dash patterns and widths keep both visible
-    assert len({(str(ln.get_linestyle()), ln.get_linewidth()) for ln in lines}) == 3
+    assert len({(str(ln.get_linestyle()), ln.get_linewidth()) for ln in lines}) == 4
     hold = next(ln for ln in lines if ln.get_label().startswith("baseline, on_loss = hold"))
     assert f"{E.SEEDS_QUICK} seeds: rate" in hold.get_label()
     plt.close(fig)

@@ -7,7 +7,7 @@ from .output import Progress, emit_json, scenario_arg, table, _fmt
 
 
 def add_worst_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--law", default="resilient", choices=["resilient", "hold", "zero"],
+    p.add_argument("--law", default="resilient", choices=["resilient", "hold", "zero", "pavel"],
                    help="the law whose decay is to be slowed: resilient (the scenario's switching), or the "
                         "baseline with on_loss = hold or zero (default resilient)")
     p.add_argument("--budget", type=float, default=60.0, help="wall-clock seconds for the search (default 60)")

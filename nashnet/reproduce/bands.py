@@ -16,7 +16,8 @@ from .experiments import variant
 
 LAWS = (("resilient", {"kind": "resilient"}),
         ("baseline/hold", {"kind": "baseline", "on_loss": "hold"}),
-        ("baseline/zero", {"kind": "baseline", "on_loss": "zero"}))
+        ("baseline/zero", {"kind": "baseline", "on_loss": "zero"}),
+        ("pavel", {"kind": "pavel"}))  # [Pavel19TAC]'s own law (nashnet.core.dynamics)
 QUANTILES = (("median", 0.5), ("p05", 0.05), ("p95", 0.95))
 MAX_SEEDS = 100_000
 
@@ -66,7 +67,7 @@ def seed_scenarios(sc: Scenario, K: int) -> list[Scenario]:
 
 
 def bands(sc: Scenario, K: int, tol: float = 1e-6, chunk: int = 50, laws=LAWS) -> dict:
-    """Every law (of ``laws``, default all three) on seeds 1..K of the scenario's random schedule;
+    """Every law (of ``laws``, default all four) on seeds 1..K of the scenario's random schedule;
     per law the bands and each seed's own numbers. The resilient law keeps the scenario's switching."""
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise ScenarioError("--tol", f"expected a positive number, got {tol!r}")

@@ -160,18 +160,24 @@ def energy(quick: bool = False) -> Experiment:
     return Experiment("energy", "Energy game under DoS (Section V-A)", "Fig. 6", [r], f)
 
 
+PAVEL_LABEL = "[Pavel19TAC], its own law"  # unit gain on the graph that exists (docs/reproduce.md)
+
+
 def comparison(quick: bool = False) -> Experiment:
     sc = _bundled("energy")
-    runs = [simulate_run(lbl, b) for lbl, b in _baselines(sc)] + [simulate_run("resilient", sc)]
+    runs = [simulate_run(lbl, b) for lbl, b in _baselines(sc)]
+    runs += [simulate_run(PAVEL_LABEL, variant(sc, algorithm={"kind": "pavel"})), simulate_run("resilient", sc)]
     from . import bands
     bd = bands.bands(sc, seeds(quick))["laws"]
-    for r, key in zip(runs, ("baseline/hold", "baseline/zero", "resilient")):
+    for r, key in zip(runs, ("baseline/hold", "baseline/zero", "pavel", "resilient")):
         r.band = bd[key]
     f = [f"{r.label}: {_conv(r)} (seed 1); {band_text(r.band)}" for r in runs]
-    res, hold = bd["resilient"]["per_seed"], bd["baseline/hold"]["per_seed"]
-    faster = sum(a["decay_rate"] is not None and b["decay_rate"] is not None and a["decay_rate"] > b["decay_rate"]
-                 for a, b in zip(res, hold))
-    f.append(f"the resilient law decays faster than hold on {faster} of {len(res)} seeds")
+    res = bd["resilient"]["per_seed"]
+    for key, name in (("baseline/hold", "hold"), ("pavel", "the law of [Pavel19TAC]")):
+        other = bd[key]["per_seed"]
+        faster = sum(a["decay_rate"] is not None and b["decay_rate"] is not None and a["decay_rate"] > b["decay_rate"]
+                     for a, b in zip(res, other))
+        f.append(f"the resilient law decays faster than {name} on {faster} of {len(res)} seeds")
     return Experiment("comparison", "Resilient vs baseline under the same DoS (Section V-B)", "Fig. 7", runs, f)
 
 

@@ -147,7 +147,7 @@ def fig_motivating(exp, plt):
     gs = fig.add_gridspec(3, 3)
     digraph(fig.add_subplot(gs[0, 0]), exp.runs[0].scenario.graph, "undirected ring (each link both ways)")
     for k, pos in enumerate([gs[0, 1], gs[0, 2], gs[1, 0], gs[1, 1]]):
-        actions(fig.add_subplot(pos), exp.runs[k], f"({'abcd'[k]}) {exp.runs[k].label}")
+        actions(fig.add_subplot(pos), exp.runs[k], f"({'abcdefgh'[k]}) {exp.runs[k].label}")
     timeline(fig.add_subplot(gs[1, 2]), exp.runs[-1], "DoS attacks per channel (red: denied)")
     errors(fig.add_subplot(gs[2, :]), exp.runs)
     return fig
@@ -172,10 +172,10 @@ def fig_nonquadratic(exp, plt):
 
 
 def fig_comparison(exp, plt):
-    fig = _fig(plt, 12, 7.5, "Resilient law vs the baseline under the same DoS (Fig. 7)")
-    gs = fig.add_gridspec(2, 3)
+    fig = _fig(plt, 12, 7.5, "Resilient law vs the baselines under the same DoS (Fig. 7)")
+    gs = fig.add_gridspec(2, len(exp.runs))
     for k, run in enumerate(exp.runs):
-        actions(fig.add_subplot(gs[0, k]), run, f"({'abc'[k]}) {run.label}")
+        actions(fig.add_subplot(gs[0, k]), run, f"({'abcdefgh'[k]}) {run.label}")
     errors(fig.add_subplot(gs[1, :]), exp.runs)
     return fig
 

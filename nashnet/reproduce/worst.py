@@ -32,7 +32,7 @@ from .bands import check_batchable
 from .experiments import variant
 
 LAWS = {"resilient": {"kind": "resilient"}, "hold": {"kind": "baseline", "on_loss": "hold"},
-        "zero": {"kind": "baseline", "on_loss": "zero"}}
+        "zero": {"kind": "baseline", "on_loss": "zero"}, "pavel": {"kind": "pavel"}}
 SAFETY = 1 - 1e-7  # generated durations/gaps keep this relative margin inside the bounds
 
 
