@@ -36,7 +36,7 @@ import zenoh
 
 from nashnet.core import wire
 from nashnet.core.keys import Keys, new_run_id
-from nashnet.runtime.barrier import (EXPRESS_DEFAULT, AsyncSubscriber, declare_alive,
+from nashnet.runtime.door import (EXPRESS_DEFAULT, AsyncSubscriber, declare_alive,
                                      declare_block_publisher, wait_for_roles, wait_matching)
 from nashnet.runtime.zconf import free_ports, loopback_config
 

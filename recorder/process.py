@@ -39,11 +39,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import zenoh
-
 from nashnet import settings
 from nashnet.core import wire
 from nashnet.core.keys import Keys, check_role
+from nashnet.runtime import door
 
 from .mcap_log import LogAttachment, McapLogWriter, run_metadata
 
@@ -293,18 +292,17 @@ class _Writer:
         n = 0
         if self.fifos:
             now = time.time_ns
-            put = zenoh.SampleKind.PUT
             for fifo in self.fifos:
                 recv = fifo.try_recv
                 while n < limit:
                     try:
-                        smp = recv()
-                    except zenoh.ZError:  # undeclared and empty
+                        item = recv()
+                    except door.Closed:  # undeclared and empty
                         break
-                    if smp is None:
+                    if item is None:
                         break
-                    if smp.kind == put:
-                        self._write(str(smp.key_expr), smp.payload.to_bytes(), now(), batch)
+                    if item is not False:  # False: a delete, taken
+                        self._write(item[0], item[1], now(), batch)
                     n += 1
         else:
             buf = self.buf
@@ -349,7 +347,7 @@ class _Fanout:
 
 
 async def run_recorder(
-    session: zenoh.Session,
+    session: door.Session,
     keys: Keys,
     expect: Iterable[str],
     out_path: str | os.PathLike,
@@ -413,25 +411,22 @@ async def run_recorder(
     feed_kw = dict(keys=keys, tap=feed == "tap",
                    priority=settings.get().record_priority if priority is None else priority)
     if receive == "fifo":
-        subs = [session.declare_subscriber(e, zenoh.handlers.FifoChannel(fifo_capacity)) for e in exprs]
-        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger,
-                     fifos=[s.handler for s in subs], **feed_kw)
+        subs = [door.subscribe_fifo(session, e, fifo_capacity) for e in exprs]
+        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, fifos=subs, **feed_kw)
     elif receive == "callback":
         buf: collections.deque = collections.deque()
         append = buf.append
         now = time.time_ns
-        put = zenoh.SampleKind.PUT
 
-        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: minimal work
-            if sample.kind == put:
-                append((str(sample.key_expr), sample.payload.to_bytes(), now()))
+        def on_put(key: str, payload: bytes) -> None:  # Zenoh thread: minimal work
+            append((key, payload, now()))
 
-        subs = [session.declare_subscriber(e, zenoh.handlers.Callback(on_sample, indirect=False)) for e in exprs]
+        subs = [door.subscribe(session, e, on_put) for e in exprs]
         wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf, **feed_kw)
     else:
         writer.close()
         raise ValueError(f"receive must be 'fifo' or 'callback', not {receive!r}")
-    token = session.liveliness().declare_token(keys.alive(ROLE)) if declare_token else None
+    token = door.declare_alive(session, keys, ROLE) if declare_token else None
     if ready is not None:
         ready.set()
     wt.start()
@@ -472,7 +467,7 @@ async def run_recorder(
         report = wire.Report(keys.run, ROLE, data).encode()
         own = keys.report(ROLE)
         try:
-            session.put(own, report, congestion_control=zenoh.CongestionControl.BLOCK)
+            door.put(session, own, report)
         except Exception:
             pass
         # our own report comes back through the subscriber (same session): record it too
@@ -650,7 +645,7 @@ def recorder_argv(run: str, out: str, expect: Sequence[str], *, connect: Sequenc
 def recorder_main(args: argparse.Namespace) -> int:
     """Run ``nashnet recorder`` with parsed ``args``; returns the exit code."""
     from nashnet.runtime.orphan import watch
-    from nashnet.runtime.tuning import before_session
+    from nashnet.runtime.tuning import before_session, session_config
     from nashnet.runtime.zconf import config_from_args
 
     watch("recorder")  # a child of `nashnet run` stops (closing its MCAP) when its launcher is gone
@@ -703,15 +698,13 @@ def recorder_main(args: argparse.Namespace) -> int:
         if mode != "none":
             sink = LiveSink(mode, target, md, run=args.run)
             sink.start()
+        session_config(conf)
         before_session(None)
-        session = zenoh.open(conf)
-        try:
+        with door.session(conf) as session:
             return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
                                       timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
                                       flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
                                       feed=args.feed, encoding=args.encoding, foxglove=fox)
-        finally:
-            session.close()
 
     res = asyncio.run(go())
     if args.json:

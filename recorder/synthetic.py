@@ -156,9 +156,8 @@ def publish_main(argv: Sequence[str] | None = None) -> int:
     import json
     import time
 
-    import zenoh
-
-    from nashnet.runtime.barrier import declare_block_publisher, wait_for_roles, wait_matching
+    from nashnet.runtime import door
+    from nashnet.runtime.door import declare_block_publisher, wait_for_roles, wait_matching
     from nashnet.runtime.zconf import add_zenoh_args, config_from_args
 
     ap = argparse.ArgumentParser(prog="python -m nashnet.recorder.synthetic")
@@ -178,22 +177,23 @@ def publish_main(argv: Sequence[str] | None = None) -> int:
     keys = Keys(args.run)
 
     async def go() -> dict:
-        session = zenoh.open(config_from_args(args))
+        session = door.open_session(config_from_args(args))
+        report_sub = None
         try:
             loop = asyncio.get_running_loop()
             recorder_report: asyncio.Future = loop.create_future()
 
-            def on_report(sample: zenoh.Sample) -> None:  # Zenoh thread
-                rec = wire.safe_decode(sample.payload.to_bytes())
+            def on_report(key: str, payload: bytes) -> None:  # Zenoh thread
+                rec = wire.safe_decode(payload)
                 if rec is not None and rec.KIND == "report":
                     loop.call_soon_threadsafe(lambda: recorder_report.done() or recorder_report.set_result(rec.data))
 
-            report_sub = session.declare_subscriber(keys.report("recorder"), on_report)
+            report_sub = door.subscribe(session, keys.report("recorder"), on_report)
             ends_run = args.kind == "synthetic" or args.reports
             await wait_for_roles(session, keys, ["recorder"], args.wait)
-            pubs: dict[str, zenoh.Publisher] = {}
+            pubs: dict = {}
 
-            async def pub(key: str) -> zenoh.Publisher:
+            async def pub(key: str):
                 p = pubs.get(key)
                 if p is None:
                     p = pubs[key] = declare_block_publisher(session, key, express=not args.no_express)
@@ -249,10 +249,11 @@ def publish_main(argv: Sequence[str] | None = None) -> int:
             return out
         finally:
             try:
-                report_sub.undeclare()
+                if report_sub is not None:
+                    report_sub.undeclare()
             except Exception:
                 pass
-            session.close()
+            door.close(session)
 
     print(json.dumps(asyncio.run(go()), default=str), flush=True)
     return 0

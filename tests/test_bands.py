@@ -83,7 +83,7 @@ def test_cli_seeds_json_and_errors(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     d = json.loads(run.stdout)
-    assert d["seeds"] == 3 and set(d["laws"]) == {"resilient", "baseline/hold", "baseline/zero"}
+    assert d["seeds"] == 3 and set(d["laws"]) == {"resilient", "baseline/hold", "baseline/zero", "pavel"}
     for v in d["laws"].values():
         assert set(v["decay_rate"]) == {"median", "p05", "p95"} and v["reached"] + v["not_reached"] == 3
     for bad in (["--seeds", "0"], ["--seeds", "-2"]):

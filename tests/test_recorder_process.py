@@ -17,7 +17,7 @@ from nashnet.core.keys import Keys
 from nashnet.recorder import mcap_log as ml
 from nashnet.recorder.process import recorder_argv, run_recorder
 from nashnet.recorder.synthetic import SyntheticRun
-from nashnet.runtime.barrier import declare_block_publisher, wait_for_roles, wait_matching
+from nashnet.runtime.door import declare_block_publisher, wait_for_roles, wait_matching
 from nashnet.runtime.zconf import free_ports, loopback_config, loopback_endpoint, wait_port
 
 PY = sys.executable

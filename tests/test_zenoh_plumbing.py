@@ -20,7 +20,7 @@ import zenoh
 
 from nashnet.core import wire
 from nashnet.core.keys import Keys, new_run_id
-from nashnet.runtime.barrier import (AsyncSubscriber, BarrierTimeout, declare_alive, declare_block_publisher,
+from nashnet.runtime.door import (AsyncSubscriber, BarrierTimeout, declare_alive, declare_block_publisher,
                                      wait_for_roles, wait_matching)
 from nashnet.runtime import zconf
 from nashnet.runtime.zconf import add_zenoh_args, config_from_args, free_ports, loopback_config

@@ -28,14 +28,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from .. import settings
 from ..core import wire
 from ..core.keys import Keys, new_run_id, player_role
 from ..core.scenario import Scenario
-from . import checks, credentials, orphan, zconf
-from .barrier import wait_for_roles
+from . import checks, credentials, door, orphan, zconf
+from .door import wait_for_roles
 
 REPORT_GRACE_S = 10.0  # after every child exited 0, how long its report may still take to arrive
 
@@ -231,9 +230,9 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         ports[0] = seed_port
     seed = zconf.loopback_endpoint(ports[0])
     creds = None if insecure or attach else credentials.generate(run_dir, N)
-    session = zenoh.open(zenoh_config if attach else
-                         zconf.loopback_config(ports[0], scouting_delay_ms=0,
-                                               creds=creds and creds.role("launcher")))
+    session = door.open_session(zenoh_config if attach else
+                                zconf.loopback_config(ports[0], scouting_delay_ms=0,
+                                                      creds=creds and creds.role("launcher")))
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     children.creds = creds
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
@@ -261,10 +260,10 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 if all(r in reports for r in all_roles):
                     all_in.set()
 
-        def on_alive(sample):
+        def on_alive(key, alive):
             # a participant that goes away before its report has died (or was stopped)
-            role = alive_key.get(str(sample.key_expr))
-            if role is not None and sample.kind == zenoh.SampleKind.DELETE:
+            role = alive_key.get(key)
+            if role is not None and not alive:
                 loop.call_soon_threadsafe(gone.setdefault, role, time.monotonic())
 
         def on_attack(key, payload):
@@ -273,18 +272,17 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
                 jam_denied["now"] += 1 if rec.on else -1
 
         def threadsafe(fn):
-            def cb(sample):
+            def cb(key, payload):
                 try:
-                    loop.call_soon_threadsafe(fn, str(sample.key_expr), sample.payload.to_bytes())
+                    loop.call_soon_threadsafe(fn, key, payload)
                 except RuntimeError:
                     pass
-            return zenoh.handlers.Callback(cb, indirect=False)
+            return cb
 
-        subs.append(session.declare_subscriber(keys.report_any(), threadsafe(on_report)))
-        subs.append(session.declare_subscriber(keys.status_any(), threadsafe(on_status)))
-        subs.append(session.declare_subscriber(f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
-        subs.append(session.liveliness().declare_subscriber(keys.alive_any(),
-                                                            zenoh.handlers.Callback(on_alive, indirect=False)))
+        subs.append(door.subscribe(session, keys.report_any(), threadsafe(on_report)))
+        subs.append(door.subscribe(session, keys.status_any(), threadsafe(on_status)))
+        subs.append(door.subscribe(session, f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
+        subs.append(door.watch_alive(session, keys.alive_any(), on_alive))
 
         # scouting/delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness
         # barrier is what tells a participant that its peers are there. Links follow the run's
@@ -338,7 +336,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         barrier.result()
         epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
         start_data = {"steps": steps, "scenario": sc.digest(), "schedule": sc.schedule_digest(steps)}
-        start_pub = session.declare_publisher(keys.start(), congestion_control=zenoh.CongestionControl.BLOCK)
+        start_pub = door.declare_block_publisher(session, keys.start())
         start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
         start_count = 1
         t_go = time.perf_counter()
@@ -404,7 +402,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             except Exception:  # noqa: BLE001
                 pass
         children.stop()
-        session.close()
+        door.close(session)
     if attach and record:
         mcap_path = reports.get("recorder", {}).get("path")
     res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)

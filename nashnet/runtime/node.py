@@ -12,12 +12,10 @@ import sys
 import threading
 import time
 
-import zenoh
-
 from .. import settings
 from ..core import wire
 from ..core.keys import Keys
-from . import tuning, zconf
+from . import door, tuning, zconf
 
 
 def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
@@ -33,7 +31,7 @@ def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
     zconf.add_zenoh_args(p)
 
 
-def open_session(args, mode: str | None = None) -> zenoh.Session:
+def open_session(args, mode: str | None = None) -> door.Session:
     """The process's Zenoh session; ``mode``: the run's runtime.mode (tuning.before_session)."""
     try:
         conf = zconf.config_from_args(args)
@@ -42,13 +40,13 @@ def open_session(args, mode: str | None = None) -> zenoh.Session:
         raise SystemExit(2) from None
     tuning.session_config(conf)
     tuning.before_session(mode)
-    return zenoh.open(conf)
+    return door.open_session(conf)
 
 
 class Node:
     """One participant: session, keys, liveliness token, start barrier, report."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, role: str):
+    def __init__(self, session: door.Session, keys: Keys, role: str):
         self.session, self.keys, self.role = session, keys, role
         self.loop = asyncio.get_running_loop()
         self.rejected = wire.RejectCounter()
@@ -63,51 +61,43 @@ class Node:
         """handler(key: str, payload: bytes) runs on the asyncio loop."""
         call = self.loop.call_soon_threadsafe
 
-        def on_sample(sample):
+        def on_put(k: str, payload: bytes) -> None:
             try:
-                call(handler, str(sample.key_expr), sample.payload.to_bytes())
+                call(handler, k, payload)
             except RuntimeError:  # loop closed during shutdown
                 pass
 
-        self._subs.append(self.session.declare_subscriber(
-            key, zenoh.handlers.Callback(on_sample, indirect=False)))
+        self._subs.append(door.subscribe(self.session, key, on_put))
 
     def subscribe_direct(self, key: str, handler) -> None:
         """handler(key: str, payload: bytes) runs on a Zenoh thread: the hot path, with no
         hop through the event loop. The handler must lock what it shares."""
-        if "*" in key:
-            def on_sample(sample):
-                handler(str(sample.key_expr), sample.payload.to_bytes())
-        else:  # one key: no string built per sample
-            def on_sample(sample):
-                handler(key, sample.payload.to_bytes())
-
-        self._subs.append(self.session.declare_subscriber(
-            key, zenoh.handlers.Callback(on_sample, indirect=False)))
+        self._subs.append(door.subscribe(self.session, key, handler))
 
     def subscribe_pumped(self, key: str, handler, capacity: int = 1 << 16) -> None:
         """handler(key: str, payload: bytes) runs on one thread of ours that drains a Zenoh
         FIFO: Zenoh's RX thread only queues (it never takes the GIL), and a burst -- the jammer
         gets N estimates a step at once -- is handled back to back in one wake-up. A full FIFO
         makes Zenoh wait (nothing is dropped). The handler must lock what it shares."""
-        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
-        self._subs.append(sub)
-        recv, try_recv, rejected = sub.handler.recv, sub.handler.try_recv, self.rejected
+        fifo = door.subscribe_fifo(self.session, key, capacity)
+        self._subs.append(fifo)
+        recv, try_recv, rejected = fifo.recv, fifo.try_recv, self.rejected
 
         def pump():
             while True:
                 try:
-                    smp = recv()  # blocks without the GIL
-                except zenoh.ZError:  # undeclared and drained: the end
+                    item = recv()  # blocks without the GIL
+                except door.Closed:  # undeclared and drained: the end
                     return
-                while smp is not None:
+                while item is not None:
+                    if item is not False:  # False: a delete, taken
+                        try:
+                            handler(*item)
+                        except Exception:  # noqa: BLE001 - a bug must not stop the pump: drop, count
+                            rejected.add("internal_error")
                     try:
-                        handler(str(smp.key_expr), smp.payload.to_bytes())
-                    except Exception:  # noqa: BLE001 - a bug must not stop the pump: drop, count
-                        rejected.add("internal_error")
-                    try:
-                        smp = try_recv()
-                    except zenoh.ZError:
+                        item = try_recv()
+                    except door.Closed:
                         return
 
         t = threading.Thread(target=pump, name=f"pump {key}", daemon=True)
@@ -119,8 +109,7 @@ class Node:
         counts what it sent, so every count in the final report can be checked."""
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = CountingPublisher(self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False))
+            pub = self._pubs[key] = CountingPublisher(door.declare_block_publisher(self.session, key))
         return pub
 
     def put(self, key: str, payload: bytes) -> None:
@@ -134,7 +123,7 @@ class Node:
     def announce(self) -> None:
         """Declare the liveliness token, after every subscriber is declared."""
         self.subscribe(self.keys.start(), self._on_start)
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.role))
+        self._token = door.declare_alive(self.session, self.keys, self.role)
 
     def _on_start(self, key, payload):
         rec = wire.safe_decode(payload, self.rejected, run=self.keys.run, key=key)
@@ -148,7 +137,7 @@ class Node:
         peers this node exchanges data with (so their subscriptions have reached us).
         With ``scenario``, the start must name the same scenario digest (a coordinator and
         participants started from different files would otherwise compute nonsense)."""
-        from .barrier import wait_for_roles
+        from .door import wait_for_roles
 
         try:
             start = await asyncio.wait_for(asyncio.shield(self._start), timeout)
@@ -217,7 +206,7 @@ class Node:
         the process aborts ("FATAL: exception not rethrown", rc -6: seen once in CI, after the
         jammer's work was done)."""
         self.close()
-        self.session.close()
+        door.close(self.session)
         for t in self._pumps:
             t.join(5.0)
 

@@ -11,10 +11,10 @@ import signal
 import sys
 import time
 
-import zenoh
+from . import door
 
 
-def serve(conf: zenoh.Config, listen: list[str] | None = None) -> int:
+def serve(conf, listen: list[str] | None = None) -> int:
     """Open the session, say where it listens, and hold it until SIGTERM or SIGINT."""
     # A Python handler, not sigwait: zenoh's threads exist already (the parser imported it), and
     # a signal the kernel hands to one of them still sets the handler's flag, which the main
@@ -22,12 +22,11 @@ def serve(conf: zenoh.Config, listen: list[str] | None = None) -> int:
     got: list[int] = []
     for s in (signal.SIGTERM, signal.SIGINT):
         signal.signal(s, lambda sig, _frame: got.append(sig))
-    session = zenoh.open(conf)
-    where = ", ".join(listen) if listen else conf.get_json("listen/endpoints")
-    print(f"nashnet router: zid {session.info.zid()}, listening on {where}", flush=True)
-    while not got:
-        time.sleep(0.2)
-    session.close()
+    with door.session(conf) as session:
+        where = ", ".join(listen) if listen else conf.get_json("listen/endpoints")
+        print(f"nashnet router: zid {door.zid(session)}, listening on {where}", flush=True)
+        while not got:
+            time.sleep(0.2)
     print(f"nashnet router: {signal.Signals(got[0]).name}, closed", flush=True)
     return 0
 

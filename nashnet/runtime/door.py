@@ -1,22 +1,29 @@
-"""Start-up barrier over Zenoh liveliness, and the asyncio <-> Zenoh plumbing.
+"""The door to Zenoh: with :mod:`zconf` (which builds a session's Config), the only module that
+imports zenoh. Everything nashnet does on the network goes through here, in terms of keys (str)
+and payloads (bytes): open a session, subscribe (on Zenoh's thread, through a FIFO, or onto the
+asyncio loop), publish without loss, hold and watch liveliness tokens, wait at the start
+barrier. Another transport replaces this module and zconf; the roles do not change.
 
+* :func:`session` / :func:`open_session`: a session (a context manager, or one its owner closes).
+* :func:`subscribe`: ``fn(key, payload)`` for each put, on a Zenoh thread (the hot path);
+  :func:`subscribe_fifo`: the samples wait in Zenoh (Rust, no GIL) for a thread of ours to take
+  them (:class:`Fifo`); :class:`AsyncSubscriber`: handed to the asyncio loop.
 * :func:`declare_alive` / :func:`wait_for_roles`: every participant declares a liveliness
   token on ``P/alive/<role>``; ``wait_for_roles`` returns once a token exists for every
   wanted role. It declares a liveliness subscriber (with history) *before* it queries the
   existing tokens, so a token that appears between the two is not missed.
-* :class:`AsyncSubscriber`: a Zenoh subscriber whose callback (on a Zenoh thread) hands
-  ``(key, payload bytes)`` to the asyncio loop with ``loop.call_soon_threadsafe``, either
-  into an ``asyncio.Queue`` or to a handler called on the loop.
-* :func:`declare_block_publisher`: a publisher with ``CongestionControl.BLOCK`` (the
-  default DROP loses messages silently when a queue is full); ``express`` off by default
-  (it was measured not to lower latency, see :data:`EXPRESS_DEFAULT`).
+  :func:`watch_alive`: calls back as tokens come and go.
+* :func:`declare_block_publisher` / :func:`put`: ``CongestionControl.BLOCK`` (the default DROP
+  loses messages silently when a queue is full); ``express`` off by default (it was measured
+  not to lower latency, see :data:`EXPRESS_DEFAULT`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import zenoh
@@ -24,6 +31,17 @@ import zenoh
 from nashnet.core.keys import Keys
 
 __all__ = [
+    "Session",
+    "Closed",
+    "session",
+    "open_session",
+    "subscribe",
+    "subscribe_fifo",
+    "Fifo",
+    "watch_alive",
+    "put",
+    "close",
+    "zid",
     "BarrierTimeout",
     "declare_alive",
     "wait_for_roles",
@@ -32,6 +50,105 @@ __all__ = [
     "wait_matching",
     "EXPRESS_DEFAULT",
 ]
+
+Session = zenoh.Session  # for annotations: what open_session returns
+Closed = zenoh.ZError  # what a FIFO raises once it is undeclared and drained
+
+
+def open_session(conf: Any) -> Session:
+    """A session on ``conf`` (a zconf-built Config) that its owner closes."""
+    return zenoh.open(conf)
+
+
+@contextlib.contextmanager
+def session(conf: Any) -> Iterator[Session]:
+    """``with door.session(conf) as s:``, closed on the way out."""
+    s = zenoh.open(conf)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def subscribe(session: Session, key_expr: str, fn: Callable[[str, bytes], Any], *,
+              on_delete: Callable[[str], Any] | None = None) -> Any:
+    """``fn(key, payload)`` for each put on ``key_expr``, on a Zenoh thread (lock what it
+    shares); ``on_delete(key)`` for each delete, else deletes are ignored. Returns the
+    subscriber (``undeclare()`` it, or let the session's close do it)."""
+    put_kind = _PUT
+    if "*" in key_expr:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put_kind:
+                fn(str(sample.key_expr), sample.payload.to_bytes())
+            elif on_delete is not None:
+                on_delete(str(sample.key_expr))
+    else:  # one key: no string built per sample
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == put_kind:
+                fn(key_expr, sample.payload.to_bytes())
+            elif on_delete is not None:
+                on_delete(key_expr)
+    return session.declare_subscriber(key_expr, _Callback(on_sample, indirect=False))
+
+
+class Fifo:
+    """A subscriber whose samples wait in Zenoh (Rust: Zenoh's thread never takes the GIL) until
+    a thread of ours takes them. When full, Zenoh holds the sender back instead of dropping."""
+
+    def __init__(self, session: Session, key_expr: str, capacity: int):
+        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        self._recv, self._try_recv = self._sub.handler.recv, self._sub.handler.try_recv
+
+    def recv(self) -> tuple[str, bytes] | None:
+        """The next ``(key, payload)``, waiting without the GIL; None for a delete. Raises
+        :data:`Closed` once undeclared and drained."""
+        return self._pair(self._recv())
+
+    def try_recv(self) -> tuple[str, bytes] | None | bool:
+        """The next ``(key, payload)``; None when nothing waits; False for a delete (taken,
+        not a put). Raises :data:`Closed` once undeclared and drained."""
+        smp = self._try_recv()
+        if smp is None:
+            return None
+        return self._pair(smp) or False
+
+    @staticmethod
+    def _pair(smp: Any) -> tuple[str, bytes] | None:
+        if smp.kind == _PUT:
+            return str(smp.key_expr), smp.payload.to_bytes()
+        return None
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+def subscribe_fifo(session: Session, key_expr: str, capacity: int) -> Fifo:
+    return Fifo(session, key_expr, capacity)
+
+
+def watch_alive(session: Session, key_expr: str, on_change: Callable[[str, bool], Any], *,
+                history: bool = False) -> Any:
+    """``on_change(key, alive)`` on a Zenoh thread as liveliness tokens on ``key_expr`` appear
+    (True) and go (False); ``history``: also those that exist already."""
+    def on_sample(sample: zenoh.Sample) -> None:
+        on_change(str(sample.key_expr), sample.kind == _PUT)
+
+    return session.liveliness().declare_subscriber(key_expr, _Callback(on_sample, indirect=False),
+                                                   history=history)
+
+
+def close(session: Session) -> None:
+    session.close()
+
+
+def put(session: Session, key: str, payload: bytes) -> None:
+    """One message on ``key``, held back rather than dropped when a queue is full."""
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def zid(session: Session) -> str:
+    return str(session.info.zid())
+
 
 EXPRESS_DEFAULT = False
 """Measured with bench/bench_zenoh_floor.py (zenoh 1.10.2, 2 CPUs, 6 runs each): ``express=True``
