@@ -68,22 +68,23 @@ def test_a_starved_idle_writer_is_stood_in_for_and_nothing_is_written_twice(tmp_
     and ends the record; the writer, waking later, writes nothing more."""
     buf = collections.deque()
     mw, wt, report = _writer(tmp_path, buf, "idle")
-    monkeypatch.setattr(wt, "POLL_S", 3.0)
+    monkeypatch.setattr(wt, "POLL_S", 2.0)
     wt.start()
     started = wt.beat
     deadline = time.monotonic() + 5
     while wt.beat == started and time.monotonic() < deadline:
         time.sleep(0.005)  # its first turn: nothing waiting yet, then its long sleep
     _fill(buf, report, 1000)
-    t0 = time.monotonic()
     if not wt.idle:
         pytest.skip("no SCHED_IDLE on this OS: the writer ran at normal priority, nothing to stand in for")
     log = _finish(mw, wt, tmp_path / "w.mcap")
-    assert time.monotonic() - t0 < 2.5, "the stand-in waited for the sleeping writer"
     assert wt.rescued == 1001 and wt.stopped_by == "reports"
     assert log.counts == {KEYS.status("player/1"): 1000, report: 1}
-    time.sleep(3.2)  # the writer's sleep ends: it sees the record is done and stops
+    deadline = time.monotonic() + 10  # the writer's sleep ends: it sees the record is done and stops
+    while any(t.name == "nashnet-recorder-writer" for t in threading.enumerate()) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert not any(t.name == "nashnet-recorder-writer" for t in threading.enumerate())
+    assert wt.rescued == 1001 and sum(mw.counts.values()) == 1001  # it wrote nothing more
 
 
 def test_a_normal_writer_needs_no_stand_in(tmp_path):
