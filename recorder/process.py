@@ -701,10 +701,21 @@ def recorder_main(args: argparse.Namespace) -> int:
         session_config(conf)
         before_session(None)
         with door.session(conf) as session:
-            return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
-                                      timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
-                                      flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
-                                      feed=args.feed, encoding=args.encoding, foxglove=fox)
+            def on_coordinator(key: str, alive: bool) -> None:  # Zenoh thread
+                if not alive:  # the coordinator failed or was stopped: nobody waits for the rest
+                    coordinator_gone.append(key)
+                    loop.call_soon_threadsafe(stop.set)
+
+            watch = door.watch_alive(session, keys.alive("launcher"), on_coordinator, history=True)
+            try:
+                return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
+                                          timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
+                                          flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
+                                          feed=args.feed, encoding=args.encoding, foxglove=fox)
+            finally:
+                watch.undeclare()
+
+    coordinator_gone: list[str] = []
 
     res = asyncio.run(go())
     if args.json:
@@ -714,6 +725,9 @@ def recorder_main(args: argparse.Namespace) -> int:
               f"in {res.seconds:.2f} s; stopped by {res.stopped_by}")
         if res.missing:
             print(f"  no report from: {', '.join(res.missing)}")
+    if res.missing and coordinator_gone:
+        print("nashnet recorder: error: stopped: the coordinator (launcher) went away before every report "
+              f"was in (missing: {', '.join(res.missing)}); the file is closed", file=sys.stderr)
         if res.live:
             print(f"  live: {res.live}")
     if res.data.get("error"):

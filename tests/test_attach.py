@@ -157,3 +157,43 @@ def test_a_jammer_and_recorder_started_with_mismatched_tap_flags_are_named():
     assert _check_recorded(tapped, {**players, "jammer": jam}, 0, tap={"messages": 2}) == []
     assert _check_recorded(tapped, {**players, "jammer": jam}, 0, tap={"messages": 1}) == [
         f"{P}/tap/jammer: sent 2, recorded 1"]
+
+
+@pytest.mark.net
+def test_a_killed_participant_fails_the_run_and_every_other_process_exits(tmp_path):
+    """`docker kill` of one player, done to a process: the coordinator fails the run naming
+    it, and the jammer, the recorder and the other players, whom nobody coordinates any more,
+    exit within seconds (not after their 30 s stall timeout), each saying why; the MCAP is
+    closed cleanly."""
+    sc, scen = short_energy(tmp_path, duration=2000.0)  # far longer than the test waits
+    run_id = f"kill-{os.getpid()}-{secrets.token_hex(3)}"
+    (seed,) = free_ports(1)
+    mcap = tmp_path / "kill.mcap"
+    procs = Procs(tmp_path)
+    try:
+        start_participants(procs, sc, scen, run_id, seed, mcap)
+        procs.start("coordinator", coordinator(scen, run_id, seed, tmp_path / "runs"))
+        with zenoh.open(loopback_config(None, [seed])) as s:  # wait until the run is stepping
+            got = threading.Event()
+            sub = s.declare_subscriber(Keys(run_id).out(1), lambda _s: got.set())
+            assert got.wait(60), procs.logs()
+            sub.undeclare()
+        assert all(p.poll() is None for p in procs.procs.values()), procs.logs()
+        os.killpg(procs.procs["player/2"].pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        others = [n for n in procs.procs if n != "player/2"]
+        codes = procs.wait(others, timeout=25)
+        took = time.monotonic() - t_kill
+    finally:
+        procs.stop_all()
+    assert all(c is not None for c in codes.values()), (codes, procs.logs())
+    assert took < 20, f"the others took {took:.1f} s to exit"  # their stall timeout is 30 s
+    assert codes["coordinator"] != 0 and "player/2" in procs.stderr("coordinator"), procs.logs()
+    for name in others:
+        if name != "coordinator":
+            assert codes[name] != 0, (name, procs.logs())
+    for name in ["jammer"] + [player_role(i) for i in (1, 3, 4, 5)]:
+        assert "coordinator (launcher) went away" in procs.stderr(name), (name, procs.stderr(name))
+    assert "coordinator (launcher) went away" in procs.stderr("recorder"), procs.stderr("recorder")
+    from nashnet.recorder.mcap_log import read_log
+    assert read_log(mcap).closed_cleanly

@@ -233,6 +233,9 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     session = door.open_session(zenoh_config if attach else
                                 zconf.loopback_config(ports[0], scouting_delay_ms=0,
                                                       creds=creds and creds.role("launcher")))
+    # The coordinator's own token: participants that see it go before they have reported stop
+    # (Node._abandon), so a failed or killed coordinator does not leave them waiting.
+    coordinator_token = door.declare_alive(session, keys, "launcher")
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     children.creds = creds
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
@@ -402,6 +405,10 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             except Exception:  # noqa: BLE001
                 pass
         children.stop()
+        try:
+            coordinator_token.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
         door.close(session)
     if attach and record:
         mcap_path = reports.get("recorder", {}).get("path")

@@ -18,6 +18,9 @@ from ..core.keys import Keys
 from . import door, tuning, zconf
 
 
+COORDINATOR = "launcher"  # the role whose liveliness token says the run is still coordinated
+
+
 def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
     """Flags shared by player, jammer and recorder; each has an environment fallback
     (NASHNET_SCENARIO, NASHNET_RUN, ...) for containers."""
@@ -55,6 +58,9 @@ class Node:
         self._token = None
         self._start = self.loop.create_future()
         self._starts: list = []  # every start heard: a forged one must not decide for us
+        self._main = asyncio.current_task()  # what stops when the coordinator goes away
+        self.reported = False
+        self.abandoned: str | None = None  # why this participant stopped before its end
 
     # --- plumbing -----------------------------------------------------------------------
     def subscribe(self, key: str, handler) -> None:
@@ -121,9 +127,28 @@ class Node:
 
     # --- lifecycle ----------------------------------------------------------------------
     def announce(self) -> None:
-        """Declare the liveliness token, after every subscriber is declared."""
+        """Declare the liveliness token, after every subscriber is declared; from now on, a
+        coordinator whose token goes away before this participant has reported ends it too."""
         self.subscribe(self.keys.start(), self._on_start)
         self._token = door.declare_alive(self.session, self.keys, self.role)
+        self._subs.append(door.watch_alive(self.session, self.keys.alive(COORDINATOR), self._on_coordinator,
+                                           history=True))
+
+    def _on_coordinator(self, key: str, alive: bool) -> None:  # Zenoh thread
+        if not alive:
+            try:
+                self.loop.call_soon_threadsafe(self._abandon)
+            except RuntimeError:  # loop closed: we are done anyway
+                pass
+
+    def _abandon(self) -> None:
+        """The coordinator (``nashnet run``, the launcher) went away: it failed, was stopped or
+        was killed. Nobody will collect this participant's report, so it stops now instead of
+        waiting out its stall or start timeout (in containers: so that `up` returns)."""
+        if self.reported or self.abandoned or self._main is None or self._main.done():
+            return
+        self.abandoned = "the coordinator (launcher) went away before this participant finished"
+        self._main.cancel(self.abandoned)
 
     def _on_start(self, key, payload):
         rec = wire.safe_decode(payload, self.rejected, run=self.keys.run, key=key)
@@ -182,6 +207,7 @@ class Node:
         raise RuntimeError(msg)
 
     def report(self, data: dict) -> None:
+        self.reported = True
         data = {**data, "published": self.published()}
         self.put(self.keys.report(self.role), wire.Report(run=self.keys.run, role=self.role, data=data).encode())
 
@@ -252,6 +278,10 @@ def process_main(command: str, amain, args) -> int:
         return asyncio.run(amain(args))
     except (RuntimeError, TimeoutError) as exc:
         print(f"nashnet {command}: error: {exc}", file=sys.stderr)
+        return 1
+    except asyncio.CancelledError as exc:  # Node._abandon: the coordinator went away
+        why = exc.args[0] if exc.args else "cancelled"
+        print(f"nashnet {command}: error: stopped: {why}", file=sys.stderr)
         return 1
 
 
