@@ -40,11 +40,10 @@ from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
 import msgpack
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Message, MessageIndex, Metadata, Schema
+from mcap.records import Attachment, Channel, MessageIndex, Schema
 from mcap.writer import CompressionType, Writer
 
 from nashnet import settings
@@ -597,6 +596,9 @@ class McapLog:
     error: str | None = None  # why reading stopped before a footer, if it did
     summary_messages: int | None = None  # message count in the summary (clean files)
     dropped_metadata: list[str] = field(default_factory=list)  # crafted or oversized fields, ignored
+    malformed: dict[str, int] = field(default_factory=dict)  # record kind -> records skipped (they did not parse)
+    skipped: list[str] = field(default_factory=list)  # the first few of them: where and why
+    chunk_errors: list[str] = field(default_factory=list)  # the first few bad chunks: where and why
 
     @property
     def counts(self) -> dict[str, int]:
@@ -611,54 +613,241 @@ class McapLog:
 
 
 _MESSAGE = int(Opcode.MESSAGE)
+_CHANNEL = int(Opcode.CHANNEL)
+_SCHEMA = int(Opcode.SCHEMA)
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time (22 bytes)
 _REC_HEAD = struct.Struct("<BQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")  # message start/end time, uncompressed size, uncompressed crc
+_U16 = struct.Struct("<H").unpack_from
+_U32 = struct.Struct("<I").unpack_from
+_U64 = struct.Struct("<Q").unpack_from
+
+# Decompression is bounded: the sizes a chunk declares are the file's word, not a fact. A chunk
+# may hold at most MAX_CHUNK_BYTES once decompressed (the recorder's chunks are 1 MiB and one
+# message more), never more than it declares, and the whole file at most BOMB_FLOOR plus
+# MAX_RATIO times the compressed bytes read so far (the recorder's zstd chunks are 7-10x:
+# a 65 KB file that inflates to 2 GiB is ~33,000x). The decompressor runs streaming, so a
+# refused chunk costs at most its limit in memory, whatever its zstd frame header says.
+MAX_CHUNK_BYTES = 64 << 20
+MAX_RATIO = 100
+BOMB_FLOOR = 64 << 20
+MAX_MALFORMED_PER_CHUNK = 1000  # past this many malformed records a chunk is garbage: the rest is skipped
 
 
-def _chunk_records(body: bytes) -> list[tuple[int, bytes]]:
-    """The (opcode, record body) pairs inside one Chunk record's body (decompressed, CRC-checked).
+class Malformed(McapError):
+    """One record that does not parse: skipped and counted by kind."""
 
-    Hand-rolled (python-mcap's ``breakup_chunk`` builds a dataclass per record and is ~4x slower).
-    """
-    _, _, usize, ucrc = _CHUNK_HEAD.unpack_from(body)
-    (clen,) = struct.unpack_from("<I", body, 28)
-    compression = body[32 : 32 + clen].decode()
-    pos = 32 + clen
-    (rlen,) = struct.unpack_from("<Q", body, pos)
-    data = body[pos + 8 : pos + 8 + rlen]
-    if len(data) != rlen:
-        raise McapError("chunk records truncated")
-    if compression == "zstd":
+    def __init__(self, kind: str, reason: str) -> None:
+        super().__init__(f"{kind}: {reason}")
+        self.kind, self.reason = kind, reason
+
+
+class ChunkRefused(McapError):
+    """A chunk that is not read at all (damaged, or larger than the reader's bounds)."""
+
+
+def _string(body: bytes, pos: int, kind: str, what: str) -> tuple[str, int]:
+    if pos + 4 > len(body):
+        raise Malformed(kind, f"ends before its {what}'s length")
+    (n,) = _U32(body, pos)
+    end = pos + 4 + n
+    if end > len(body):
+        raise Malformed(kind, f"{what} of {n} bytes runs past the record's {len(body)}")
+    try:
+        return bytes(body[pos + 4 : end]).decode("utf-8"), end
+    except UnicodeDecodeError as e:
+        raise Malformed(kind, f"{what} is not UTF-8 (byte {e.start})") from None
+
+
+def _parse_channel(body: bytes) -> tuple[int, int, str, str]:
+    """(id, schema id, topic, message encoding) of a Channel record's body, strictly."""
+    if len(body) < 4:
+        raise Malformed("channel record", f"{len(body)} bytes, shorter than its ids")
+    cid, sid = _U16(body, 0), _U16(body, 2)
+    topic, pos = _string(body, 4, "channel record", "topic")
+    enc, pos = _string(body, pos, "channel record", "message encoding")
+    if pos + 4 > len(body):
+        raise Malformed("channel record", "ends before its metadata's length")
+    (mlen,) = _U32(body, pos)
+    end = pos + 4 + mlen
+    if end > len(body):
+        raise Malformed("channel record", f"metadata of {mlen} bytes runs past the record")
+    pos += 4
+    while pos < end:
+        _, pos = _string(body[:end], pos, "channel record", "metadata key")
+        _, pos = _string(body[:end], pos, "channel record", "metadata value")
+    if not topic:
+        raise Malformed("channel record", "empty topic")
+    return cid[0], sid[0], topic, enc
+
+
+def _parse_schema(body: bytes) -> tuple[int, str, str]:
+    """(id, name, encoding) of a Schema record's body, strictly (the data is not needed)."""
+    if len(body) < 2:
+        raise Malformed("schema record", f"{len(body)} bytes, shorter than its id")
+    (sid,) = _U16(body, 0)
+    name, pos = _string(body, 2, "schema record", "name")
+    enc, pos = _string(body, pos, "schema record", "encoding")
+    if pos + 4 > len(body) or pos + 4 + _U32(body, pos)[0] > len(body):
+        raise Malformed("schema record", "data runs past the record")
+    return sid, name, enc
+
+
+def _string_map(body: bytes, pos: int, kind: str) -> tuple[dict[str, str], int]:
+    if pos + 4 > len(body):
+        raise Malformed(kind, "ends before its map's length")
+    (mlen,) = _U32(body, pos)
+    end = pos + 4 + mlen
+    if end > len(body):
+        raise Malformed(kind, f"map of {mlen} bytes runs past the record")
+    pos += 4
+    out: dict[str, str] = {}
+    inner = body[:end]
+    while pos < end:
+        k, pos = _string(inner, pos, kind, "key")
+        v, pos = _string(inner, pos, kind, "value")
+        out[k] = v
+    return out, end
+
+
+def _parse_metadata(body: bytes) -> tuple[str, dict[str, str]]:
+    name, pos = _string(body, 0, "metadata record", "name")
+    rec, _ = _string_map(body, pos, "metadata record")
+    return name, rec
+
+
+def _parse_attachment(body: bytes) -> LogAttachment:
+    kind = "attachment record"
+    if len(body) < 16:
+        raise Malformed(kind, f"{len(body)} bytes, shorter than its times")
+    log_time, create_time = _U64(body, 0)[0], _U64(body, 8)[0]
+    name, pos = _string(body, 16, kind, "name")
+    media, pos = _string(body, pos, kind, "media type")
+    if pos + 8 > len(body):
+        raise Malformed(kind, "ends before its data's length")
+    (n,) = _U64(body, pos)
+    if pos + 8 + n + 4 > len(body):
+        raise Malformed(kind, f"data of {n} bytes runs past the record")
+    data = bytes(body[pos + 8 : pos + 8 + n])
+    (crc,) = _U32(body, pos + 8 + n)
+    if crc and zlib.crc32(body[: pos + 8 + n]) != crc:
+        raise Malformed(kind, f"{name[:60]!r}: CRC mismatch")
+    return LogAttachment(name, data, media, create_time, log_time)
+
+
+def _decompress(kind: str, data: bytes, usize: int, budget: int) -> bytes:
+    """``data`` decompressed, at most ``min(usize, budget)`` bytes of output ever held: more
+    refuses the chunk (ChunkRefused) before it is allocated."""
+    limit = min(usize, budget)
+    if kind == "zstd":
         import zstandard
 
-        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-    elif compression == "lz4":
-        import lz4.frame
+        try:
+            # streaming, so the frame header's content size is not trusted either
+            reader = zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True)
+            parts, got = [], 0
+            while got <= limit:  # read() may return less than asked before the end
+                more = reader.read(min(limit + 1 - got, 1 << 22))
+                if not more:
+                    break
+                parts.append(more)
+                got += len(more)
+            out = b"".join(parts)
+        except zstandard.ZstdError as e:
+            raise ChunkRefused(f"zstd: {e}") from None
+    elif kind == "lz4":
+        try:
+            import lz4.frame
+        except ImportError:
+            raise ChunkRefused("lz4 chunk, and the lz4 package is not installed") from None
+        try:
+            d = lz4.frame.LZ4FrameDecompressor()
+            out = d.decompress(data, max_length=limit + 1)
+        except RuntimeError as e:
+            raise ChunkRefused(f"lz4: {e}") from None
+    else:
+        out = data
+    if len(out) > limit:
+        if limit == usize:
+            raise ChunkRefused(f"decompresses to more than the {usize} bytes it declares")
+        raise ChunkRefused(f"refused: would decompress past {_mib(budget)} (a chunk may hold "
+                           f"{_mib(MAX_CHUNK_BYTES)}, the file {MAX_RATIO}x its compressed bytes): a decompression bomb?")
+    return bytes(out)
 
-        data = lz4.frame.decompress(data)
-    elif compression:
-        raise McapError(f"unsupported chunk compression {compression!r}")
+
+def _mib(n: int) -> str:
+    return f"{n / (1 << 20):.4g} MiB"
+
+
+def _chunk_records(body: bytes, budget: int = MAX_CHUNK_BYTES) -> tuple[list[tuple[int, bytes]], list[Malformed]]:
+    """The (opcode, record body) pairs inside one Chunk record's body (decompressed, CRC-checked,
+    never more than ``budget`` bytes of output), and the records that did not fit (a record
+    with an opcode a chunk may not hold, or one that runs past the chunk's end).
+
+    Hand-rolled (python-mcap's ``breakup_chunk`` builds a dataclass per record and is ~4x slower).
+    Raises ChunkRefused for a chunk not read at all.
+    """
+    if len(body) < 40:
+        raise ChunkRefused(f"chunk record of {len(body)} bytes, shorter than its header")
+    _, _, usize, ucrc = _CHUNK_HEAD.unpack_from(body)
+    (clen,) = _U32(body, 28)
+    if 32 + clen + 8 > len(body):
+        raise ChunkRefused("chunk's compression name runs past the record")
+    try:
+        compression = bytes(body[32 : 32 + clen]).decode()
+    except UnicodeDecodeError:
+        raise ChunkRefused("chunk's compression name is not UTF-8") from None
+    if compression not in ("zstd", "lz4", ""):
+        raise ChunkRefused(f"unsupported chunk compression {compression[:40]!r}")
+    pos = 32 + clen
+    (rlen,) = _U64(body, pos)
+    data = body[pos + 8 : pos + 8 + rlen]
+    if len(data) != rlen:
+        raise ChunkRefused("chunk records truncated")
+    if usize > MAX_CHUNK_BYTES:
+        raise ChunkRefused(f"refused: declares {usize} bytes uncompressed, more than the {_mib(MAX_CHUNK_BYTES)} "
+                           "a chunk may hold (not decompressed)")
+    if usize > budget:
+        raise ChunkRefused(f"refused: declares {usize} bytes uncompressed, past what the file may inflate to "
+                           f"({MAX_RATIO}x its compressed bytes): a decompression bomb?")
+    data = _decompress(compression, data, usize, budget)
     if len(data) != usize:
-        raise McapError(f"chunk decompressed to {len(data)} bytes, expected {usize}")
+        raise ChunkRefused(f"chunk decompressed to {len(data)} bytes, expected {usize}")
     if ucrc and zlib.crc32(data) != ucrc:
-        raise McapError("chunk CRC mismatch")
-    out = []
+        raise ChunkRefused("chunk CRC mismatch")
+    out: list[tuple[int, bytes]] = []
+    bad: list[Malformed] = []
     append = out.append
     unpack = _REC_HEAD.unpack_from
     i, end = 0, len(data)
-    mv = data
     while i < end:
-        op, ln = unpack(mv, i)
+        if i + 9 > end:
+            bad.append(Malformed("chunk record", f"{end - i} stray bytes at the chunk's end"))
+            break
+        op, ln = unpack(data, i)
         j = i + 9 + ln
         if j > end:
-            raise McapError("record runs past the end of its chunk")
-        append((op, mv[i + 9 : j]))
+            bad.append(Malformed("chunk record", f"record 0x{op:02x} of {ln} bytes runs past the end of its chunk"))
+            break
+        if op in (_MESSAGE, _CHANNEL, _SCHEMA):
+            append((op, data[i + 9 : j]))
+        else:
+            bad.append(Malformed("chunk record", f"opcode 0x{op:02x} may not be inside a chunk"))
+            if len(bad) > MAX_MALFORMED_PER_CHUNK:
+                bad.append(Malformed("chunk record", f"more than {MAX_MALFORMED_PER_CHUNK} malformed records: "
+                                                     "the rest of the chunk skipped"))
+                break
         i = j
-    return out
+    return out, bad
 
 
 _DERIVED = object()  # the decoder of a derived channel: its messages are skipped
+
+
+@dataclass(frozen=True)
+class _SchemaInfo:
+    name: str
+    encoding: str
 
 
 def _decoder(ch: Channel, schemas: Mapping[int, Schema], log: McapLog) -> Any:
@@ -696,98 +885,124 @@ class McapLogReader:
             return None
 
     def read(self, keep_messages: bool = True, on_message=None) -> McapLog:
-        """Read everything; ``on_message(LoggedMessage)`` is called for each message in file order."""
+        """Read everything; ``on_message(LoggedMessage)`` is called for each message in file order.
+
+        Every record is parsed strictly and bounded: one that does not parse is skipped and
+        counted in ``log.malformed`` (by kind, with its first reasons in ``log.skipped``); a chunk
+        that is damaged or would inflate past the bounds (MAX_CHUNK_BYTES, MAX_RATIO) is
+        skipped whole and counted in ``bad_chunks``. No byte string raises here."""
         log = McapLog(path=self.path, file_size=os.path.getsize(self.path))
         summary = self.summary()
         if summary is not None and summary.statistics is not None:
             log.summary_messages = summary.statistics.message_count
-        schemas: dict[int, Schema] = {}
+        schemas: dict[int, _SchemaInfo] = {}
         channels: dict[int, str] = {}
         decoders: dict[int, Any] = {}  # channel id -> bytes on disk to wire bytes (None: as they are)
+        defined: dict[int, tuple] = {}  # channel id -> its record's fields: a redefinition must be the same
         msgs = log.messages
         footer = False
-        for op, body in self._records(log):
-            if op == Opcode.CHUNK:
+        compressed = inflated = 0  # chunk bytes read and what they decompressed to (the bomb budget)
+
+        def bad(m: Malformed) -> None:
+            log.malformed[m.kind] = log.malformed.get(m.kind, 0) + 1
+            if len(log.skipped) < 10:
+                log.skipped.append(f"{m.kind} at byte {pos[0]}: {m.reason}")
+
+        def message(rbody) -> None:
+            if len(rbody) < 22:
+                raise Malformed("message record", f"{len(rbody)} bytes, shorter than its 22-byte header")
+            cid, seq, lt, pt = _MSG_HEAD.unpack_from(rbody)
+            topic = channels.get(cid)
+            if topic is None:
+                log.orphan_messages += 1
+                return
+            dec = decoders.get(cid)
+            if dec is None:
+                data = bytes(rbody[22:])
+            elif dec is _DERIVED:
+                log.derived_messages += 1
+                return
+            else:
                 try:
-                    inner = _chunk_records(body)
-                except Exception as e:  # corrupt chunk (CRC, decompression): skip it, keep going
+                    data = dec(bytes(rbody[22:]))
+                except Exception:
+                    log.undecodable += 1
+                    return
+                if not isinstance(data, bytes):
+                    log.undecodable += 1
+                    return
+            m = LoggedMessage(topic, lt, pt, seq, data)
+            if keep_messages:
+                msgs.append(m)
+            if on_message is not None:
+                on_message(m)
+
+        def channel(rbody) -> None:
+            cid, sid, topic, enc = _parse_channel(rbody)
+            old = defined.get(cid)
+            if old is not None:
+                if old != (sid, topic, enc):
+                    raise Malformed("channel record", f"redefines channel {cid} ({old[1][:60]!r} as {topic[:60]!r})")
+                return
+            defined[cid] = (sid, topic, enc)
+            channels[cid] = topic
+            decoders[cid] = _decoder(Channel(id=cid, topic=topic, message_encoding=enc, metadata={}, schema_id=sid),
+                                     schemas, log)
+
+        def schema(rbody) -> None:
+            sid, name, enc = _parse_schema(rbody)
+            if sid not in schemas:
+                schemas[sid] = _SchemaInfo(name, enc)
+                log.schemas[name] = enc
+
+        inner_ops = {_MESSAGE: message, _CHANNEL: channel, _SCHEMA: schema}
+        pos = [8]
+        for op, body, at in self._records(log):
+            pos[0] = at
+            if op == Opcode.CHUNK:
+                budget = min(MAX_CHUNK_BYTES, BOMB_FLOOR + MAX_RATIO * (compressed + len(body)) - inflated)
+                compressed += len(body)
+                try:
+                    inner, malformed = _chunk_records(body, budget)
+                except ChunkRefused as e:  # corrupt chunk (CRC, decompression, bounds): skip it, keep going
+                    log.bad_chunks += 1
+                    log.error = f"bad chunk: {e}"
+                    if len(log.chunk_errors) < 10:
+                        log.chunk_errors.append(f"chunk at byte {at}: {e}")
+                    continue
+                except Exception as e:  # pragma: no cover - every case is meant to be ChunkRefused
                     log.bad_chunks += 1
                     log.error = f"bad chunk: {e!r}"
+                    if len(log.chunk_errors) < 10:
+                        log.chunk_errors.append(f"chunk at byte {at}: {e!r}")
                     continue
+                inflated += _CHUNK_HEAD.unpack_from(body)[2]  # == what it decompressed to (checked)
                 log.chunks += 1
+                for m in malformed:
+                    bad(m)
                 for rop, rbody in inner:
-                    if rop == _MESSAGE:
-                        cid, seq, lt, pt = _MSG_HEAD.unpack_from(rbody)
-                        topic = channels.get(cid)
-                        if topic is None:
-                            log.orphan_messages += 1
-                            continue
-                        dec = decoders.get(cid)
-                        if dec is None:
-                            data = rbody[22:]
-                        elif dec is _DERIVED:
-                            log.derived_messages += 1
-                            continue
-                        else:
-                            try:
-                                data = dec(rbody[22:])
-                            except Exception:
-                                log.undecodable += 1
-                                continue
-                        m = LoggedMessage(topic, lt, pt, seq, data)
-                        if keep_messages:
-                            msgs.append(m)
-                        if on_message is not None:
-                            on_message(m)
-                    elif rop == Opcode.CHANNEL:
-                        r = Channel.read(ReadDataStream(io.BytesIO(rbody)))
-                        channels[r.id] = r.topic
-                        decoders[r.id] = _decoder(r, schemas, log)
-                    elif rop == Opcode.SCHEMA:
-                        r = Schema.read(ReadDataStream(io.BytesIO(rbody)))
-                        schemas[r.id] = r
-                        log.schemas[r.name] = r.encoding
-                continue
-            stream = ReadDataStream(io.BytesIO(body))
-            try:
-                if op == Opcode.MESSAGE:
-                    r = Message.read(stream, len(body))
-                    topic = channels.get(r.channel_id)
-                    if topic is None:
-                        log.orphan_messages += 1
-                        continue
-                    dec = decoders.get(r.channel_id)
-                    if dec is _DERIVED:
-                        log.derived_messages += 1
-                        continue
                     try:
-                        data = r.data if dec is None else dec(r.data)
-                    except Exception:
-                        log.undecodable += 1
-                        continue
-                    m = LoggedMessage(topic, r.log_time, r.publish_time, r.sequence, data)
-                    if keep_messages:
-                        msgs.append(m)
-                    if on_message is not None:
-                        on_message(m)
-                elif op == Opcode.CHANNEL:
-                    r = Channel.read(stream)
-                    channels[r.id] = r.topic
-                    decoders[r.id] = _decoder(r, schemas, log)
-                elif op == Opcode.SCHEMA:
-                    r = Schema.read(stream)
-                    schemas[r.id] = r
-                    log.schemas[r.name] = r.encoding
+                        inner_ops[rop](rbody)
+                    except Malformed as m:
+                        bad(m)
+                    except Exception as e:  # pragma: no cover - a parse the checks above did not foresee
+                        bad(Malformed(f"record 0x{rop:02x}", repr(e)[:200]))
+                continue
+            try:
+                if op in inner_ops:
+                    inner_ops[op](body)
                 elif op == Opcode.METADATA:
-                    r = Metadata.read(stream)
-                    log.metadata[r.name] = dict(r.metadata)
+                    name, rec = _parse_metadata(body)
+                    log.metadata[name] = rec
                 elif op == Opcode.ATTACHMENT:
-                    r = Attachment.read(stream)
-                    log.attachments.append(_as_attachment(r))
+                    log.attachments.append(_parse_attachment(body))
                 elif op == Opcode.FOOTER:
                     footer = True
+            except Malformed as m:
+                bad(m)
             except Exception as e:
-                log.error = f"bad record 0x{op:02x}: {e!r}"
+                kind = {Opcode.METADATA: "metadata record", Opcode.ATTACHMENT: "attachment record"}.get(op, f"record 0x{op:02x}")
+                bad(Malformed(kind, f"does not parse ({type(e).__name__})"))
         log.closed_cleanly = footer and summary is not None
         _sanitize_metadata(log)
         if log.closed_cleanly and log.summary_messages is not None and keep_messages:
@@ -795,8 +1010,9 @@ class McapLogReader:
                 log.error = f"read {len(msgs)} messages, summary says {log.summary_messages}"
         return log
 
-    def _records(self, log: McapLog) -> Iterator[tuple[int, bytes]]:
-        """Top-level records of the file, in order, each complete; stops at the first incomplete one."""
+    def _records(self, log: McapLog) -> Iterator[tuple[int, bytes, int]]:
+        """Top-level records of the file, in order, each complete, with the byte offset of each;
+        stops at the first incomplete one."""
         size = log.file_size
         with open(self.path, "rb") as f:
             magic = f.read(8)
@@ -818,9 +1034,10 @@ class McapLogReader:
                     log.error = f"truncated: record 0x{op:02x} at byte {pos} needs {length} bytes, {size - pos - 9} left"
                     return
                 body = read(length)
+                at = pos
                 pos += 9 + length
                 log.recovered_bytes = pos
-                yield op, body
+                yield op, body, at
                 if op == Opcode.FOOTER:
                     if read(8) == MCAP_MAGIC:
                         log.recovered_bytes = pos + 8
@@ -864,6 +1081,111 @@ def _sanitize_metadata(log: McapLog) -> None:
             log.dropped_metadata.append(f"graph.edges: not a list of [i, j] with players in 1..{MAX_PLAYERS}")
 
 
+# games whose scenario table is numbers only: replay may rebuild them from a file's scenario.
+# "python" imports the module the file names: replay never runs code a file asks it to.
+NE_GAMES = ("energy", "cournot", "linear")
+NE_RTOL = 1e-9  # the recorder writes the solver's floats as JSON (exact); this allows another numpy
+
+
+def scenario_of(log: McapLog) -> tuple[Any, str | None]:
+    """(Scenario, None) rebuilt from the scenario text the file carries, or (None, why not)."""
+    text = log.metadata.get("scenario", {}).get("toml")
+    if not text:
+        return None, "the file carries no scenario"
+    import tomllib
+
+    try:
+        d = tomllib.loads(text)
+    except Exception:
+        try:
+            d = json.loads(text)
+        except Exception:
+            return None, "the file's scenario is neither TOML nor JSON"
+    if not isinstance(d, dict):
+        return None, "the file's scenario is not a table"
+    game = d.get("game", {})
+    kind = game.get("kind", "energy") if isinstance(game, dict) else None
+    if kind not in NE_GAMES:
+        return None, f"the file's scenario has game kind {str(kind)[:40]!r} (replay rebuilds only {', '.join(NE_GAMES)})"
+    from nashnet.core import scenario as scn
+
+    try:
+        return scn.from_dict(d, source="the file's scenario"), None
+    except Exception as e:  # ScenarioError, and anything a crafted table may still raise
+        return None, f"the file's scenario does not load: {str(e)[:200]}"
+
+
+def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str], list[str], Any]:
+    """The metadata against what it describes: (problems, notes, NE).
+
+    problems: the ``counts`` record against the messages read (both ways); ``ne`` against the
+    NE solved anew from the file's scenario; ``graph.n`` against the scenario's N and against
+    the players whose estimates the file holds. notes: what could not be checked, and why. NE:
+    the one replay should use: the scenario's when it rebuilds, else the metadata's (or None).
+    """
+    import numpy as np
+
+    problems: list[str] = []
+    notes: list[str] = []
+    written = log.metadata.get(COUNTS_METADATA)
+    if written is not None:
+        for t, n in sorted(written.items()):
+            if not n.isdigit() or int(n) != counts.get(t, 0):
+                problems.append(f"{t}: the recorder wrote {n[:20]!r}, the file holds {counts.get(t, 0)}")
+        extra = sorted(t for t in counts if t not in written)
+        if extra:
+            problems.append(f"{len(extra)} topic(s) hold messages the recorder's counts do not list: "
+                            + ", ".join(t[:80] for t in extra[:5]))
+    elif log.closed_cleanly:
+        notes.append("no counts record: the per-topic counts are not checked")
+    ne_md = None
+    raw = log.metadata.get("ne", {}).get("x")
+    if raw is not None:
+        try:
+            ne_md = np.asarray(json.loads(raw), dtype=np.float64).ravel()
+            if not ne_md.size or not np.all(np.isfinite(ne_md)):
+                raise ValueError
+        except Exception:
+            problems.append("ne.x: not a list of finite numbers (ignored)")
+            ne_md = None
+    sc, why = scenario_of(log)
+    ne = ne_md
+    if sc is None:
+        if ne_md is not None:
+            notes.append(f"ne not checked: {why}")
+    else:
+        try:
+            ne_sc = np.asarray(sc.x_star, dtype=np.float64).ravel()
+        except Exception as e:
+            ne_sc = None
+            notes.append(f"ne not checked: the NE of the file's scenario does not solve: {str(e)[:200]}")
+        if ne_sc is not None:
+            ne = ne_sc
+            if ne_md is None:
+                notes.append("no ne record: the NE is the one solved from the file's scenario")
+            elif ne_md.shape != ne_sc.shape or not np.allclose(ne_md, ne_sc, rtol=NE_RTOL, atol=0.0):
+                problems.append(f"ne: the metadata says {_vec_text(ne_md)}, the file's scenario solves to "
+                                f"{_vec_text(ne_sc)} (replay uses the scenario's)")
+        n_md = log.metadata.get("graph", {}).get("n")
+        if n_md is not None and n_md.strip().isdigit() and int(n_md) != sc.N:
+            problems.append(f"graph.n: the metadata says {int(n_md)}, the file's scenario has {sc.N} players")
+    n = sc.N if sc is not None else None
+    if n is None:
+        g = log.metadata.get("graph", {}).get("n")
+        n = int(g) if g is not None and g.strip().isdigit() else None
+    if n is not None:
+        seen = sorted({int(t.rsplit("/", 1)[1]) for t in counts if "/out/" in t and t.rsplit("/", 1)[1].isdigit()})
+        beyond = [j for j in seen if not 1 <= j <= n]
+        if beyond:
+            problems.append(f"estimates from player(s) {', '.join(map(str, beyond[:10]))}, in a run of {n} players")
+    return problems, notes, ne
+
+
+def _vec_text(v) -> str:
+    s = ", ".join(f"{x:.6g}" for x in v[:6])
+    return f"[{s}{', ...' if len(v) > 6 else ''}]"
+
+
 def read_log(path: str | os.PathLike) -> McapLog:
     """Every message, metadata record and attachment of a nashnet MCAP, clean or truncated."""
     return McapLogReader(path).read()
@@ -896,8 +1218,14 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
             last[0] = lt
 
     log = reader.read(keep_messages=False, on_message=on_message)
-    problems = [f"{log.bad_chunks} chunk(s) failed their CRC or would not decompress: their messages are lost"
-                ] if log.bad_chunks else []
+    problems = [f"{log.bad_chunks} chunk(s) failed their CRC, would not decompress or were refused: their messages "
+                "are lost"] if log.bad_chunks else []
+    problems += log.chunk_errors
+    for kind, n in sorted(log.malformed.items()):
+        problems.append(f"skipped {n} malformed {kind}(s)")
+    problems += [f"  skipped {s}" for s in log.skipped]
+    if log.orphan_messages:
+        problems.append(f"skipped {log.orphan_messages} message(s) on channels never defined")
     if log.undecodable:
         problems.append(f"{log.undecodable} message(s) on json channels did not decode")
     summary = reader.summary() if log.closed_cleanly else None
@@ -911,11 +1239,8 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
                 said[t] = said.get(t, 0) + n
         problems += [f"{t}: the summary says {n}, the chunks hold {counts.get(t, 0)}"
                      for t, n in sorted(said.items()) if n != counts.get(t, 0)]
-    written = log.metadata.get(COUNTS_METADATA)
-    if written:
-        for t, n in sorted(written.items()):
-            if not n.isdigit() or int(n) != counts.get(t, 0):
-                problems.append(f"{t}: the recorder wrote {n[:20]}, the file holds {counts.get(t, 0)}")
+    md_problems, notes, _ = verify_metadata(log, counts)
+    problems += md_problems
     intact = not problems  # nothing lost, every count agrees
     problems += [f"metadata {d} (ignored)" for d in log.dropped_metadata]
     out.update(
@@ -929,6 +1254,8 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
         chunks=log.chunks,
         bad_chunks=log.bad_chunks,
         metadata=sorted(log.metadata),
+        notes=notes,
+        malformed=dict(sorted(log.malformed.items())),
         encodings=dict(sorted(log.encodings.items())),
         derived_messages=log.derived_messages,
         attachments=[a.name for a in log.attachments],
@@ -947,7 +1274,9 @@ def format_check(info: Mapping[str, Any]) -> str:
         f"span {info['duration_s']:.3f} s; read {info['recovered_bytes']} of {info['file_size']} bytes ({pct:.1f}%)"
     )
     for p in info.get("problems", []):
-        lines.append(f"  PROBLEM: {p}")
+        lines.append(f"  PROBLEM: {p}" if not p.startswith("  ") else f"    {p.strip()}")
+    for p in info.get("notes", []):
+        lines.append(f"  note: {p}")
     if info.get("error") and not info["closed_cleanly"]:
         lines.append(f"  stopped: {info['error']}")
     lines.append(f"  metadata: {', '.join(info['metadata']) or '-'}; attachments: {', '.join(info['attachments']) or '-'}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -25,7 +26,7 @@ import rerun as rr
 from .blueprint import default_blueprint
 from .entities import RunEntities, RunInfo, entity_name, send_run_properties
 from .live import open_recording
-from .mcap_log import McapLogReader, check, format_check
+from .mcap_log import MAX_PLAYERS, McapLogReader, check, format_check, verify_metadata
 
 __all__ = ["replay", "ReplayResult", "add_replay_args", "replay_main"]
 
@@ -46,6 +47,7 @@ class ReplayedRun:
     bad_chunks: int
     read_error: str | None
     stats: dict[str, Any] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)  # what was skipped, and metadata that disagrees with the messages
 
     def as_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -112,7 +114,8 @@ def replay(
             raise ValueError(f"{p}: {log.error}")
         logs.append(log)
     read_s = time.perf_counter() - t0
-    infos = [RunInfo.from_metadata(log.metadata) for log in logs]
+    checked = [_run_info(log) for log in logs]
+    infos = [c[0] for c in checked]
     run_names = _names(infos, paths, names)
     # N for the layout: from the metadata, else from the first estimate
     for info, log in zip(infos, logs):
@@ -141,8 +144,10 @@ def replay(
         scen = sorted({p["scenario"] for p in props if p.get("scenario")})
         rec.send_recording_name(" ".join(scen + [" vs ".join(run_names)]
                                          + ([infos[0].run] if len(infos) == 1 and infos[0].run else [])))
-        for name, info, log, prop in zip(run_names, infos, logs, props):
+        for name, info, log, prop, (_, problems) in zip(run_names, infos, logs, props, checked):
             ents = RunEntities(rec, info, name)
+            for q in problems:
+                ents._event(f"{os.path.basename(log.path)}: {q}", "WARN", 0, 0.0)
             if info.scenario:
                 rec.log(f"{ents.p['root']}/scenario", rr.TextDocument(info.scenario, media_type="text/plain"), static=True)
             if not log.closed_cleanly:
@@ -162,7 +167,7 @@ def replay(
                                     recovered_bytes=log.recovered_bytes, messages=len(log.messages),
                                     chunks=log.chunks, bad_chunks=log.bad_chunks,
                                     read_error=None if log.closed_cleanly else log.error,
-                                    stats=dict(stats, properties=prop)))
+                                    stats=dict(stats, properties=prop), problems=problems))
             log.messages = []  # free memory before the next file
     finally:
         rec.flush()
@@ -170,6 +175,51 @@ def replay(
             rec.disconnect()
     return ReplayResult(runs=runs, rrd=target if mode == "save" else None, target=mode,
                         seconds=time.perf_counter() - t0, read_seconds=read_s)
+
+
+def _run_info(log) -> tuple[RunInfo, list[str]]:
+    """What replay draws a run with, from its metadata, each field checked: the NE solved from
+    the file's scenario (not the metadata's ``ne`` when they differ), edges and N in range; what
+    was skipped in the file or does not match its messages is in the problems."""
+    problems, _notes, ne = verify_metadata(log, log.counts)
+    for kind, n in sorted(log.malformed.items()):
+        problems.append(f"skipped {n} malformed {kind}(s)")
+    problems += log.chunk_errors
+    info = None
+    md = log.metadata
+    for drop in ((), ("scenario",), ("scenario", "graph", "algorithm")):
+        try:
+            info = RunInfo.from_metadata({k: v for k, v in md.items() if k not in drop})
+            break
+        except Exception:  # a crafted table from_metadata did not foresee: without it
+            problems.append(f"metadata: {', '.join(sorted({'scenario', 'graph', 'algorithm'} - set(drop)))} "
+                            "not usable (ignored)")
+    if info is None:
+        info = RunInfo()
+    for attr in ("run", "name", "kind", "scenario", "path"):
+        if not isinstance(getattr(info, attr), (str, type(None))):
+            setattr(info, attr, None)
+    if not isinstance(info.raw, (dict, type(None))):
+        info.raw = None
+    if not isinstance(info.algorithm, (dict, type(None))):
+        info.algorithm = None
+    if info.step is not None and not (math.isfinite(info.step) and info.step > 0):
+        info.step = None
+    if not (type(info.n_players) is int and 1 <= info.n_players <= MAX_PLAYERS):
+        info.n_players = None
+    info.ne = ne
+    info.n = None if ne is None else len(ne)
+    if info.edges is not None:
+        N = info.n_players or MAX_PLAYERS
+        ok = [(i, j) for i, j in dict.fromkeys(info.edges)
+              if type(i) is int and type(j) is int and 1 <= i <= N and 1 <= j <= N and i != j]
+        if len(ok) != len(info.edges):
+            problems.append(f"graph edges: {len(info.edges) - len(ok)} of {len(info.edges)} not an edge "
+                            f"between two of players 1..{N} (ignored)")
+        info.edges = ok or None
+        if info.n_players is None and ok:
+            info.n_players = max(max(e) for e in ok)
+    return info, problems
 
 
 def _first_estimate(msgs):
@@ -230,6 +280,8 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
         pct = 100.0 * r.recovered_bytes / r.file_size if r.file_size else 0.0
         lines.append(f"  NOT closed cleanly: recovered {r.messages} messages from {r.recovered_bytes} of "
                      f"{r.file_size} bytes ({pct:.1f}%) in {r.chunks} complete chunks; {r.read_error}")
+    for q in r.problems:
+        lines.append(f"  PROBLEM: {q}")
     props = st.get("properties") or {}
     if props:
         lines.append("  properties: " + ", ".join(f"{k} {v}" for k, v in props.items()))
@@ -290,7 +342,7 @@ def replay_main(args: argparse.Namespace) -> int:
             print(f"nashnet replay: {e}", file=sys.stderr)
         return 1
     # a replay that lost messages (truncated file, corrupt chunks) is not a success
-    code = 3 if any(not r.closed_cleanly or r.bad_chunks for r in res.runs) else 0
+    code = 3 if any(not r.closed_cleanly or r.bad_chunks or r.problems for r in res.runs) else 0
     out = sys.stderr if args.stdout else sys.stdout  # with --stdout, stdout is the .rrd stream
     if args.json:
         print(json.dumps(res.as_dict(), sort_keys=True), file=out)
@@ -309,7 +361,8 @@ def replay_main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pass
     if code:
-        print("nashnet replay: messages were lost (see above): exit 3", file=sys.stderr)
+        print("nashnet replay: messages were lost, or the file does not agree with itself (see above): exit 3",
+              file=sys.stderr)
     return code
 
 

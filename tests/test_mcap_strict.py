@@ -1,0 +1,318 @@
+"""Replay is as strict as the writer: crafted MCAP files (a bad UTF-8 topic inside a chunk, short
+channel and message records, a truncated chunk, records a chunk may not hold, bad edges in the
+metadata, a decompression bomb) are read without a traceback, each bad record skipped and
+counted, and ``replay --check`` names what it skipped and exits 3; metadata that disagrees with
+the messages it describes (counts, ne, graph.n) is a problem, and replay draws with the NE
+solved from the file's scenario, not the metadata's."""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import mcap_craft as mc
+from nashnet.core import scenario as scn
+from nashnet.recorder import mcap_log as ml
+from nashnet.recorder.replay import main as replay_main
+from nashnet.recorder.replay import replay
+from nashnet.recorder.synthetic import SyntheticRun
+
+
+def synthetic(path, metadata_edit=None, steps=60, run=None, chunk_size=8 * 1024):
+    run = run or SyntheticRun(steps=steps)
+    md = run.metadata()
+    if metadata_edit:
+        metadata_edit(md)
+    w = ml.McapLogWriter(path, md, chunk_size=chunk_size)
+    for key, data, t in run.messages():
+        w.write(key, data, t)
+    w.close()
+    return path
+
+
+def energy_file(path, metadata_edit=None, steps=80):
+    """A file as `nashnet run` of the bundled energy scenario would write it: its scenario text,
+    the NE solved from it, its graph; estimates converging to that NE."""
+    sc = scn.load(scn.bundled("energy"))
+    run = SyntheticRun(steps=steps, N=sc.N, ne=np.asarray(sc.x_star), edges=sc.edge_index())
+
+    def edit(md):
+        md["scenario"] = {"toml": scn.bundled("energy").read_text()}
+        md.update(ml.run_metadata(ne=[float(v) for v in sc.x_star], n_players=sc.N, edges=sc.edge_index()))
+        if metadata_edit:
+            metadata_edit(md)
+
+    return synthetic(path, edit, run=run), sc
+
+
+def edit_first(op_wanted, fn):
+    """A chunk edit: the first record with opcode ``op_wanted`` of the first chunk replaced by
+    ``fn(body)`` (bytes: the new record's body; None: the record removed)."""
+    def edit(payload, k):
+        if k:
+            return payload
+        out, done = [], False
+        for op, body in mc.inner(payload):
+            if op == op_wanted and not done:
+                done = True
+                body = fn(body)
+                if body is None:
+                    continue
+            out.append(mc.record(op, body))
+        assert done
+        return b"".join(out)
+    return edit
+
+
+def bad_utf8_topic(body):
+    cid = int.from_bytes(body[:2], "little")
+    return mc.channel(cid, b"nashnet/synth/\xff\xfeout/1", b"json", int.from_bytes(body[2:4], "little"))
+
+
+CRAFTED = {
+    "bad UTF-8 topic in a chunk": (edit_first(mc.CHANNEL, bad_utf8_topic), "channel record"),
+    "short channel record": (edit_first(mc.CHANNEL, lambda b: b[:5]), "channel record"),
+    "channel topic past its record": (edit_first(mc.CHANNEL, lambda b: b[:4] + b"\xff\xff\x00\x00abc"),
+                                      "channel record"),
+    "short message record": (edit_first(mc.MESSAGE, lambda b: b[:10]), "message record"),
+    "short schema record": (edit_first(mc.SCHEMA, lambda b: b[:1]), "schema record"),
+    "records cut mid-record": (lambda p, k: p[: len(p) // 2] if k == 0 else p, "chunk record"),
+    "opcodes a chunk may not hold": (lambda p, k: b"\x00" * 9 * 5000 + p if k == 0 else p, "chunk record"),
+    "a channel redefined": (lambda p, k: p + mc.record(mc.CHANNEL, mc.channel(1, b"nashnet/synth/out/9")) if k == 0
+                            else p, "channel record"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CRAFTED))
+def test_a_crafted_chunk_is_read_skipped_and_counted(tmp_path, capsys, case):
+    edit, kind = CRAFTED[case]
+    good = synthetic(tmp_path / "good.mcap")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(mc.replace_chunks(good.read_bytes(), edit))
+    log = ml.read_log(bad)
+    assert log.malformed.get(kind, 0) >= 1, log.malformed
+    assert log.bad_chunks == 0  # the chunk itself is sound (CRC valid): only the bad record is skipped
+    assert 0 < len(log.messages) <= len(ml.read_log(good).messages)
+    info = ml.check(bad)
+    assert not info["intact"] and any(f"malformed {kind}" in q for q in info["problems"]), info["problems"]
+    assert replay_main(["--check", str(bad)]) == 3
+    out = capsys.readouterr().out
+    assert "PROBLEM: skipped" in out and "Traceback" not in out
+    res = replay(bad, spawn=False)  # the same file drawn: no traceback either, and it says so
+    assert any(f"malformed {kind}" in q for q in res.runs[0].problems)
+
+
+def test_a_truncated_chunk_record_and_a_cut_file(tmp_path, capsys):
+    good = synthetic(tmp_path / "good.mcap").read_bytes()
+    recs = mc.records(good)
+    i = next(k for k, (op, _) in enumerate(recs) if op == mc.CHUNK)
+    op, body = recs[i]
+    # a chunk whose declared record length runs past the chunk's body, and one cut short
+    short = body[:len(body) // 2]
+    for name, recs2 in {"short body": recs[:i] + [(op, short)] + recs[i + 1:],
+                        "short header": recs[:i] + [(op, body[:20])] + recs[i + 1:]}.items():
+        p = tmp_path / f"{name.replace(' ', '_')}.mcap"
+        p.write_bytes(mc.file_of(recs2))
+        info = ml.check(p)
+        assert info["bad_chunks"] == 1 and not info["intact"], name
+        assert any("chunk at byte" in q for q in info["problems"]), info["problems"]
+    for cut in range(9, len(good), max(1, len(good) // 40)):  # the file cut anywhere
+        p = tmp_path / "cut.mcap"
+        p.write_bytes(good[:cut])
+        info = ml.check(p)
+        assert not info["closed_cleanly"] or cut == len(good)
+
+
+@pytest.fixture
+def rerun_home(rerun_env, monkeypatch):
+    """A temporary HOME for Rerun inside this process (as tests/test_replay.py)."""
+    for k in ("HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.setenv(k, rerun_env[k])
+    return rerun_env
+
+
+@pytest.mark.net  # rerun_env runs `rerun analytics disable`
+def test_bad_edges_in_the_metadata_do_not_break_save(tmp_path, capsys, rerun_home):
+    """`--save` of files whose graph names players beyond N, or whose scenario's edges are not
+    pairs: the .rrd is written, the bad edges named and ignored, exit 3."""
+    def out_of_range(md):
+        md["graph"]["edges"] = json.dumps([[1, 6], [2, 1], [7, 7]])
+
+    def scenario_edges(md):
+        del md["graph"]["edges"]
+        md["scenario"]["toml"] = '[algorithm]\nkind = "resilient"\nstep = 0.01\n[graph]\nedges = [[1], ["a", 2], [2, 1]]\n'
+
+    for edit in (out_of_range, scenario_edges):
+        p = synthetic(tmp_path / f"{edit.__name__}.mcap", edit)
+        rrd = tmp_path / f"{edit.__name__}.rrd"
+        code = replay_main([str(p), "--save", str(rrd)])
+        out = capsys.readouterr()
+        assert "Traceback" not in out.err, out.err
+        assert rrd.stat().st_size > 0
+        if edit is out_of_range:
+            assert code == 3 and "graph edges: 2 of 3" in out.out, out.out
+        else:  # the scenario's table does not build a graph: replay goes on without it
+            assert code == 3 and "not usable" in out.out, out.out
+
+
+# ---------------------------------------------------------------- metadata against the messages
+
+def test_counts_metadata_is_checked_both_ways(tmp_path, capsys):
+    good = synthetic(tmp_path / "good.mcap")
+    assert ml.check(good)["intact"]
+    data = good.read_bytes()
+    recs = mc.records(data)
+    # the counts record, as the writer wrote it at close: one topic's count raised by one, and one topic removed
+    k = next(i for i, (op, b) in enumerate(recs) if op == 0x0C and b"counts" in b[:12])
+    name, counts = ml._parse_metadata(recs[k][1])
+    assert name == "counts"
+    topic = "nashnet/synth/out/3"
+    counts[topic] = str(int(counts[topic]) + 1)
+    gone = "nashnet/synth/out/4"
+    del counts[gone]
+    body = mc.string(b"counts")
+    pairs = b"".join(mc.string(a.encode()) + mc.string(b.encode()) for a, b in counts.items())
+    body += len(pairs).to_bytes(4, "little") + pairs
+    recs[k] = (0x0C, body)
+    p = tmp_path / "edited.mcap"
+    p.write_bytes(mc.file_of(recs))
+    info = ml.check(p)
+    assert not info["intact"]
+    assert any(q.startswith(f"{topic}: the recorder wrote '{counts[topic]}'") for q in info["problems"]), info["problems"]
+    assert any("do not list" in q and gone in q for q in info["problems"])
+    assert replay_main(["--check", str(p)]) == 3
+
+
+def test_doctored_ne_is_a_problem_and_replay_uses_the_scenarios(tmp_path, capsys):
+    good, sc = energy_file(tmp_path / "good.mcap")
+    info = ml.check(good)
+    assert info["intact"], info["problems"]
+    assert not any("ne not checked" in n for n in info["notes"])  # it was checked, and it agrees
+    base = replay(good, spawn=False).runs[0]
+    assert base.problems == [] and base.stats["relative_error"] is not None
+
+    fake = [float(v) * 2 for v in sc.x_star]
+    bad, _ = energy_file(tmp_path / "bad.mcap", lambda md: md["ne"].update(x=json.dumps(fake)))
+    info = ml.check(bad)
+    assert not info["intact"]
+    assert any(q.startswith("ne: the metadata says") for q in info["problems"]), info["problems"]
+    assert replay_main(["--check", str(bad)]) == 3
+    r = replay(bad, spawn=False).runs[0]
+    assert r.stats["relative_error"] == base.stats["relative_error"]  # the scenario's NE, not the doctored one
+    assert any(q.startswith("ne:") for q in r.problems)
+    assert replay_main([str(bad), "--headless"]) == 3
+
+    # graph.n against the scenario's N
+    bad_n, _ = energy_file(tmp_path / "n.mcap", lambda md: md["graph"].update(n="4"))
+    assert any(q.startswith("graph.n: the metadata says 4") for q in ml.check(bad_n)["problems"])
+
+
+def test_a_scenario_with_user_code_is_not_rebuilt(tmp_path, capsys):
+    """replay never imports what a file names: a python game's NE is not recomputed (a note)."""
+    marker = tmp_path / "imported"
+    mod = tmp_path / "evil_mod_strict.py"
+    mod.write_text(f"open({str(marker)!r}, 'w').write('x')\ndef g(x, i):\n    return x\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        def edit(md):
+            md["scenario"]["toml"] = ('[game]\nkind = "python"\ngradient = "evil_mod_strict:g"\nplayers = 5\n'
+                                      '[algorithm]\nstep = 0.01\n')
+        p = synthetic(tmp_path / "py.mcap", edit)
+        info = ml.check(p)
+    finally:
+        sys.path.remove(str(tmp_path))
+    assert not marker.exists()
+    assert any("game kind 'python'" in n for n in info["notes"]), info["notes"]
+
+
+# ---------------------------------------------------------------- decompression bombs
+
+GIB2 = 2 << 30
+
+
+@pytest.fixture(scope="module")
+def bomb_zstd():
+    return mc.zeros_zstd(GIB2)
+
+
+def bomb_file(path, compressed, declared):
+    """A small, otherwise sound MCAP whose one chunk is ``compressed`` (2 GiB of zeros)."""
+    good = synthetic(path.with_suffix(".good.mcap"), steps=5, chunk_size=1 << 20).read_bytes()
+    recs = mc.records(good)
+    i = next(k for k, (op, _) in enumerate(recs) if op == mc.CHUNK)
+    recs.insert(i, (mc.CHUNK, mc.chunk(b"", compressed=compressed, declared=declared, crc=0)))
+    path.write_bytes(mc.file_of(recs))
+    return path
+
+
+@pytest.mark.parametrize("declared", [GIB2, 1 << 20, ml.MAX_CHUNK_BYTES])
+def test_a_zstd_bomb_is_refused_per_chunk(tmp_path, bomb_zstd, capsys, declared):
+    """2 GiB of zeros in a ~70 KB file: declared as such (refused unread), or declared as 1 MiB
+    or as the largest chunk allowed (decompression stops one byte past the declared size; the
+    zstd frame's own content size, 2 GiB, is not trusted either). The other chunks are read."""
+    p = bomb_file(tmp_path / "bomb.mcap", bomb_zstd, declared)
+    assert p.stat().st_size < 200_000
+    t = time.monotonic()
+    log = ml.read_log(p)
+    assert time.monotonic() - t < 60
+    assert log.bad_chunks == 1 and log.chunks >= 1 and log.messages
+    why = log.chunk_errors[0]
+    assert ("declares 2147483648 bytes uncompressed" in why if declared == GIB2
+            else f"more than the {declared} bytes it declares" in why), why
+    assert replay_main(["--check", str(p)]) == 3
+    assert "PROBLEM: chunk at byte" in capsys.readouterr().out
+
+
+def test_many_honest_chunks_of_zeros_exhaust_the_files_budget(tmp_path):
+    """Chunks that each declare their true size, under the per-chunk limit, but together
+    inflate a small file far past MAX_RATIO: refused once the file's budget is spent."""
+    size = 48 << 20
+    comp = mc.zeros_zstd(size)
+    import zlib
+    crc = zlib.crc32(bytes(size))
+    good = synthetic(tmp_path / "g.mcap", steps=5).read_bytes()
+    recs = mc.records(good)
+    i = next(k for k, (op, _) in enumerate(recs) if op == mc.CHUNK)
+    for _ in range(8):
+        recs.insert(i, (mc.CHUNK, mc.chunk(b"", compressed=comp, declared=size, crc=crc)))
+    p = tmp_path / "many.mcap"
+    p.write_bytes(mc.file_of(recs))
+    log = ml.McapLogReader(p).read(keep_messages=False)
+    assert log.bad_chunks >= 6  # the floor lets one such chunk through, MAX_RATIO x 70 KB no more
+    assert "decompression bomb" in log.chunk_errors[0]
+    assert log.malformed["chunk record"] >= ml.MAX_MALFORMED_PER_CHUNK  # the one read was zeros: capped
+
+
+PEAK = r"""
+import sys, json
+def kb(field):
+    for line in open('/proc/self/status'):
+        if line.startswith(field):
+            return int(line.split()[1])
+from nashnet.recorder import mcap_log as ml
+from nashnet.recorder.replay import main
+import nashnet.recorder.replay, rerun  # everything imported before the baseline
+base = kb('VmRSS:')
+info = ml.check(sys.argv[1])
+code = main([sys.argv[1], '--headless'])
+print(json.dumps({"base_kb": base, "peak_kb": kb('VmHWM:'), "bad_chunks": info["bad_chunks"], "code": code}))
+"""
+
+
+@pytest.mark.net
+@pytest.mark.parametrize("declared", [GIB2, ml.MAX_CHUNK_BYTES])
+def test_the_bomb_leaves_resident_memory_bounded(tmp_path, bomb_zstd, declared):
+    """In a fresh process, `check` and a replay of the 2 GiB bomb: the peak resident set grows
+    by well under the 2 GiB it would take (the bound: one chunk, MAX_CHUNK_BYTES, and its copy)."""
+    p = bomb_file(tmp_path / "bomb.mcap", bomb_zstd, declared)
+    r = subprocess.run([sys.executable, "-c", PEAK, str(p)], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "RERUN": "0"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    grown_mib = (d["peak_kb"] - d["base_kb"]) / 1024
+    assert d["bad_chunks"] == 1 and d["code"] == 3
+    assert grown_mib < 3 * ml.MAX_CHUNK_BYTES / (1 << 20), grown_mib
+    print(f"declared {declared}: resident set grew {grown_mib:.0f} MiB")
