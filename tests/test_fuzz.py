@@ -151,3 +151,126 @@ def test_the_mutated_energy_file_texts(tmp_path):
         except ScenarioError as exc:
             assert "\n" not in str(exc)
     json.dumps(energy_dict())  # the fixture itself stays serialisable
+
+
+# ------------------------------------------------------------------ MCAP chunk contents
+# The records inside a real file's chunks mutated (a record's bytes, its framing, the whole
+# decompressed payload), then recompressed with a size and CRC that match: only the reader's own
+# checks stand between the bytes and replay. Reading, --check and a replay (to nowhere) must
+# each return, whatever the bytes; every skipped record is counted.
+
+def _mcap_base(tmp_path_factory):
+    from nashnet.recorder import mcap_log as ml
+    from nashnet.recorder.synthetic import SyntheticRun
+
+    p = tmp_path_factory.getbasetemp() / "fuzz-base.mcap"
+    if not p.exists():
+        run_ = SyntheticRun(steps=12, N=3)
+        w = ml.McapLogWriter(p, run_.metadata(), chunk_size=4096)
+        for key, data, t in run_.messages():
+            w.write(key, data, t)
+        w.close()
+    return p.read_bytes()
+
+
+def _mutate(b: bytearray, data) -> bytearray:
+    for _ in range(data.draw(st.integers(1, 4), label="byte edits")):
+        op = data.draw(st.sampled_from(["flip", "cut", "insert", "zero", "dup"]))
+        i = data.draw(st.integers(0, max(len(b) - 1, 0)))
+        if op == "flip" and b:
+            b[i] ^= 1 << data.draw(st.integers(0, 7))
+        elif op == "cut":
+            del b[i:i + data.draw(st.integers(1, 64))]
+        elif op == "insert":
+            b[i:i] = data.draw(st.binary(min_size=1, max_size=12))
+        elif op == "zero":
+            b[i:i + 4] = b"\x00\x00\x00\x00"[:len(b[i:i + 4])]
+        else:
+            b[i:i] = b[i:i + data.draw(st.integers(1, 40))]
+    return b
+
+
+def _mutate_chunk(payload: bytes, data) -> bytes:
+    import mcap_craft as mc
+
+    recs = mc.inner(payload)
+    how = data.draw(st.sampled_from(["record", "record", "framing", "payload"]), label="how")
+    if how == "record" and recs:  # one record's body, reframed: the parsers see it
+        i = data.draw(st.integers(0, len(recs) - 1), label="record")
+        op, body = recs[i]
+        recs[i] = (op, bytes(_mutate(bytearray(body), data)))
+        if data.draw(st.booleans(), label="and its opcode"):
+            recs[i] = (data.draw(st.sampled_from([0x03, 0x04, 0x05, 0x00, 0x06, 0xFF])), recs[i][1])
+        return b"".join(mc.record(op, body) for op, body in recs)
+    if how == "framing" and recs:  # a record's length field
+        i = data.draw(st.integers(0, len(recs) - 1), label="record")
+        off = sum(9 + len(b) for _, b in recs[:i])
+        b = bytearray(payload)
+        b[off + 1: off + 9] = data.draw(st.integers(0, 2 ** 64 - 1)).to_bytes(8, "little")
+        return bytes(b)
+    return bytes(_mutate(bytearray(payload), data))
+
+
+def _read_never_raises(path, replay_too: bool):
+    from nashnet.recorder import mcap_log as ml
+    from nashnet.recorder.replay import replay
+
+    log = ml.read_log(path)
+    assert all(isinstance(n, int) and n > 0 for n in log.malformed.values())
+    info = ml.check(path)
+    assert all(isinstance(q, str) and "\n" not in q for q in info["problems"])
+    if log.malformed:  # a skipped record is always said
+        assert not info["intact"] and any("malformed" in q for q in info["problems"])
+    if replay_too:
+        res = replay(path, spawn=False)
+        assert len(res.runs) == 1
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data(), st.booleans())
+def test_mutated_mcap_chunk_contents_never_escape_the_reader(tmp_path_factory, data, keep_tail):
+    import mcap_craft as mc
+
+    base = _mcap_base(tmp_path_factory)
+    n_chunks = sum(op == mc.CHUNK for op, _ in mc.records(base))
+    which = data.draw(st.integers(0, n_chunks - 1), label="chunk")
+    p = tmp_path_factory.getbasetemp() / "fuzz-mut.mcap"
+    p.write_bytes(mc.replace_chunks(base, lambda pl, k: _mutate_chunk(pl, data) if k == which else pl,
+                                    keep_tail=keep_tail))
+    _read_never_raises(p, replay_too=False)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_mutated_mcap_chunk_contents_never_escape_replay(tmp_path_factory, data):
+    import mcap_craft as mc
+
+    base = _mcap_base(tmp_path_factory)
+    p = tmp_path_factory.getbasetemp() / "fuzz-mut-replay.mcap"
+    p.write_bytes(mc.replace_chunks(base, lambda pl, k: _mutate_chunk(pl, data) if k == 0 else pl))
+    _read_never_raises(p, replay_too=True)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_mutated_mcap_metadata_never_escapes_replay(tmp_path_factory, data):
+    """The metadata records' values (graph, ne, scenario, algorithm, counts) replaced by fuzz."""
+    import mcap_craft as mc
+    from nashnet.recorder import mcap_log as ml
+
+    base = _mcap_base(tmp_path_factory)
+    recs = mc.records(base)
+    md = [i for i, (op, _) in enumerate(recs) if op == 0x0C]
+    i = data.draw(st.sampled_from(md), label="metadata record")
+    name, rec = ml._parse_metadata(recs[i][1])
+    key = data.draw(st.sampled_from(sorted(rec) + ["edges", "n", "x", "toml", "kind", "step"]), label="key")
+    value = data.draw(st.one_of(st.text(max_size=40), st.builds(lambda v: json.dumps(v, default=repr), plain),
+                                st.sampled_from(['[[1, 6]]', '[[1]]', '[["a", 2]]', '[[0, 1]]', '[1e400]', '[NaN]',
+                                                 '[game]\nkind = "linear"\nM = [[0]]\nr = [1]\n', '1e999'])),
+                      label="value")
+    rec[key] = value
+    pairs = b"".join(mc.string(a.encode()) + mc.string(b.encode("utf-8", "surrogatepass")) for a, b in rec.items())
+    recs[i] = (0x0C, mc.string(name.encode()) + len(pairs).to_bytes(4, "little") + pairs)
+    p = tmp_path_factory.getbasetemp() / "fuzz-md.mcap"
+    p.write_bytes(mc.file_of(recs))
+    _read_never_raises(p, replay_too=True)
