@@ -33,6 +33,7 @@ import io
 import json
 import os
 import struct
+import subprocess
 import time
 import zlib
 from collections.abc import Iterable, Iterator, Mapping
@@ -265,11 +266,17 @@ class McapLogWriter:
         flush_interval: float = 0.5,
         fsync: bool = False,
         encoding: str = DEFAULT_ENCODING,
+        signer: Any = None,
     ) -> None:
         if encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
         self.encoding = encoding
         self.path = os.fspath(path)
+        # the recorder's credentials (.cert, .key, .ca PEM texts): close() signs the file with them
+        # (recorder/signing.py); None: unsigned
+        self.signer = signer
+        self._run = (metadata or {}).get("run", {}).get("run")
+        self.signature_error: str | None = None
         self._file: BinaryIO = open(self.path, "wb")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
@@ -536,9 +543,13 @@ class McapLogWriter:
         if self.closed:
             return self.counts
         counts = self.counts
+        if self.signer is not None:
+            self._writer.flush()  # the last chunk before the metadata: everything signed is on disk
         for name, rec in (final_metadata or {}).items():
             self.write_metadata(name, rec)
         self._writer.add_metadata(COUNTS_METADATA, {k: str(v) for k, v in sorted(counts.items())})
+        if self.signer is not None:
+            self._sign(counts)
         self._writer.finish()
         self._file.flush()
         if self._fsync:
@@ -546,6 +557,21 @@ class McapLogWriter:
         self._file.close()
         self.closed = True
         return counts
+
+    def _sign(self, counts: Mapping[str, int]) -> None:
+        """The ``signature`` record over every record written so far (recorder/signing.py). A
+        failure (openssl missing) leaves the file unsigned, said in ``signature_error``."""
+        from . import signing
+
+        self._writer.flush()
+        end = self._file.tell()
+        try:
+            rec = signing.signature_record(self.path, end, counts, self._run, self.signer.cert, self.signer.key,
+                                           self.signer.ca)
+        except (signing.SigningError, OSError, subprocess.SubprocessError) as e:
+            self.signature_error = str(e)
+            return
+        self._writer.add_metadata(signing.SIGNATURE_METADATA, rec)
 
     def __enter__(self) -> McapLogWriter:
         return self

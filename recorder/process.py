@@ -372,6 +372,7 @@ async def run_recorder(
     encoding: str = "json",
     foxglove: Any = None,
     priority: str | None = None,
+    signer: Any = None,
 ) -> RecorderResult:
     """Record everything under ``keys.all()`` into ``out_path`` until the run ends.
 
@@ -403,7 +404,7 @@ async def run_recorder(
     report_keys = {keys.report(r): r for r in expect}
     out_path = os.fspath(out_path)
     writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync,
-                           encoding=encoding)
+                           encoding=encoding, signer=signer)  # signer: the recorder's credentials (signing.py)
     if foxglove is not None:  # the live Foxglove view is fed beside the live Rerun one
         rerun_sink = _Fanout(rerun_sink, foxglove)
     if feed not in ("direct", "tap"):
@@ -669,6 +670,13 @@ def recorder_main(args: argparse.Namespace) -> int:
             target = os.path.splitext(args.out)[0] + ".rrd"
         md, atts = _load_metadata(args)
         conf = config_from_args(args)
+        # the recorder signs its file with its own run certificate (recorder/signing.py); a run
+        # without credentials (--insecure) writes an unsigned file, and replay --check says so
+        from nashnet.runtime import credentials as _cr
+
+        cred_path = getattr(args, "credentials", None)
+        signer = _cr.load(cred_path) if cred_path else None
+        signer = signer if signer is not None and signer.role == ROLE else None
         if args.foxglove is not None:
             from .foxglove_live import available
 
@@ -709,7 +717,7 @@ def recorder_main(args: argparse.Namespace) -> int:
             return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
                                       timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
                                       flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
-                                      feed=args.feed, encoding=args.encoding, foxglove=fox)
+                                      feed=args.feed, encoding=args.encoding, foxglove=fox, signer=signer)
         finally:
             session.close()
 

@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -266,6 +267,12 @@ def add_replay_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="name of each run, in file order (default: the algorithm kind in the metadata)")
     parser.add_argument("--check", action="store_true",
                         help="only check the file(s): channels, counts, closed cleanly, recovered bytes, time span")
+    parser.add_argument("--verify", action="store_true",
+                        help="with --check: the recorder's signature must be there and match (exit 4 if not); "
+                             "without it, --check still reports a signature that does not match")
+    parser.add_argument("--ca", metavar="FILE", default=None,
+                        help="with --check: the run's CA to pin the signature to (credentials/<role>.json of the "
+                             "run, or a CA certificate PEM); default: the CA the file carries")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     return parser
 
@@ -307,8 +314,18 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
 
 def replay_main(args: argparse.Namespace) -> int:
     """Run ``nashnet replay`` with parsed ``args``. Exit code: 0 ok; with --check, 3 if a file
-    was not closed cleanly (its complete chunks are still readable); 1 on an unreadable file."""
+    was not closed cleanly (its complete chunks are still readable) or does not agree with itself,
+    4 if its signature does not match (or, with --verify, it has none); 1 on an unreadable file."""
     if args.check:
+        from . import signing
+
+        ca_pem = None
+        if args.ca is not None:
+            try:
+                ca_pem = signing.ca_of(args.ca)
+            except ValueError as e:
+                print(f"nashnet replay: {e}", file=sys.stderr)
+                return 2
         infos = []
         code = 0
         for p in args.mcap:
@@ -321,14 +338,24 @@ def replay_main(args: argparse.Namespace) -> int:
                 info["readable"] = info.get("recovered_bytes", 0) > 8
                 if not info["readable"]:
                     code = 1
-                elif (not info["closed_cleanly"] or not info.get("intact", True)) and code == 0:
-                    code = 3  # readable, but truncated or damaged: messages were lost
+                else:
+                    try:
+                        v = signing.verify(p, info["channels"], ca_pem=ca_pem)
+                    except (OSError, signing.SigningError, subprocess.SubprocessError) as e:
+                        v = signing.Verdict("invalid", problems=[f"could not be checked: {e}"])
+                    info["signature"] = v.as_dict()
+                    if v.status == "invalid" or (args.verify and not v.ok):
+                        code = 4 if code != 1 else code
+                    elif (not info["closed_cleanly"] or not info.get("intact", True)) and code == 0:
+                        code = 3  # readable, but truncated or damaged: messages were lost
             infos.append(info)
         if args.json:
             print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True))
         else:
             for info in infos:
                 print(format_check(info) if "channels" in info else f"{info['path']}: {info['error']}")
+                if "signature" in info:
+                    print(f"  {info['signature']['line']}")
         return code
     try:
         connect = args.connect if args.connect else (args.url or "rerun+http://127.0.0.1:9876/proxy"

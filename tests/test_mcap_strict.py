@@ -316,3 +316,173 @@ def test_the_bomb_leaves_resident_memory_bounded(tmp_path, bomb_zstd, declared):
     assert d["bad_chunks"] == 1 and d["code"] == 3
     assert grown_mib < 3 * ml.MAX_CHUNK_BYTES / (1 << 20), grown_mib
     print(f"declared {declared}: resident set grew {grown_mib:.0f} MiB")
+
+
+# ---------------------------------------------------------------- tamper-evident records (signing)
+
+def signed_file(path, creds, role="recorder", steps=60):
+    run = SyntheticRun(steps=steps)
+    w = ml.McapLogWriter(path, run.metadata(), chunk_size=8 * 1024, signer=creds.role(role))
+    for key, data, t in run.messages():
+        w.write(key, data, t)
+    w.close()
+    assert w.signature_error is None
+    return path
+
+
+def rewrite_without(src, dst, drop_topic, signature):
+    """A forger's file: ``src``'s messages but ``drop_topic``'s, written anew so that the counts,
+    the summary and every CRC agree with it (it passes --check), carrying ``src``'s signature."""
+    log = ml.read_log(src)
+    md = {k: v for k, v in log.metadata.items() if k not in ("counts", "signature")}
+    w = ml.McapLogWriter(dst, md, chunk_size=8 * 1024)
+    for m in log.messages:
+        if m.topic != drop_topic:
+            w.write(m.topic, m.data, m.log_time)
+    w.close(final_metadata={"signature": signature})
+    return dst
+
+
+def signature_of(path):
+    import mcap_craft as mc
+    for op, body in mc.records(path.read_bytes()):
+        if op == 0x0C:
+            name, rec = ml._parse_metadata(body)
+            if name == "signature":
+                return rec
+    return None
+
+
+@pytest.mark.net  # openssl makes the run's credentials, signs and verifies
+def test_a_signed_file_verifies_and_a_doctored_one_does_not(tmp_path, capsys):
+    from nashnet.runtime import credentials as cr
+
+    creds = cr.generate(tmp_path / "run", 5)
+    p = signed_file(tmp_path / "signed.mcap", creds)
+    pin = str(creds.file_for("launcher"))
+    assert replay_main(["--check", "--verify", str(p), "--ca", pin]) == 0
+    out = capsys.readouterr().out
+    assert "signed by the recorder of run synth" in out and "PROBLEM" not in out
+
+    # all of player 3's estimates removed, the counts and the summary made to agree: --check alone
+    # found nothing before; the signature names what changed
+    forged = rewrite_without(p, tmp_path / "forged.mcap", "nashnet/synth/out/3", signature_of(p))
+    assert ml.check(forged)["intact"]
+    assert replay_main(["--check", str(forged)]) == 4
+    out = capsys.readouterr().out
+    assert "SIGNATURE DOES NOT MATCH" in out and "is not the one signed" in out
+    assert "nashnet/synth/out/3: signed 60, the file holds 0" in out
+
+    # one count edited in place (same length): the metadata record is not the one signed
+    data = bytearray(p.read_bytes())
+    i = data.index(b"counts")
+    j = data.index(b"60", i)
+    data[j:j + 2] = b"59"
+    edited = tmp_path / "edited.mcap"
+    edited.write_bytes(bytes(data))
+    v = __import__("nashnet.recorder.signing", fromlist=["verify"]).verify(edited, ml.check(edited)["channels"])
+    assert v.status == "invalid" and any("metadata record at byte" in q and "not the one signed" in q
+                                         for q in v.problems), v.problems
+    assert replay_main(["--check", str(edited)]) == 4
+
+    # one message removed from a chunk (the chunk rebuilt with a valid CRC)
+    import mcap_craft as mc
+
+    def drop_one(payload, k):
+        if k:
+            return payload
+        recs = mc.inner(payload)
+        i = next(n for n, (op, _) in enumerate(recs) if op == mc.MESSAGE)
+        return b"".join(mc.record(op, b) for n, (op, b) in enumerate(recs) if n != i)
+    one = tmp_path / "one.mcap"
+    one.write_bytes(mc.replace_chunks(p.read_bytes(), drop_one))
+    assert replay_main(["--check", str(one)]) == 4
+    out = capsys.readouterr().out
+    assert "the chunk record at byte" in out and "not the one signed" in out
+
+    # the same file checked against another run's CA: refused; re-signed by another run's
+    # recorder, it is that run's, and the pin says so
+    other = cr.generate(tmp_path / "other", 5)
+    assert replay_main(["--check", str(p), "--ca", str(other.file_for("launcher"))]) == 4
+    assert "is not the run's given with --ca" in capsys.readouterr().out
+
+
+@pytest.mark.net
+def test_only_the_recorders_certificate_signs(tmp_path, capsys):
+    from nashnet.runtime import credentials as cr
+    from nashnet.recorder import signing
+
+    creds = cr.generate(tmp_path / "run", 5)
+    p = signed_file(tmp_path / "by-player.mcap", creds, role="player/2")
+    v = signing.verify(p, ml.check(p)["channels"])
+    assert v.status == "invalid" and "the certificate is player-2's, not the recorder's" in v.problems
+
+
+def test_an_unsigned_file_says_so(tmp_path, capsys):
+    p = synthetic(tmp_path / "unsigned.mcap")
+    assert replay_main(["--check", str(p)]) == 0
+    assert "UNSIGNED: no signature record" in capsys.readouterr().out
+    assert replay_main(["--check", "--verify", str(p)]) == 4
+    assert replay_main(["--check", "--ca", str(p), str(p)]) == 2  # not a CA: one line, before reading
+    assert "no CA certificate in it" in capsys.readouterr().err
+    assert replay_main(["--check", "--ca", str(tmp_path / "nope.pem"), str(p)]) == 2
+    assert "cannot read it (No such file or directory)" in capsys.readouterr().err
+
+
+@pytest.mark.net
+@pytest.mark.slow
+@pytest.mark.parametrize("insecure", [False, True])
+def test_a_runs_recorder_signs_its_file_unless_insecure(tmp_path, capsys, insecure):
+    """`nashnet run` end to end: the recorder signs the MCAP with its run certificate, and the run's
+    own credentials pin it; an --insecure run's file is unsigned and --verify says so."""
+    import nashnet
+    from nashnet.runtime.launcher import run
+
+    from conftest import energy_dict
+
+    sc = nashnet.scenario_from_dict(energy_dict(duration=1.0, attack=False))
+    res = run(sc, out_dir=tmp_path, record=True, timeout=120, insecure=insecure)
+    assert res.ok, res.problems
+    args = ["--check", "--verify", str(res.mcap)]
+    if not insecure:
+        args += ["--ca", str(tmp_path / res.run / "credentials" / "launcher.json")]
+    code = replay_main(args)
+    out = capsys.readouterr().out
+    if insecure:
+        assert code == 4 and "UNSIGNED: no signature record" in out
+    else:
+        assert code == 0, out
+        assert f"signed by the recorder of run {res.run}" in out
+
+
+@pytest.mark.net
+def test_no_mutation_of_a_signed_file_verifies(tmp_path_factory):
+    """Any byte of a signed file's chunks changed (the chunk's CRC made valid again) and the
+    signature no longer verifies; verify never raises."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    import mcap_craft as mc
+    from nashnet.recorder import signing
+    from nashnet.runtime import credentials as cr
+
+    base = tmp_path_factory.mktemp("signed")
+    creds = cr.generate(base / "run", 5)
+    good = signed_file(base / "s.mcap", creds, steps=20).read_bytes()
+    n = sum(op == mc.CHUNK for op, _ in mc.records(good))
+
+    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+    @given(st.integers(0, n - 1), st.integers(0, 10 ** 9), st.integers(0, 7))
+    def one(which, at, bit):
+        def flip(payload, k):
+            if k != which:
+                return payload
+            b = bytearray(payload)
+            b[at % len(b)] ^= 1 << bit
+            return bytes(b)
+        p = base / "m.mcap"
+        p.write_bytes(mc.replace_chunks(good, flip))
+        v = signing.verify(p, ml.check(p)["channels"])
+        assert v.status == "invalid" and v.problems
+
+    one()
