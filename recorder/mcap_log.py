@@ -982,6 +982,7 @@ class McapLogReader:
                 log.schemas[name] = enc
 
         inner_ops = {_MESSAGE: message, _CHANNEL: channel, _SCHEMA: schema}
+        unpack_head, append_msg = _MSG_HEAD.unpack_from, msgs.append
         pos = [8]
         for op, body, at in self._records(log):
             pos[0] = at
@@ -1007,6 +1008,33 @@ class McapLogReader:
                 for m in malformed:
                     bad(m)
                 for rop, rbody in inner:
+                    if rop == _MESSAGE and len(rbody) >= 22:  # the hot path: message() inlined
+                        cid, seq, lt, pt = unpack_head(rbody)
+                        topic = channels.get(cid)
+                        if topic is None:
+                            log.orphan_messages += 1
+                            continue
+                        dec = decoders.get(cid)
+                        if dec is None:
+                            data = rbody[22:]
+                        elif dec is _DERIVED:
+                            log.derived_messages += 1
+                            continue
+                        else:
+                            try:
+                                data = dec(rbody[22:])
+                            except Exception:
+                                log.undecodable += 1
+                                continue
+                            if type(data) is not bytes:
+                                log.undecodable += 1
+                                continue
+                        m = LoggedMessage(topic, lt, pt, seq, data)
+                        if keep_messages:
+                            append_msg(m)
+                        if on_message is not None:
+                            on_message(m)
+                        continue
                     try:
                         inner_ops[rop](rbody)
                     except Malformed as m:
