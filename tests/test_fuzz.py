@@ -274,3 +274,13 @@ def test_mutated_mcap_metadata_never_escapes_replay(tmp_path_factory, data):
     p = tmp_path_factory.getbasetemp() / "fuzz-md.mcap"
     p.write_bytes(mc.file_of(recs))
     _read_never_raises(p, replay_too=True)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_mutated_mcap_file_bytes_never_escape_the_reader(tmp_path_factory, data):
+    """The file's own bytes mutated anywhere (headers, lengths, metadata, summary, footer)."""
+    base = _mcap_base(tmp_path_factory)
+    p = tmp_path_factory.getbasetemp() / "fuzz-raw.mcap"
+    p.write_bytes(bytes(_mutate(bytearray(base), data)))
+    _read_never_raises(p, replay_too=False)
