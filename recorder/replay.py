@@ -340,7 +340,7 @@ def replay_main(args: argparse.Namespace) -> int:
                     code = 1
                 else:
                     try:
-                        v = signing.verify(p, info["channels"], ca_pem=ca_pem)
+                        v = signing.verify(p, info["channels"], ca_pem=ca_pem, closed_cleanly=info["closed_cleanly"])
                     except (OSError, signing.SigningError, subprocess.SubprocessError) as e:
                         v = signing.Verdict("invalid", problems=[f"could not be checked: {e}"])
                     info["signature"] = v.as_dict()

@@ -149,12 +149,16 @@ class Verdict:
     ca_fingerprint: str | None = None
     signed_at: int | None = None
     records: int = 0
+    closed_cleanly: bool = True
 
     @property
     def ok(self) -> bool:
         return self.status == "signed"
 
     def line(self) -> str:
+        if self.status == "unsigned" and not self.closed_cleanly:
+            return ("UNSIGNED: the file was not closed (the recorder signs at close): nothing shows who "
+                    "wrote it")
         if self.status == "unsigned":
             return ("UNSIGNED: no signature record: the recorder had no credentials (an --insecure run, or one "
                     "from before signing); nothing shows who wrote this file")
@@ -174,7 +178,8 @@ def _cn(subject: str) -> str | None:
     return m.group(1).strip() if m else None
 
 
-def verify(path: str | os.PathLike, counts: Mapping[str, int] | None = None, *, ca_pem: str | None = None) -> Verdict:
+def verify(path: str | os.PathLike, counts: Mapping[str, int] | None = None, *, ca_pem: str | None = None,
+           closed_cleanly: bool = True) -> Verdict:
     """Check the signature record of the MCAP at ``path`` (see the module docstring). ``counts``:
     the messages per topic as read (``check``'s channels); ``ca_pem``: the run's CA to pin."""
     from .mcap_log import Malformed, McapLog, McapLogReader, _parse_metadata
@@ -203,7 +208,7 @@ def verify(path: str | os.PathLike, counts: Mapping[str, int] | None = None, *, 
                 after.append(f"a {OPNAMES.get(op, f'0x{op:02x}')} record at byte {at} comes after the signature "
                              "(not signed)")
     if rec is None:
-        return Verdict("unsigned")
+        return Verdict("unsigned", closed_cleanly=closed_cleanly)
     v = Verdict("invalid")
     v.problems += after
     if extra:

@@ -423,6 +423,10 @@ def test_an_unsigned_file_says_so(tmp_path, capsys):
     assert replay_main(["--check", str(p)]) == 0
     assert "UNSIGNED: no signature record" in capsys.readouterr().out
     assert replay_main(["--check", "--verify", str(p)]) == 4
+    cut = tmp_path / "cut.mcap"  # a recorder killed before its close: no signature, and why
+    cut.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    assert replay_main(["--check", str(cut)]) == 3
+    assert "UNSIGNED: the file was not closed" in capsys.readouterr().out
     assert replay_main(["--check", "--ca", str(p), str(p)]) == 2  # not a CA: one line, before reading
     assert "no CA certificate in it" in capsys.readouterr().err
     assert replay_main(["--check", "--ca", str(tmp_path / "nope.pem"), str(p)]) == 2
