@@ -1164,7 +1164,7 @@ def scenario_of(log: McapLog) -> tuple[Any, str | None]:
     from nashnet.core import scenario as scn
 
     try:
-        return scn.from_dict(d, source="the file's scenario"), None
+        return scn.from_dict(d), None
     except Exception as e:  # ScenarioError, and anything a crafted table may still raise
         return None, f"the file's scenario does not load: {str(e)[:200]}"
 
