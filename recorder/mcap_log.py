@@ -1169,13 +1169,15 @@ def scenario_of(log: McapLog) -> tuple[Any, str | None]:
         return None, f"the file's scenario does not load: {str(e)[:200]}"
 
 
-def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str], list[str], Any]:
-    """The metadata against what it describes: (problems, notes, NE).
+def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str], list[str], Any, Any]:
+    """The metadata against what it describes: (problems, notes, NE, scenario).
 
     problems: the ``counts`` record against the messages read (both ways); ``ne`` against the
     NE solved anew from the file's scenario; ``graph.n`` against the scenario's N and against
-    the players whose estimates the file holds. notes: what could not be checked, and why. NE:
-    the one replay should use: the scenario's when it rebuilds, else the metadata's (or None).
+    the players whose estimates the file holds; ``graph.edges`` and ``algorithm`` (kind, step)
+    against the scenario. notes: what could not be checked, and why. NE: the one replay should
+    use: the scenario's when it rebuilds, else the metadata's (or None). scenario: the file's,
+    rebuilt, or None.
     """
     import numpy as np
 
@@ -1223,6 +1225,24 @@ def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str],
         n_md = log.metadata.get("graph", {}).get("n")
         if n_md is not None and n_md.strip().isdigit() and int(n_md) != sc.N:
             problems.append(f"graph.n: the metadata says {int(n_md)}, the file's scenario has {sc.N} players")
+        e_md = log.metadata.get("graph", {}).get("edges")
+        if e_md is not None:  # _sanitize_metadata kept it: a list of [i, j]
+            got, want = {tuple(e) for e in json.loads(e_md)}, {(int(i), int(j)) for i, j in sc.edge_index()}
+            if got != want:
+                problems.append(f"graph.edges: the metadata's {len(got)} edges are not the file's scenario's "
+                                f"{len(want)} (differing: {sorted(got ^ want)[:4]})")
+        alg = log.metadata.get("algorithm", {})
+        if "kind" in alg and alg["kind"] != sc.law.kind:
+            problems.append(f"algorithm.kind: the metadata says {alg['kind'][:40]!r}, the file's scenario "
+                            f"{sc.law.kind!r}")
+        if "step" in alg:
+            try:
+                ok = float(json.loads(alg["step"])) == sc.law.h
+            except Exception:
+                ok = False
+            if not ok:
+                problems.append(f"algorithm.step: the metadata says {alg['step'][:40]!r}, the file's scenario "
+                                f"{sc.law.h:g}")
     n = sc.N if sc is not None else None
     if n is None:
         g = log.metadata.get("graph", {}).get("n")
@@ -1232,7 +1252,7 @@ def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str],
         beyond = [j for j in seen if not 1 <= j <= n]
         if beyond:
             problems.append(f"estimates from player(s) {', '.join(map(str, beyond[:10]))}, in a run of {n} players")
-    return problems, notes, ne
+    return problems, notes, ne, sc
 
 
 def _vec_text(v) -> str:
@@ -1293,7 +1313,7 @@ def check(path: str | os.PathLike) -> dict[str, Any]:
                 said[t] = said.get(t, 0) + n
         problems += [f"{t}: the summary says {n}, the chunks hold {counts.get(t, 0)}"
                      for t, n in sorted(said.items()) if n != counts.get(t, 0)]
-    md_problems, notes, _ = verify_metadata(log, counts)
+    md_problems, notes, _, _ = verify_metadata(log, counts)
     problems += md_problems
     intact = not problems  # nothing lost, every count agrees
     problems += [f"metadata {d} (ignored)" for d in log.dropped_metadata]

@@ -179,10 +179,11 @@ def replay(
 
 
 def _run_info(log) -> tuple[RunInfo, list[str]]:
-    """What replay draws a run with, from its metadata, each field checked: the NE solved from
-    the file's scenario (not the metadata's ``ne`` when they differ), edges and N in range; what
-    was skipped in the file or does not match its messages is in the problems."""
-    problems, _notes, ne = verify_metadata(log, log.counts)
+    """What replay draws a run with, from its metadata, each field checked: the NE, N, edges, step
+    and kind of the file's scenario when it rebuilds (not the metadata's when they differ), else
+    the metadata's with edges and N in range; what was skipped in the file or does not match its
+    messages is in the problems."""
+    problems, _notes, ne, sc = verify_metadata(log, log.counts)
     for kind, n in sorted(log.malformed.items()):
         problems.append(f"skipped {n} malformed {kind}(s)")
     problems += log.chunk_errors
@@ -210,6 +211,9 @@ def _run_info(log) -> tuple[RunInfo, list[str]]:
         info.n_players = None
     info.ne = ne
     info.n = None if ne is None else len(ne)
+    if sc is not None:  # the file's scenario, rebuilt, governs what the metadata repeats of it
+        info.n_players, info.step, info.kind = sc.N, sc.law.h, sc.law.kind
+        info.edges = [(int(i), int(j)) for i, j in sc.edge_index()]
     if info.edges is not None:
         N = info.n_players or MAX_PLAYERS
         ok = [(i, j) for i, j in dict.fromkeys(info.edges)

@@ -205,9 +205,17 @@ def test_doctored_ne_is_a_problem_and_replay_uses_the_scenarios(tmp_path, capsys
     assert any(q.startswith("ne:") for q in r.problems)
     assert replay_main([str(bad), "--headless"]) == 3
 
-    # graph.n against the scenario's N
+    # graph.n, graph.edges and the algorithm's step and kind against the scenario's
     bad_n, _ = energy_file(tmp_path / "n.mcap", lambda md: md["graph"].update(n="4"))
     assert any(q.startswith("graph.n: the metadata says 4") for q in ml.check(bad_n)["problems"])
+    bad_e, _ = energy_file(tmp_path / "e.mcap", lambda md: md["graph"].update(edges=json.dumps([[1, 2], [2, 1]])))
+    assert any(q.startswith("graph.edges: the metadata's 2 edges") for q in ml.check(bad_e)["problems"])
+    r = replay(bad_e, spawn=False).runs[0]
+    assert r.stats["relative_error"] == base.stats["relative_error"] and any("graph.edges" in q for q in r.problems)
+    bad_a, _ = energy_file(tmp_path / "a.mcap", lambda md: md["algorithm"].update(step="0.02", kind="baseline"))
+    got = ml.check(bad_a)["problems"]
+    assert any(q.startswith("algorithm.step: the metadata says '0.02'") for q in got), got
+    assert any(q.startswith("algorithm.kind: the metadata says 'baseline'") for q in got), got
 
 
 def test_a_scenario_with_user_code_is_not_rebuilt(tmp_path, capsys):
