@@ -805,14 +805,9 @@ def _mib(n: int) -> str:
     return f"{n / (1 << 20):.4g} MiB"
 
 
-def _chunk_records(body: bytes, budget: int = MAX_CHUNK_BYTES) -> tuple[list[tuple[int, bytes]], list[Malformed]]:
-    """The (opcode, record body) pairs inside one Chunk record's body (decompressed, CRC-checked,
-    never more than ``budget`` bytes of output), and the records that did not fit (a record
-    with an opcode a chunk may not hold, or one that runs past the chunk's end).
-
-    Hand-rolled (python-mcap's ``breakup_chunk`` builds a dataclass per record and is ~4x slower).
-    Raises ChunkRefused for a chunk not read at all.
-    """
+def _chunk_data(body: bytes, budget: int = MAX_CHUNK_BYTES) -> bytes:
+    """The records of one Chunk record's body, decompressed (never more than ``budget`` bytes of
+    output) and CRC-checked. Raises ChunkRefused for a chunk not read at all."""
     if len(body) < 40:
         raise ChunkRefused(f"chunk record of {len(body)} bytes, shorter than its header")
     _, _, usize, ucrc = _CHUNK_HEAD.unpack_from(body)
@@ -841,30 +836,43 @@ def _chunk_records(body: bytes, budget: int = MAX_CHUNK_BYTES) -> tuple[list[tup
         raise ChunkRefused(f"chunk decompressed to {len(data)} bytes, expected {usize}")
     if ucrc and zlib.crc32(data) != ucrc:
         raise ChunkRefused("chunk CRC mismatch")
-    out: list[tuple[int, bytes]] = []
-    bad: list[Malformed] = []
-    append = out.append
+    return data
+
+
+_BAD = -1  # the "opcode" _iter_chunk gives a record that does not fit (its body: the Malformed)
+
+
+def _iter_chunk(data: bytes) -> Iterator[tuple[int, Any]]:
+    """(opcode, record body) of each record in a decompressed chunk, one at a time (a crafted
+    chunk of millions of tiny records is never held as a list), or (_BAD, Malformed) for one
+    that does not fit: an opcode a chunk may not hold, or a record past the chunk's end.
+
+    Hand-rolled (python-mcap's ``breakup_chunk`` builds a dataclass per record and is ~4x slower).
+    """
     unpack = _REC_HEAD.unpack_from
     i, end = 0, len(data)
     while i < end:
         if i + 9 > end:
-            bad.append(Malformed("chunk record", f"{end - i} stray bytes at the chunk's end"))
-            break
+            yield _BAD, Malformed("chunk record", f"{end - i} stray bytes at the chunk's end")
+            return
         op, ln = unpack(data, i)
         j = i + 9 + ln
         if j > end:
-            bad.append(Malformed("chunk record", f"record 0x{op:02x} of {ln} bytes runs past the end of its chunk"))
-            break
-        if op in (_MESSAGE, _CHANNEL, _SCHEMA):
-            append((op, data[i + 9 : j]))
+            yield _BAD, Malformed("chunk record", f"record 0x{op:02x} of {ln} bytes runs past the end of its chunk")
+            return
+        if op == _MESSAGE or op == _CHANNEL or op == _SCHEMA:
+            yield op, data[i + 9 : j]
         else:
-            bad.append(Malformed("chunk record", f"opcode 0x{op:02x} may not be inside a chunk"))
-            if len(bad) > MAX_MALFORMED_PER_CHUNK:
-                bad.append(Malformed("chunk record", f"more than {MAX_MALFORMED_PER_CHUNK} malformed records: "
-                                                     "the rest of the chunk skipped"))
-                break
+            yield _BAD, Malformed("chunk record", f"opcode 0x{op:02x} may not be inside a chunk")
         i = j
-    return out, bad
+
+
+def _chunk_records(body: bytes, budget: int = MAX_CHUNK_BYTES) -> tuple[list[tuple[int, bytes]], list[Malformed]]:
+    """The records of a chunk as a list, and those that did not fit (see :func:`_iter_chunk`)."""
+    good, bad = [], []
+    for op, rec in _iter_chunk(_chunk_data(body, budget)):
+        (bad if op == _BAD else good).append(rec if op == _BAD else (op, rec))
+    return good, bad
 
 
 _DERIVED = object()  # the decoder of a derived channel: its messages are skipped
@@ -990,7 +998,7 @@ class McapLogReader:
                 budget = min(MAX_CHUNK_BYTES, BOMB_FLOOR + MAX_RATIO * (compressed + len(body)) - inflated)
                 compressed += len(body)
                 try:
-                    inner, malformed = _chunk_records(body, budget)
+                    data = _chunk_data(body, budget)
                 except ChunkRefused as e:  # corrupt chunk (CRC, decompression, bounds): skip it, keep going
                     log.bad_chunks += 1
                     log.error = f"bad chunk: {e}"
@@ -1003,11 +1011,10 @@ class McapLogReader:
                     if len(log.chunk_errors) < 10:
                         log.chunk_errors.append(f"chunk at byte {at}: {e!r}")
                     continue
-                inflated += _CHUNK_HEAD.unpack_from(body)[2]  # == what it decompressed to (checked)
+                inflated += len(data)
                 log.chunks += 1
-                for m in malformed:
-                    bad(m)
-                for rop, rbody in inner:
+                n_bad = 0
+                for rop, rbody in _iter_chunk(data):
                     if rop == _MESSAGE and len(rbody) >= 22:  # the hot path: message() inlined
                         cid, seq, lt, pt = unpack_head(rbody)
                         topic = channels.get(cid)
@@ -1016,31 +1023,40 @@ class McapLogReader:
                             continue
                         dec = decoders.get(cid)
                         if dec is None:
-                            data = rbody[22:]
+                            data_ = rbody[22:]
                         elif dec is _DERIVED:
                             log.derived_messages += 1
                             continue
                         else:
                             try:
-                                data = dec(rbody[22:])
+                                data_ = dec(rbody[22:])
                             except Exception:
                                 log.undecodable += 1
                                 continue
-                            if type(data) is not bytes:
+                            if type(data_) is not bytes:
                                 log.undecodable += 1
                                 continue
-                        m = LoggedMessage(topic, lt, pt, seq, data)
+                        m = LoggedMessage(topic, lt, pt, seq, data_)
                         if keep_messages:
                             append_msg(m)
                         if on_message is not None:
                             on_message(m)
                         continue
                     try:
+                        if rop == _BAD:
+                            raise rbody
                         inner_ops[rop](rbody)
                     except Malformed as m:
                         bad(m)
+                        n_bad += 1
                     except Exception as e:  # pragma: no cover - a parse the checks above did not foresee
                         bad(Malformed(f"record 0x{rop:02x}", repr(e)[:200]))
+                        n_bad += 1
+                    if n_bad > MAX_MALFORMED_PER_CHUNK:  # garbage, not records: no need to parse it all
+                        bad(Malformed("chunk record", f"more than {MAX_MALFORMED_PER_CHUNK} malformed records: "
+                                                      "the rest of the chunk skipped"))
+                        break
+                del data
                 continue
             try:
                 if op in inner_ops:

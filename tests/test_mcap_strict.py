@@ -310,18 +310,39 @@ print(json.dumps({"base_kb": base, "peak_kb": kb('VmHWM:'), "bad_chunks": info["
 """
 
 
+def tiny_records_file(path):
+    """A chunk of the largest size allowed, honest (size and CRC true), holding two million
+    22-byte message records on a channel never defined: a reader that listed them would hold
+    a quarter GiB of small objects."""
+    import zlib
+
+    rec = mc.record(mc.MESSAGE, mc.message(999, b""))
+    payload = rec * ((ml.MAX_CHUNK_BYTES - 1) // len(rec))
+    good = synthetic(path.with_suffix(".good.mcap"), steps=5).read_bytes()
+    recs = mc.records(good)
+    i = next(k for k, (op, _) in enumerate(recs) if op == mc.CHUNK)
+    recs.insert(i, (mc.CHUNK, mc.chunk(payload, crc=zlib.crc32(payload))))
+    path.write_bytes(mc.file_of(recs))
+    return path, len(payload) // len(rec)
+
+
 @pytest.mark.net
-@pytest.mark.parametrize("declared", [GIB2, ml.MAX_CHUNK_BYTES])
+@pytest.mark.parametrize("declared", [GIB2, ml.MAX_CHUNK_BYTES, "tiny records"])
 def test_the_bomb_leaves_resident_memory_bounded(tmp_path, bomb_zstd, declared):
     """In a fresh process, `check` and a replay of the 2 GiB bomb: the peak resident set grows
-    by well under the 2 GiB it would take (the bound: one chunk, MAX_CHUNK_BYTES, and its copy)."""
-    p = bomb_file(tmp_path / "bomb.mcap", bomb_zstd, declared)
+    by well under the 2 GiB it would take (the bound: one chunk, MAX_CHUNK_BYTES, and its copy);
+    and a chunk of millions of tiny records is read one record at a time."""
+    if declared == "tiny records":
+        p, n = tiny_records_file(tmp_path / "tiny.mcap")
+        assert ml.McapLogReader(p).read(keep_messages=False).orphan_messages == n
+    else:
+        p = bomb_file(tmp_path / "bomb.mcap", bomb_zstd, declared)
     r = subprocess.run([sys.executable, "-c", PEAK, str(p)], capture_output=True, text=True, timeout=300,
                        env={**os.environ, "RERUN": "0"})
     assert r.returncode == 0, r.stderr[-2000:]
     d = json.loads(r.stdout.strip().splitlines()[-1])
     grown_mib = (d["peak_kb"] - d["base_kb"]) / 1024
-    assert d["bad_chunks"] == 1 and d["code"] == 3
+    assert d["bad_chunks"] == (0 if declared == "tiny records" else 1) and d["code"] == 3
     assert grown_mib < 3 * ml.MAX_CHUNK_BYTES / (1 << 20), grown_mib
     print(f"declared {declared}: resident set grew {grown_mib:.0f} MiB")
 
