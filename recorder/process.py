@@ -496,6 +496,8 @@ async def run_recorder(
         except Exception as e:  # the live view is best-effort; the MCAP is the record
             live_stats = {"error": repr(e)}
     counts = writer.close()
+    if writer.signature_error:  # the file is sound, but nothing will show who wrote it: say so
+        print(f"nashnet recorder: {out_path} is unsigned: {writer.signature_error}", file=sys.stderr, flush=True)
     if token is not None:
         try:
             token.undeclare()

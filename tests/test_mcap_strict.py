@@ -519,3 +519,17 @@ def test_no_mutation_of_a_signed_file_verifies(tmp_path_factory):
         assert v.status == "invalid" and v.problems
 
     one()
+
+
+def test_without_openssl_the_file_is_closed_unsigned_and_says_why(tmp_path, monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    monkeypatch.setenv("PATH", str(tmp_path))  # no openssl on it
+    run = SyntheticRun(steps=5)
+    w = ml.McapLogWriter(tmp_path / "s.mcap", run.metadata(), signer=SimpleNamespace(cert="C", key="K", ca="A"))
+    for key, data, t in run.messages():
+        w.write(key, data, t)
+    w.close()
+    assert "openssl: not found" in w.signature_error
+    info = ml.check(tmp_path / "s.mcap")
+    assert info["closed_cleanly"] and info["intact"] and "signature" not in info["metadata"]
