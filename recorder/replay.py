@@ -316,6 +316,12 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
     return lines
 
 
+def _json_stdout():
+    """Where one JSON object goes: the real stdout (under ``nashnet ... --json`` the CLI points
+    sys.stdout at stderr, so that nothing else lands in the JSON, and keeps the real one)."""
+    return getattr(sys.modules.get("nashnet.cli.output"), "JSON_OUT", None) or sys.stdout
+
+
 def replay_main(args: argparse.Namespace) -> int:
     """Run ``nashnet replay`` with parsed ``args``. Exit code: 0 ok; with --check, 3 if a file
     was not closed cleanly (its complete chunks are still readable) or does not agree with itself,
@@ -354,7 +360,7 @@ def replay_main(args: argparse.Namespace) -> int:
                         code = 3  # readable, but truncated or damaged: messages were lost
             infos.append(info)
         if args.json:
-            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True))
+            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True), file=_json_stdout())
         else:
             for info in infos:
                 print(format_check(info) if "channels" in info else f"{info['path']}: {info['error']}")
@@ -368,15 +374,15 @@ def replay_main(args: argparse.Namespace) -> int:
                      serve=args.serve, stdout=args.stdout)
     except (OSError, ValueError) as e:
         if args.json:
-            print(json.dumps({"error": str(e)}))
+            print(json.dumps({"error": str(e)}), file=_json_stdout())
         else:
             print(f"nashnet replay: {e}", file=sys.stderr)
         return 1
     # a replay that lost messages (truncated file, corrupt chunks) is not a success
     code = 3 if any(not r.closed_cleanly or r.bad_chunks or r.problems for r in res.runs) else 0
     out = sys.stderr if args.stdout else sys.stdout  # with --stdout, stdout is the .rrd stream
-    if args.json:
-        print(json.dumps(res.as_dict(), sort_keys=True), file=out)
+    if args.json:  # with --stdout, stdout is the .rrd stream: the JSON goes to stderr
+        print(json.dumps(res.as_dict(), sort_keys=True), file=sys.stderr if args.stdout else _json_stdout())
         return code
     for r in res.runs:
         print("\n".join(_fmt_run(r)), file=out)

@@ -533,3 +533,14 @@ def test_without_openssl_the_file_is_closed_unsigned_and_says_why(tmp_path, monk
     assert "openssl: not found" in w.signature_error
     info = ml.check(tmp_path / "s.mcap")
     assert info["closed_cleanly"] and info["intact"] and "signature" not in info["metadata"]
+
+
+def test_check_json_is_on_stdout_through_the_cli(tmp_path, capsys):
+    """`nashnet replay --check --json`: the CLI points sys.stdout at stderr under --json; the one
+    JSON object still goes to the real stdout (it went to stderr)."""
+    from nashnet.cli import main
+
+    p = synthetic(tmp_path / "j.mcap")
+    assert main(["replay", "--check", "--json", str(p)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["intact"] and d["signature"]["status"] == "unsigned"
