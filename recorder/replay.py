@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -25,7 +27,7 @@ import rerun as rr
 from .blueprint import default_blueprint
 from .entities import RunEntities, RunInfo, entity_name, send_run_properties
 from .live import open_recording
-from .mcap_log import McapLogReader, check, format_check
+from .mcap_log import MAX_PLAYERS, McapLogReader, check, format_check, verify_metadata
 
 __all__ = ["replay", "ReplayResult", "add_replay_args", "replay_main"]
 
@@ -46,6 +48,7 @@ class ReplayedRun:
     bad_chunks: int
     read_error: str | None
     stats: dict[str, Any] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)  # what was skipped, and metadata that disagrees with the messages
 
     def as_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -112,7 +115,8 @@ def replay(
             raise ValueError(f"{p}: {log.error}")
         logs.append(log)
     read_s = time.perf_counter() - t0
-    infos = [RunInfo.from_metadata(log.metadata) for log in logs]
+    checked = [_run_info(log) for log in logs]
+    infos = [c[0] for c in checked]
     run_names = _names(infos, paths, names)
     # N for the layout: from the metadata, else from the first estimate
     for info, log in zip(infos, logs):
@@ -141,8 +145,10 @@ def replay(
         scen = sorted({p["scenario"] for p in props if p.get("scenario")})
         rec.send_recording_name(" ".join(scen + [" vs ".join(run_names)]
                                          + ([infos[0].run] if len(infos) == 1 and infos[0].run else [])))
-        for name, info, log, prop in zip(run_names, infos, logs, props):
+        for name, info, log, prop, (_, problems) in zip(run_names, infos, logs, props, checked):
             ents = RunEntities(rec, info, name)
+            for q in problems:
+                ents._event(f"{os.path.basename(log.path)}: {q}", "WARN", 0, 0.0)
             if info.scenario:
                 rec.log(f"{ents.p['root']}/scenario", rr.TextDocument(info.scenario, media_type="text/plain"), static=True)
             if not log.closed_cleanly:
@@ -162,7 +168,7 @@ def replay(
                                     recovered_bytes=log.recovered_bytes, messages=len(log.messages),
                                     chunks=log.chunks, bad_chunks=log.bad_chunks,
                                     read_error=None if log.closed_cleanly else log.error,
-                                    stats=dict(stats, properties=prop)))
+                                    stats=dict(stats, properties=prop), problems=problems))
             log.messages = []  # free memory before the next file
     finally:
         rec.flush()
@@ -170,6 +176,55 @@ def replay(
             rec.disconnect()
     return ReplayResult(runs=runs, rrd=target if mode == "save" else None, target=mode,
                         seconds=time.perf_counter() - t0, read_seconds=read_s)
+
+
+def _run_info(log) -> tuple[RunInfo, list[str]]:
+    """What replay draws a run with, from its metadata, each field checked: the NE, N, edges, step
+    and kind of the file's scenario when it rebuilds (not the metadata's when they differ), else
+    the metadata's with edges and N in range; what was skipped in the file or does not match its
+    messages is in the problems."""
+    problems, _notes, ne, sc = verify_metadata(log, log.counts)
+    for kind, n in sorted(log.malformed.items()):
+        problems.append(f"skipped {n} malformed {kind}(s)")
+    problems += log.chunk_errors
+    info = None
+    md = log.metadata
+    for drop in ((), ("scenario",), ("scenario", "graph", "algorithm")):
+        try:
+            info = RunInfo.from_metadata({k: v for k, v in md.items() if k not in drop})
+            break
+        except Exception:  # a crafted table from_metadata did not foresee: without it
+            problems.append(f"metadata: {', '.join(sorted({'scenario', 'graph', 'algorithm'} - set(drop)))} "
+                            "not usable (ignored)")
+    if info is None:
+        info = RunInfo()
+    for attr in ("run", "name", "kind", "scenario", "path"):
+        if not isinstance(getattr(info, attr), (str, type(None))):
+            setattr(info, attr, None)
+    if not isinstance(info.raw, (dict, type(None))):
+        info.raw = None
+    if not isinstance(info.algorithm, (dict, type(None))):
+        info.algorithm = None
+    if info.step is not None and not (math.isfinite(info.step) and info.step > 0):
+        info.step = None
+    if not (type(info.n_players) is int and 1 <= info.n_players <= MAX_PLAYERS):
+        info.n_players = None
+    info.ne = ne
+    info.n = None if ne is None else len(ne)
+    if sc is not None:  # the file's scenario, rebuilt, governs what the metadata repeats of it
+        info.n_players, info.step, info.kind = sc.N, sc.law.h, sc.law.kind
+        info.edges = [(int(i), int(j)) for i, j in sc.edge_index()]
+    if info.edges is not None:
+        N = info.n_players or MAX_PLAYERS
+        ok = [(i, j) for i, j in dict.fromkeys(info.edges)
+              if type(i) is int and type(j) is int and 1 <= i <= N and 1 <= j <= N and i != j]
+        if len(ok) != len(info.edges):
+            problems.append(f"graph edges: {len(info.edges) - len(ok)} of {len(info.edges)} not an edge "
+                            f"between two of players 1..{N} (ignored)")
+        info.edges = ok or None
+        if info.n_players is None and ok:
+            info.n_players = max(max(e) for e in ok)
+    return info, problems
 
 
 def _first_estimate(msgs):
@@ -216,6 +271,12 @@ def add_replay_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="name of each run, in file order (default: the algorithm kind in the metadata)")
     parser.add_argument("--check", action="store_true",
                         help="only check the file(s): channels, counts, closed cleanly, recovered bytes, time span")
+    parser.add_argument("--verify", action="store_true",
+                        help="with --check: the recorder's signature must be there and match (exit 4 if not); "
+                             "without it, --check still reports a signature that does not match")
+    parser.add_argument("--ca", metavar="FILE", default=None,
+                        help="with --check: the run's CA to pin the signature to (credentials/<role>.json of the "
+                             "run, or a CA certificate PEM); default: the CA the file carries")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     return parser
 
@@ -230,6 +291,8 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
         pct = 100.0 * r.recovered_bytes / r.file_size if r.file_size else 0.0
         lines.append(f"  NOT closed cleanly: recovered {r.messages} messages from {r.recovered_bytes} of "
                      f"{r.file_size} bytes ({pct:.1f}%) in {r.chunks} complete chunks; {r.read_error}")
+    for q in r.problems:
+        lines.append(f"  PROBLEM: {q}")
     props = st.get("properties") or {}
     if props:
         lines.append("  properties: " + ", ".join(f"{k} {v}" for k, v in props.items()))
@@ -253,10 +316,26 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
     return lines
 
 
+def _json_stdout():
+    """Where one JSON object goes: the real stdout (under ``nashnet ... --json`` the CLI points
+    sys.stdout at stderr, so that nothing else lands in the JSON, and keeps the real one)."""
+    return getattr(sys.modules.get("nashnet.cli.output"), "JSON_OUT", None) or sys.stdout
+
+
 def replay_main(args: argparse.Namespace) -> int:
     """Run ``nashnet replay`` with parsed ``args``. Exit code: 0 ok; with --check, 3 if a file
-    was not closed cleanly (its complete chunks are still readable); 1 on an unreadable file."""
+    was not closed cleanly (its complete chunks are still readable) or does not agree with itself,
+    4 if its signature does not match (or, with --verify, it has none); 1 on an unreadable file."""
     if args.check:
+        from . import signing
+
+        ca_pem = None
+        if args.ca is not None:
+            try:
+                ca_pem = signing.ca_of(args.ca)
+            except ValueError as e:
+                print(f"nashnet replay: {e}", file=sys.stderr)
+                return 2
         infos = []
         code = 0
         for p in args.mcap:
@@ -269,14 +348,24 @@ def replay_main(args: argparse.Namespace) -> int:
                 info["readable"] = info.get("recovered_bytes", 0) > 8
                 if not info["readable"]:
                     code = 1
-                elif (not info["closed_cleanly"] or not info.get("intact", True)) and code == 0:
-                    code = 3  # readable, but truncated or damaged: messages were lost
+                else:
+                    try:
+                        v = signing.verify(p, info["channels"], ca_pem=ca_pem, closed_cleanly=info["closed_cleanly"])
+                    except (OSError, signing.SigningError, subprocess.SubprocessError) as e:
+                        v = signing.Verdict("invalid", problems=[f"could not be checked: {e}"])
+                    info["signature"] = v.as_dict()
+                    if v.status == "invalid" or (args.verify and not v.ok):
+                        code = 4 if code != 1 else code
+                    elif (not info["closed_cleanly"] or not info.get("intact", True)) and code == 0:
+                        code = 3  # readable, but truncated or damaged: messages were lost
             infos.append(info)
         if args.json:
-            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True))
+            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True), file=_json_stdout())
         else:
             for info in infos:
                 print(format_check(info) if "channels" in info else f"{info['path']}: {info['error']}")
+                if "signature" in info:
+                    print(f"  {info['signature']['line']}")
         return code
     try:
         connect = args.connect if args.connect else (args.url or "rerun+http://127.0.0.1:9876/proxy"
@@ -285,15 +374,15 @@ def replay_main(args: argparse.Namespace) -> int:
                      serve=args.serve, stdout=args.stdout)
     except (OSError, ValueError) as e:
         if args.json:
-            print(json.dumps({"error": str(e)}))
+            print(json.dumps({"error": str(e)}), file=_json_stdout())
         else:
             print(f"nashnet replay: {e}", file=sys.stderr)
         return 1
     # a replay that lost messages (truncated file, corrupt chunks) is not a success
-    code = 3 if any(not r.closed_cleanly or r.bad_chunks for r in res.runs) else 0
+    code = 3 if any(not r.closed_cleanly or r.bad_chunks or r.problems for r in res.runs) else 0
     out = sys.stderr if args.stdout else sys.stdout  # with --stdout, stdout is the .rrd stream
-    if args.json:
-        print(json.dumps(res.as_dict(), sort_keys=True), file=out)
+    if args.json:  # with --stdout, stdout is the .rrd stream: the JSON goes to stderr
+        print(json.dumps(res.as_dict(), sort_keys=True), file=sys.stderr if args.stdout else _json_stdout())
         return code
     for r in res.runs:
         print("\n".join(_fmt_run(r)), file=out)
@@ -309,7 +398,8 @@ def replay_main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pass
     if code:
-        print("nashnet replay: messages were lost (see above): exit 3", file=sys.stderr)
+        print("nashnet replay: messages were lost, or the file does not agree with itself (see above): exit 3",
+              file=sys.stderr)
     return code
 
 
