@@ -62,8 +62,9 @@ SPECS: tuple[Spec, ...] = (
          "`direct`: the recorder subscribes to the players itself instead of the jammer's tap"),
     Spec("NASHNET_RECORD_ENCODING", "record_encoding", "choice:json|msgpack", "json", "deploy", "recorder/process.py",
          "the MCAP's message encoding: `json` (Foxglove, Lichtblick decode it) or the wire's `msgpack` (`--encoding`)"),
-    Spec("NASHNET_RECORD_PRIORITY", "record_priority", "choice:idle|normal", "idle", "switch", "recorder/process.py",
-         "`normal`: the recorder's writer runs at the OS's normal priority instead of in the CPU's idle time (SCHED_IDLE)"),
+    Spec("NASHNET_RECORD_PRIORITY", "record_priority", "choice:normal|idle", "normal", "switch", "recorder/process.py",
+         "`idle`: the recorder's writer runs in the CPU's idle time (SCHED_IDLE): a faster recorded run on a machine "
+         "nothing else keeps busy; under other sustained load the record's end waits for it (docs/recording.md)"),
     Spec("NASHNET_RECORD_FOXGLOVE", "record_foxglove", "int", None, "internal", "recorder/process.py",
          "the port of the recorder's live Foxglove server, set by `nashnet run --foxglove PORT`"),
     Spec("NASHNET_LINKS", "links", "choice:topology|mesh", "topology", "switch", "runtime/zconf.py, runtime/launcher.py",
@@ -97,7 +98,7 @@ class Settings:
     sched: str = "batch"
     record_feed: str = "tap"
     record_encoding: str = "json"
-    record_priority: str = "idle"
+    record_priority: str = "normal"
     record_foxglove: int | None = None
     links: str = "topology"
     shm: str = "off"

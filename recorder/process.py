@@ -110,12 +110,14 @@ class _Writer:
     ``tap`` (with ``keys``): messages on ``keys.tap()`` are the jammer's batches, unpacked into
     their items, each written on its own topic (:meth:`McapLogWriter.write_many`).
 
-    ``priority="idle"``: the thread runs in the CPU's idle time (Linux SCHED_IDLE), so that on a
-    machine the run keeps busy a waking player takes the core from the writer at once; the record
-    waits in the FIFO meanwhile (bench/bench_floor.py --record, docs/performance.md). When other
-    work fills the machine and the idle writer gets no turn for ``STARVED_S``, the recorder's
-    asyncio thread (normal priority) drains in its place (:meth:`watch`) until it gets one again:
-    the record is never held back by more than that.
+    ``priority="idle"`` (opt-in, NASHNET_RECORD_PRIORITY=idle): the thread runs in the CPU's idle
+    time (Linux SCHED_IDLE), so that a waking player takes the core from the writer at once; the
+    record waits in the FIFO meanwhile (bench/bench_floor.py --record, docs/recording.md). When
+    the idle writer gets no CPU for ``STARVED_S`` while it sleeps, the recorder's asyncio thread
+    writes in its place (:meth:`watch`). What no stand-in can undo: an idle thread preempted while
+    it holds the GIL stops every Python thread of the process until it runs again, so under
+    sustained load from other work the record's end waits for that load (measured: a run beside
+    two busy loops ended when they did, 40 s instead of 18 s). Hence not the default.
     """
 
     BATCH = 4096
@@ -123,6 +125,7 @@ class _Writer:
     # at most that long, even when the idle writer is preempted inside it.
     BATCH_IDLE = 256
     STARVED_S = 0.25
+    STAND_IN_S = 1.0
     # Between drains. Each wake-up of this thread costs a context switch and the GIL on the
     # cores the run's players need: at 1 ms it woke about once a lockstep step (A/B in
     # bench/bench_floor.py --record). MCAP log times are when a drain took the message, so they
@@ -164,6 +167,8 @@ class _Writer:
         self.idle = False  # the writer thread runs in idle time
         self.beat = time.monotonic()  # the writer thread's last turn
         self.rescued = 0  # messages the asyncio thread wrote while the idle writer was starved
+        self.stand_ins = 0  # times it began to
+        self._stand_in_until = 0.0
         self._deadline: float | None = None
         self._all_in_at: float | None = None
 
@@ -182,11 +187,16 @@ class _Writer:
             except (AttributeError, OSError):  # no such policy here: a normal writer
                 pass
         limit = self.BATCH_IDLE if self.idle else self.BATCH
-        sleep = time.sleep
+        sleep, now = time.sleep, time.monotonic
         try:
             while True:
+                self.beat = t = now()  # this thread got the CPU
+                if t < self._stand_in_until:  # the stand-in has the record for now: stay out of its way
+                    if self.done.is_set():
+                        return
+                    sleep(self.POLL_S)
+                    continue
                 with self.lock:
-                    self.beat = time.monotonic()
                     n = self._turn(limit)
                 if n is None:
                     return
@@ -196,10 +206,19 @@ class _Writer:
             self._failed(e)
 
     def watch(self) -> None:
-        """Called every few tens of ms from the recorder's asyncio thread (normal priority):
-        when the idle-time writer has had no turn for STARVED_S, write in its place."""
-        if not self.idle or self.done.is_set() or time.monotonic() - self.beat <= self.STARVED_S:
+        """Called every few tens of ms from the recorder's asyncio thread (normal priority).
+        When the idle-time writer has had no CPU for STARVED_S, this thread writes in its place
+        for a while, and the idle writer stays out (it would otherwise take the lock for turns
+        that a busy machine lets it finish only slowly); each time that recurs the while doubles
+        (STAND_IN_S, 2 STAND_IN_S, ...), so a machine kept busy leaves the record to this thread."""
+        if not self.idle or self.done.is_set():
             return
+        now = time.monotonic()
+        if now >= self._stand_in_until:
+            if now - self.beat <= self.STARVED_S:
+                return
+            self.stand_ins += 1
+            self._stand_in_until = now + self.STAND_IN_S * 2 ** min(self.stand_ins - 1, 20)
         try:
             with self.lock:
                 while True:
@@ -251,7 +270,7 @@ class _Writer:
         return True
 
     def stats(self) -> dict:
-        return {"priority": "idle" if self.idle else "normal", "rescued": self.rescued}
+        return {"priority": "idle" if self.idle else "normal", "rescued": self.rescued, "stand_ins": self.stand_ins}
 
     # -- draining ---------------------------------------------------------------------------
 
@@ -380,8 +399,8 @@ async def run_recorder(
     rerun_sink: a started :class:`nashnet.recorder.live.LiveSink` (or None); it is closed here.
     foxglove:   a :class:`nashnet.recorder.foxglove_live.FoxgloveSink` (or None): the live Foxglove
                 WebSocket server, fed the same messages; it is stopped here (stats in the report).
-    priority:   the writer thread's, ``idle`` or ``normal`` (None: NASHNET_RECORD_PRIORITY, default
-                idle): see :class:`_Writer`.
+    priority:   the writer thread's, ``normal`` or ``idle`` (None: NASHNET_RECORD_PRIORITY, default
+                normal): see :class:`_Writer`.
     encoding:   the MCAP's message encoding, ``json`` (default) or ``msgpack`` (mcap_log.ENCODINGS).
     stop:       set it to stop early (the file is still closed cleanly).
     timeout:    give up waiting for reports after this many seconds (None: never).

@@ -93,7 +93,7 @@ def test_a_normal_writer_needs_no_stand_in(tmp_path):
     wt.start()
     _fill(buf, report, 200)
     log = _finish(mw, wt, tmp_path / "w.mcap")
-    assert wt.stats() == {"priority": "normal", "rescued": 0}
+    assert wt.stats() == {"priority": "normal", "rescued": 0, "stand_ins": 0}
     assert sum(log.counts.values()) == 201
 
 
