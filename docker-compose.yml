@@ -2,8 +2,7 @@
 # other by service name.
 # Every nashnet process is a Zenoh peer that dials the router; gossip scouting then
 # links the peers directly (multicast is off).
-#   docker compose up                          # everything, logs interleaved; Ctrl-C when done
-#   docker compose run --rm coordinator        # the others in the background, the summary, the
+#   docker compose up --exit-code-from coordinator   # everything, logs interleaved; returns the
 #                                              # run's exit code (0: every count added up)
 #   docker compose down
 # The MCAP goes to ./runs/demo.mcap (`nashnet replay --check` reads it). The image is built
@@ -30,7 +29,7 @@ services:
 
   recorder:
     <<: *nashnet
-    command: ["recorder", "--out", "/runs/demo.mcap", "--players", "5", "--expect", "jammer", "--feed", "tap", "-l", "tcp/recorder:7449", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["recorder", "--out", "/runs/demo.mcap", "--players", "5", "--exit-with-coordinator", "--expect", "jammer", "--feed", "tap", "-l", "tcp/recorder:7449", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_RUN: "demo"
       NASHNET_SCENARIO: "/app/scenarios/energy.toml"
@@ -41,7 +40,7 @@ services:
 
   jammer:
     <<: *nashnet
-    command: ["jammer", "--tap", "--peers", "player/1,player/2,player/3,player/4,player/5,recorder", "-l", "tcp/jammer:7448", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["jammer", "--tap", "--exit-with-coordinator", "--peers", "player/1,player/2,player/3,player/4,player/5,recorder", "-l", "tcp/jammer:7448", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_RUN: "demo"
       NASHNET_SCENARIO: "/app/scenarios/energy.toml"
@@ -51,7 +50,7 @@ services:
 
   player1:
     <<: *nashnet
-    command: ["player", "-l", "tcp/player1:7451", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["player", "--exit-with-coordinator", "-l", "tcp/player1:7451", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_ID: "1"
       NASHNET_PEERS: "jammer,recorder,player/2,player/5"
@@ -63,7 +62,7 @@ services:
 
   player2:
     <<: *nashnet
-    command: ["player", "-l", "tcp/player2:7452", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["player", "--exit-with-coordinator", "-l", "tcp/player2:7452", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_ID: "2"
       NASHNET_PEERS: "jammer,recorder,player/1,player/3"
@@ -75,7 +74,7 @@ services:
 
   player3:
     <<: *nashnet
-    command: ["player", "-l", "tcp/player3:7453", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["player", "--exit-with-coordinator", "-l", "tcp/player3:7453", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_ID: "3"
       NASHNET_PEERS: "jammer,recorder,player/2,player/4"
@@ -87,7 +86,7 @@ services:
 
   player4:
     <<: *nashnet
-    command: ["player", "-l", "tcp/player4:7454", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["player", "--exit-with-coordinator", "-l", "tcp/player4:7454", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_ID: "4"
       NASHNET_PEERS: "jammer,recorder,player/3,player/5"
@@ -99,7 +98,7 @@ services:
 
   player5:
     <<: *nashnet
-    command: ["player", "-l", "tcp/player5:7455", "-e", "tcp/router:7447", "--no-multicast-scouting"]
+    command: ["player", "--exit-with-coordinator", "-l", "tcp/player5:7455", "-e", "tcp/router:7447", "--no-multicast-scouting"]
     environment:
       NASHNET_ID: "5"
       NASHNET_PEERS: "jammer,recorder,player/1,player/4"

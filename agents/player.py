@@ -572,7 +572,7 @@ async def _amain(args) -> int:
     session = open_session(args, sc.runtime.mode)
     role = player_role(args.id)
     try:
-        node = Node(session, keys, role)
+        node = Node(session, keys, role, exit_with_coordinator=args.exit_with_coordinator)
         player = Player(node, sc, args.id, rt.mode, rt.detection, jammer, rt.deadline_ms / 1e3,
                         rt.rate_hz, rt.staleness_ms / 1e3)
         player.declare()

@@ -329,7 +329,7 @@ async def _amain(args) -> int:
     session = open_session(args, sc.runtime.mode)
     node = None
     try:
-        node = Node(session, keys, "jammer")
+        node = Node(session, keys, "jammer", exit_with_coordinator=args.exit_with_coordinator)
         jam = Jammer(node, sc, sc.runtime.detection, tap=args.tap)
         jam.declare()
         node.announce()

@@ -667,6 +667,7 @@ def recorder_argv(run: str, out: str, expect: Sequence[str], *, connect: Sequenc
 def recorder_main(args: argparse.Namespace) -> int:
     """Run ``nashnet recorder`` with parsed ``args``; returns the exit code."""
     from nashnet.runtime.orphan import watch
+    from nashnet.runtime.node import COORDINATOR, linger_for_coordinator
     from nashnet.runtime.tuning import before_session, session_config
     from nashnet.runtime.zconf import config_from_args
 
@@ -730,39 +731,56 @@ def recorder_main(args: argparse.Namespace) -> int:
         session_config(conf)
         before_session(None)
         with door.session(conf) as session:
+            gone_event = asyncio.Event()
+
             def on_coordinator(key: str, alive: bool) -> None:  # Zenoh thread
-                if not alive:  # the coordinator failed or was stopped: nobody waits for the rest
+                if alive:
+                    coordinator_seen.append(key)
+                else:  # the coordinator failed or was stopped: nobody waits for the rest
                     coordinator_gone.append(key)
                     loop.call_soon_threadsafe(stop.set)
+                    loop.call_soon_threadsafe(gone_event.set)
 
-            watch = door.watch_alive(session, keys.alive("launcher"), on_coordinator, history=True)
+            watch = door.watch_alive(session, keys.alive(COORDINATOR), on_coordinator, history=True)
             try:
-                return await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
-                                          timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
-                                          flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
-                                          feed=args.feed, encoding=args.encoding, foxglove=fox, signer=signer)
+                res = await run_recorder(session, keys, expect, args.out, md, sink, attachments=atts, stop=stop,
+                                         timeout=args.timeout, idle_timeout=args.idle_timeout, linger=args.linger,
+                                         flush_interval=args.flush_interval, fsync=args.fsync, receive=args.receive,
+                                         feed=args.feed, encoding=args.encoding, foxglove=fox, signer=signer)
+                _print_result(res, args.json, bool(coordinator_gone))
+                if args.exit_with_coordinator and coordinator_seen and not stop.is_set():
+                    await linger_for_coordinator(gone_event)  # the coordinator exits first
+                return res
             finally:
                 watch.undeclare()
 
     coordinator_gone: list[str] = []
+    coordinator_seen: list[str] = []
 
     res = asyncio.run(go())
-    if args.json:
-        print(json.dumps(res.as_dict(), sort_keys=True))
+    if res.data.get("error"):
+        return 1
+    return 0 if not res.missing else 1
+
+
+def _print_result(res: RecorderResult, as_json: bool, coordinator_gone: bool) -> None:
+    """What the recorder prints at its end (before any --exit-with-coordinator wait: compose
+    stops following a service's output once the coordinator has exited)."""
+    if as_json:
+        print(json.dumps(res.as_dict(), sort_keys=True), flush=True)
     else:
         print(f"recorder: {res.total} messages on {len(res.counts)} keys -> {res.path} ({res.file_size} bytes) "
               f"in {res.seconds:.2f} s; stopped by {res.stopped_by}")
         if res.missing:
             print(f"  no report from: {', '.join(res.missing)}")
+        if res.live:
+            print(f"  live: {res.live}")
+        sys.stdout.flush()
     if res.missing and coordinator_gone:
         print("nashnet recorder: error: stopped: the coordinator (launcher) went away before every report "
               f"was in (missing: {', '.join(res.missing)}); the file is closed", file=sys.stderr)
-        if res.live:
-            print(f"  live: {res.live}")
     if res.data.get("error"):
         print(f"nashnet recorder: writer failed: {res.data['error']}", file=sys.stderr)
-        return 1
-    return 0 if not res.missing else 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:

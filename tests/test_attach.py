@@ -25,15 +25,16 @@ def peers_of_player(sc, i: int, record: bool = True) -> str:
     return ",".join(["jammer"] + (["recorder"] if record else []) + [player_role(j + 1) for j in nb])
 
 
-def start_participants(procs: Procs, sc, scen, run_id: str, seed: int, mcap=None) -> None:
-    """The recorder (if ``mcap``), the jammer and every player, each dialling the seed."""
+def start_participants(procs: Procs, sc, scen, run_id: str, seed: int, mcap=None, extra=()) -> None:
+    """The recorder (if ``mcap``), the jammer and every player, each dialling the seed;
+    ``extra``: flags every one of them gets."""
     N = sc.N
     rec_port, jam_port, *player_ports = free_ports(2 + N)
 
     def zflags(port):
         return ["-l", loopback_endpoint(port), "-e", loopback_endpoint(seed), "--no-multicast-scouting"]
 
-    common = ["--scenario", str(scen), "--run", run_id, "--json", "--start-timeout", "30"]
+    common = ["--scenario", str(scen), "--run", run_id, "--json", "--start-timeout", "30", *extra]
     players = [player_role(i) for i in range(1, N + 1)]
     if mcap is not None:
         procs.start("recorder", [*NASHNET, "recorder", *common, "--out", str(mcap), "--players", str(N),
@@ -197,3 +198,34 @@ def test_a_killed_participant_fails_the_run_and_every_other_process_exits(tmp_pa
     assert "coordinator (launcher) went away" in procs.stderr("recorder"), procs.stderr("recorder")
     from nashnet.recorder.mcap_log import read_log
     assert read_log(mcap).closed_cleanly
+
+
+@pytest.mark.net
+def test_with_exit_with_coordinator_the_coordinator_exits_first_and_everyone_with_0(tmp_path):
+    """What `docker compose up --exit-code-from coordinator` needs: the first process to exit is
+    the coordinator, with the run's code, and then every participant, with 0 (within the grace
+    after the coordinator's token went)."""
+    from nashnet.runtime.node import COORDINATOR_GRACE_S
+
+    sc, scen = short_energy(tmp_path, duration=4.0)
+    run_id = f"exitw-{os.getpid()}-{secrets.token_hex(3)}"
+    (seed,) = free_ports(1)
+    procs = Procs(tmp_path)
+    exited: dict[str, float] = {}
+
+    def note():
+        for n, p in procs.procs.items():
+            if n not in exited and p.poll() is not None:
+                exited[n] = time.monotonic()
+    try:
+        start_participants(procs, sc, scen, run_id, seed, tmp_path / "x.mcap", extra=["--exit-with-coordinator"])
+        procs.start("coordinator", coordinator(scen, run_id, seed, tmp_path / "runs"))
+        codes = procs.wait(list(procs.procs), timeout=90, poll=note)
+        note()
+    finally:
+        procs.stop_all()
+    assert codes == {name: 0 for name in procs.procs}, procs.logs()
+    first = min(exited, key=exited.get)
+    assert first == "coordinator", (sorted(exited.items(), key=lambda kv: kv[1]), procs.logs())
+    last = max(exited.values())
+    assert last - exited["coordinator"] < COORDINATOR_GRACE_S + 10, procs.logs()

@@ -214,10 +214,10 @@ def test_compose_run_equals_the_simulator(docker):
             svc["command"] = [*svc["command"], "--json"]
     proj = docker.project("run", svcs)
     try:
-        with timed("up"):
-            proj("up", "-d", "--no-build", timeout=300)
-        with timed("run"):
-            code = proj.wait("coordinator", timeout=300)
+        with timed("up, the run"):  # in front, as docs/containers.md says: up returns the run's exit code
+            up = proj("up", "--no-build", "--no-color", "--exit-code-from", "coordinator", timeout=400, check=False)
+        assert up.returncode == 0, (up.stdout[-3000:], up.stderr[-3000:])
+        code = proj.wait("coordinator", timeout=60)
         out = {}
         for name in svcs:
             if name == "router":
@@ -279,5 +279,13 @@ def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_pat
         assert code != 0, (stdout, stderr)
         assert "player/3" in stdout + stderr, (stdout, stderr)
         assert elapsed < 20, f"the coordinator took {elapsed:.1f} s to fail"  # ~2-3 s; lenient for a loaded machine
+        # and nobody is left waiting: every other service stops once the coordinator has gone
+        for svc in secure["services"]:
+            if svc in ("coordinator", "player3"):
+                continue
+            assert proj.wait(svc, timeout=30) != 0, svc
+            out, err = proj.logs(svc)
+            assert "coordinator (launcher) went away" in out + err, (svc, out, err)
+        TIMINGS["kill to every container exited"] = time.monotonic() - t0
     finally:
         proj.down()

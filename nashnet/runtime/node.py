@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import signal
 import sys
 import threading
 import time
@@ -19,6 +20,8 @@ from . import door, tuning, zconf
 
 
 COORDINATOR = "launcher"  # the role whose liveliness token says the run is still coordinated
+COORDINATOR_LINGER_S = 60.0  # --exit-with-coordinator: the longest a participant stays after its report
+COORDINATOR_GRACE_S = 5.0  # ... and how long after the coordinator's token went
 
 
 def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
@@ -31,7 +34,38 @@ def add_common_args(p: argparse.ArgumentParser, role_help: str) -> None:
     p.add_argument("--start-timeout", type=float, default=settings.get().start_timeout,
                    help="seconds to wait for every participant and the start signal")
     p.add_argument("--json", action="store_true", help="print the final report as one JSON object")
+    add_exit_with_coordinator(p)
     zconf.add_zenoh_args(p)
+
+
+def add_exit_with_coordinator(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--exit-with-coordinator", action="store_true",
+                   help="after this process's report, stay until the coordinator has gone (at most "
+                        f"{COORDINATOR_LINGER_S:g} s), so that it exits first: what `docker compose up "
+                        "--exit-code-from coordinator` needs to return the run's exit code")
+
+
+async def linger_for_coordinator(gone: asyncio.Event) -> None:
+    """After the report: stay until the coordinator's token has gone (``gone``) and then for
+    COORDINATOR_GRACE_S more (its process exits a little after its session closes), so that it
+    exits first; a SIGTERM (compose stopping the others once the coordinator exited) ends the
+    wait at once, and this process, done, exits 0. At most COORDINATOR_LINGER_S in all."""
+    loop = asyncio.get_running_loop()
+    term = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            loop.add_signal_handler(sig, term.set)
+        except (NotImplementedError, RuntimeError, ValueError):  # not the main thread, or no such signal
+            pass
+    deadline = loop.time() + COORDINATOR_LINGER_S
+    waits = [asyncio.ensure_future(gone.wait()), asyncio.ensure_future(term.wait())]
+    try:
+        await asyncio.wait(waits, timeout=COORDINATOR_LINGER_S, return_when=asyncio.FIRST_COMPLETED)
+        if gone.is_set() and not term.is_set():
+            await asyncio.wait([waits[1]], timeout=max(0.0, min(COORDINATOR_GRACE_S, deadline - loop.time())))
+    finally:
+        for w in waits:
+            w.cancel()
 
 
 def open_session(args, mode: str | None = None) -> door.Session:
@@ -49,8 +83,9 @@ def open_session(args, mode: str | None = None) -> door.Session:
 class Node:
     """One participant: session, keys, liveliness token, start barrier, report."""
 
-    def __init__(self, session: door.Session, keys: Keys, role: str):
+    def __init__(self, session: door.Session, keys: Keys, role: str, *, exit_with_coordinator: bool = False):
         self.session, self.keys, self.role = session, keys, role
+        self.exit_with_coordinator = exit_with_coordinator  # after the report, stay until it is gone
         self.loop = asyncio.get_running_loop()
         self.rejected = wire.RejectCounter()
         self._subs, self._pubs = [], {}
@@ -61,6 +96,8 @@ class Node:
         self._main = asyncio.current_task()  # what stops when the coordinator goes away
         self.reported = False
         self.abandoned: str | None = None  # why this participant stopped before its end
+        self._coordinator_seen = False
+        self._coordinator_gone = asyncio.Event()
 
     # --- plumbing -----------------------------------------------------------------------
     def subscribe(self, key: str, handler) -> None:
@@ -135,11 +172,17 @@ class Node:
                                            history=True))
 
     def _on_coordinator(self, key: str, alive: bool) -> None:  # Zenoh thread
-        if not alive:
-            try:
-                self.loop.call_soon_threadsafe(self._abandon)
-            except RuntimeError:  # loop closed: we are done anyway
-                pass
+        try:
+            self.loop.call_soon_threadsafe(self._coordinator_change, alive)
+        except RuntimeError:  # loop closed: we are done anyway
+            pass
+
+    def _coordinator_change(self, alive: bool) -> None:
+        if alive:
+            self._coordinator_seen = True
+        else:
+            self._coordinator_gone.set()
+            self._abandon()
 
     def _abandon(self) -> None:
         """The coordinator (``nashnet run``, the launcher) went away: it failed, was stopped or
@@ -216,6 +259,8 @@ class Node:
         self.report(data)
         await asyncio.sleep(0.2)  # closing the session at once could drop the report
         print_report(self.role, data, as_json)
+        if self.exit_with_coordinator and self._coordinator_seen:
+            await linger_for_coordinator(self._coordinator_gone)
         self.close()
 
     def fail(self, error: str) -> None:
