@@ -289,3 +289,30 @@ def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_pat
         TIMINGS["kill to every container exited"] = time.monotonic() - t0
     finally:
         proj.down()
+
+
+def test_up_in_front_returns_non_zero_when_a_player_container_is_killed(docker):
+    """`docker-compose up --exit-code-from coordinator`, as docs/containers.md says to run it:
+    a killed player makes `up` return, non-zero, within seconds (not after any timeout)."""
+    proj = docker.project("upkill", services())
+    mcap = proj.runs / "demo.mcap"
+    up = subprocess.Popen([*proj.base, "up", "--no-build", "--no-color", "--exit-code-from", "coordinator"],
+                          cwd=proj.dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # until player 3's estimates are in the MCAP
+            assert time.monotonic() < deadline and up.poll() is None, "the run never stepped"
+            if mcap.exists() and any(t == "nashnet/demo/out/3" for t, *_ in read_log(mcap).messages):
+                break
+            time.sleep(0.5)
+        sh(["docker", "kill", proj.cid("player3")], 60)
+        t0 = time.monotonic()
+        out, _ = up.communicate(timeout=120)
+        TIMINGS["kill to up returned"] = elapsed = time.monotonic() - t0
+        assert up.returncode != 0, out[-3000:]
+        assert elapsed < 30, f"up took {elapsed:.1f} s to return"
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
+        proj.down()
