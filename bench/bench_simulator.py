@@ -69,9 +69,47 @@ def lean_loop(sc, steps: int):
     return X, err
 
 
+def lean_slots(sc, steps: int):
+    """The leaner reference (issue 20): the same step, the in-edges gathered one in-degree slot
+    at a time (one ``X[S[:, s]]`` per slot, zero-weight padding) instead of one 3-D gather."""
+    g, G, law = sc.game, sc.graph, sc.law
+    N = g.N
+    rcv, snd = G.edges[:, 0], G.edges[:, 1]
+    D = int(np.bincount(rcv, minlength=N).max())
+    S = np.tile(np.arange(N)[:, None], (1, D))
+    W = np.zeros((N, D))
+    fill = np.zeros(N, int)
+    for i, j in zip(rcv, snd):
+        S[i, fill[i]], W[i, fill[i]] = j, law.kappa * G.A[i, j]
+        fill[i] += 1
+    Wsum = W.sum(axis=1)[:, None]
+    cols = [S[:, s].copy() for s in range(D)]
+    ws = [W[:, s, None].copy() for s in range(D)]
+    a, b, c, d = g.a, g.b, g.c, g.d
+    X, xs, h = np.array(sc.X0, float), sc.x_star, law.h
+    idx = np.arange(N)
+    err = np.empty(steps + 1)
+    denom = np.sqrt(N) * np.linalg.norm(xs)
+    for k in range(steps + 1):
+        err[k] = np.linalg.norm(X - xs) / denom
+        if k == steps:
+            break
+        e = ws[0] * X[cols[0]]
+        for s in range(1, D):
+            e += ws[s] * X[cols[s]]
+        e -= Wsum * X
+        own = X[idx, idx]
+        e[idx, idx] -= 2 * a * (own - b) + c * X.sum(axis=1) + d + c * own
+        X = X + h * e
+    return X, err
+
+
 def versus_lean(steps: int, rounds: int) -> None:
     print(f"\nnashnet.simulate against the lean loop, energy game, no attacks, {steps} steps, {rounds} rounds")
-    print(f"{'N':>4} {'lean s':>8} {'simulate s':>11} {'ratio':>6} {'+ baselines s':>14} {'ratio':>6}  max |diff|")
+    print("lean: one 3-D gather of the in-edges; slots: one gather per in-degree slot (the leaner); ratios "
+          "are simulate's time over each")
+    print(f"{'N':>4} {'lean s':>8} {'slots s':>8} {'simulate s':>11} {'x lean':>7} {'x slots':>8} "
+          f"{'+ baselines s':>14} {'x slots':>8}  max |diff|")
     for N in (5, 100):
         sc = scenario(N, steps, attack=False)
         sc.x_star
@@ -81,14 +119,19 @@ def versus_lean(steps: int, rounds: int) -> None:
             X, _ = lean_loop(sc, steps)
             tl = time.perf_counter() - t
             t = time.perf_counter()
+            X2, _ = lean_slots(sc, steps)
+            tq = time.perf_counter() - t
+            assert np.max(np.abs(X2 - X)) < 1e-9
+            t = time.perf_counter()
             res = nashnet.simulate(sc)
             ts = time.perf_counter() - t
             t = time.perf_counter()
             nashnet.simulate(sc, compare_baseline=True)
             tb = time.perf_counter() - t
-            rows.append((tl, ts, tb, float(np.max(np.abs(X - np.asarray(res.final_estimates))))))
-        for tl, ts, tb, diff in rows:
-            print(f"{N:>4} {tl:>8.3f} {ts:>11.3f} {ts / tl:>6.2f} {tb:>14.3f} {tb / tl:>6.2f}  {diff:.1e}")
+            rows.append((tl, tq, ts, tb, float(np.max(np.abs(X - np.asarray(res.final_estimates))))))
+        for tl, tq, ts, tb, diff in rows:
+            print(f"{N:>4} {tl:>8.3f} {tq:>8.3f} {ts:>11.3f} {ts / tl:>7.2f} {ts / tq:>8.2f} {tb:>14.3f} "
+                  f"{tb / tq:>8.2f}  {diff:.1e}")
 
 
 def main():

@@ -347,6 +347,11 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     pavel = law.kind == "pavel"  # unit weights on the graph that exists: c = 1 where up, 0 where denied
     KW[rcv, pos] = 1.0 if pavel else law.kappa * graph.A[rcv, snd]
     kwsum = KW.sum(axis=1)
+    # the normal law's steps (no denied pair, nothing held): one gather per slot, which is
+    # faster than X[S] at large N, and adds the slots in the same order as .sum(axis=1)
+    slot_rows = [S[:, s].copy() for s in range(D)]
+    slot_w = [KW[:, s, None].copy() for s in range(D)]
+    kwsum_col = kwsum[:, None]
     owner, cols = game.owner, np.arange(game.n)
     h = law.h
     X = np.array(X0, float)
@@ -379,6 +384,16 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
             si += 1
         if k == steps:
             break
+        if not some[k] and not hold:
+            e = slot_w[0] * X[slot_rows[0]]
+            for s in range(1, D):
+                e += slot_w[s] * X[slot_rows[s]]
+            e -= kwsum_col * X
+            e[owner, cols] -= game.partials(X)
+            X = X + h * e
+            if progress is not None and k % report_every == 0:
+                progress(k, steps, err[k])
+            continue
         Xs = X[S]
         c, csum = KW, kwsum
         if some[k]:
