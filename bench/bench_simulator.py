@@ -39,19 +39,26 @@ def bench(N: int, steps: int, kind: str = "resilient") -> dict:
             "final_error": res.relative_error}
 
 
-def lean_loop(sc, steps: int):
-    """The reference: the energy game's step with no attacks and nothing else. In-edges are
-    gathered per receiver into max-in-degree slots with zero-weight padding; no reduceat."""
-    g, G, law = sc.game, sc.graph, sc.law
-    N = g.N
+def _slots(sc):
+    """(N, D, S, W): receiver i's in-edges in D = max in-degree slots, S the senders (padding:
+    i itself), W the weights kappa a_ij (padding: 0)."""
+    G, N = sc.graph, sc.game.N
     rcv, snd = G.edges[:, 0], G.edges[:, 1]
     D = int(np.bincount(rcv, minlength=N).max())
     S = np.tile(np.arange(N)[:, None], (1, D))
     W = np.zeros((N, D))
     fill = np.zeros(N, int)
     for i, j in zip(rcv, snd):
-        S[i, fill[i]], W[i, fill[i]] = j, law.kappa * G.A[i, j]
+        S[i, fill[i]], W[i, fill[i]] = j, sc.law.kappa * G.A[i, j]
         fill[i] += 1
+    return N, D, S, W
+
+
+def lean_loop(sc, steps: int):
+    """The reference: the energy game's step with no attacks and nothing else. In-edges are
+    gathered per receiver into max-in-degree slots with zero-weight padding; no reduceat."""
+    g, law = sc.game, sc.law
+    N, D, S, W = _slots(sc)
     Wsum, W3 = W.sum(axis=1)[:, None], W[:, :, None]
     a, b, c, d = g.a, g.b, g.c, g.d
     X, xs, h = np.array(sc.X0, float), sc.x_star, law.h
@@ -72,16 +79,8 @@ def lean_loop(sc, steps: int):
 def lean_slots(sc, steps: int):
     """The leaner reference (issue 20): the same step, the in-edges gathered one in-degree slot
     at a time (one ``X[S[:, s]]`` per slot, zero-weight padding) instead of one 3-D gather."""
-    g, G, law = sc.game, sc.graph, sc.law
-    N = g.N
-    rcv, snd = G.edges[:, 0], G.edges[:, 1]
-    D = int(np.bincount(rcv, minlength=N).max())
-    S = np.tile(np.arange(N)[:, None], (1, D))
-    W = np.zeros((N, D))
-    fill = np.zeros(N, int)
-    for i, j in zip(rcv, snd):
-        S[i, fill[i]], W[i, fill[i]] = j, law.kappa * G.A[i, j]
-        fill[i] += 1
+    g, law = sc.game, sc.law
+    N, D, S, W = _slots(sc)
     Wsum = W.sum(axis=1)[:, None]
     cols = [S[:, s].copy() for s in range(D)]
     ws = [W[:, s, None].copy() for s in range(D)]

@@ -263,6 +263,29 @@ def _uint_at(data: bytes, p: int) -> tuple[int, int] | None:
     return None
 
 
+def _head_at(data: bytes, p: int, who: bytes) -> tuple | None:
+    """(run JSON, stamp, the ``who`` index, k, offset after k) of the fields every est and bundle
+    start with after their map header and kind: run, stamp (a clock's: beyond 32 bits), ``who``
+    (``from`` or ``to``, a player index: a fixint), k."""
+    got = _run_at(data, p)
+    if got is None:
+        return None
+    runj, p = got
+    if data[p:p + 7] != b"\xa5stamp\xcf":
+        return None
+    st = _U64(data, p + 7)[0]
+    q = p + 15 + len(who)
+    if st <= 0xFFFFFFFF or data[p + 15:q] != who:
+        return None
+    idx = data[q]
+    if idx > 0x7F or data[q + 1:q + 3] != b"\xa1k":
+        return None
+    got = _uint_at(data, q + 3)
+    if got is None:
+        return None
+    return runj, st, idx, got[0], got[1]
+
+
 _EST_HEAD = b"\x8a\xa1v\x01\xa4kind\xa3est\xa3run"
 _EST_MID = b'","stamp":'
 
@@ -273,22 +296,10 @@ def _est_fast(data: bytes) -> bytes | None:
     try:
         if not data.startswith(_EST_HEAD):
             return None
-        got = _run_at(data, 17)
+        got = _head_at(data, 17, b"\xa4from")
         if got is None:
             return None
-        runj, p = got
-        if data[p:p + 7] != b"\xa5stamp\xcf":
-            return None
-        st = _U64(data, p + 7)[0]
-        if st <= 0xFFFFFFFF or data[p + 15:p + 20] != b"\xa4from":
-            return None
-        src = data[p + 20]
-        if src > 0x7F or data[p + 21:p + 23] != b"\xa1k":
-            return None
-        got = _uint_at(data, p + 23)
-        if got is None:
-            return None
-        k, p = got
+        runj, st, src, k, p = got
         if data[p:p + 3] != b"\xa1t\xcb":
             return None
         t = _F64(data, p + 3)[0]
@@ -380,22 +391,10 @@ def _bundle_fast(data: bytes) -> tuple | None:
         head = data[0]
         if head not in (0x88, 0x89) or data[1:20] != _BUNDLE_HEAD:
             return None
-        got = _run_at(data, 20)
+        got = _head_at(data, 20, b"\xa2to")
         if got is None:
             return None
-        runj, p = got
-        if data[p:p + 7] != b"\xa5stamp\xcf":
-            return None
-        st = _U64(data, p + 7)[0]
-        if st <= 0xFFFFFFFF or data[p + 15:p + 18] != b"\xa2to":
-            return None
-        to = data[p + 18]
-        if to > 0x7F or data[p + 19:p + 21] != b"\xa1k":
-            return None
-        got = _uint_at(data, p + 21)
-        if got is None:
-            return None
-        k, p = got
+        runj, st, to, k, p = got
         atk = None
         if data[p:p + 4] == b"\xa3atk" and data[p + 4] in (0xC2, 0xC3):
             atk, p = data[p + 4] == 0xC3, p + 5
