@@ -212,6 +212,178 @@ def _progress_line(label, k, steps, err, denied, enabled):
     sys.stderr.flush()
 
 
+class _Hearing:
+    """What the coordinator hears during a run: reports, progress, attack events and liveliness,
+    each handed from Zenoh's thread to the loop, and what that says about the run."""
+
+    def __init__(self, sc: Scenario, run_id: str, keys: Keys, roles: list[str]):
+        self.sc, self.run_id, self.keys, self.roles = sc, run_id, keys, roles
+        self.loop = asyncio.get_running_loop()
+        self.progress = ErrorTracker(sc.x_star, sc.N, sc.steps)
+        self.first_reports = checks.Reports()
+        self.reports = self.first_reports.first  # role -> its first report; later ones are counted, not used
+        self.rejected = wire.RejectCounter()
+        self.jam_denied = 0  # edges denied now, by the jammer's on/off events
+        self.all_in = asyncio.Event()
+        self.gone: dict[str, float] = {}  # role -> when its liveliness token went away
+        self._alive_key = {keys.alive(r): r for r in roles}
+        self.subs: list = []
+
+    def listen(self, session) -> None:
+        keys, on_loop = self.keys, self._on_loop
+        self.subs += [door.subscribe(session, keys.report_any(), on_loop(self._on_report)),
+                      door.subscribe(session, keys.status_any(), on_loop(self._on_status)),
+                      door.subscribe(session, f"{keys.prefix}/jam/*/*", on_loop(self._on_attack)),
+                      door.watch_alive(session, keys.alive_any(), self._on_alive)]
+
+    def close(self) -> None:
+        for s in self.subs:
+            try:
+                s.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _on_loop(self, fn):
+        call = self.loop.call_soon_threadsafe
+
+        def cb(key, payload):  # Zenoh thread
+            try:
+                call(fn, key, payload)
+            except RuntimeError:  # loop closed
+                pass
+        return cb
+
+    def _on_status(self, key, payload):  # progress only: x(k) of each player every steps/50
+        rec = wire.safe_decode(payload, self.rejected, run=self.run_id, key=key)
+        x = rec.data.get("x") if isinstance(rec, wire.Status) and rec.role.startswith("player/") else None
+        if type(x) is list and len(x) == self.sc.game.n and all(type(v) is float for v in x):
+            self.progress.add(rec.k, np.asarray(x))
+
+    def _on_report(self, key, payload):
+        rec = wire.safe_decode(payload, self.rejected, run=self.run_id, key=key)
+        if isinstance(rec, wire.Report) and self.first_reports.add(rec.role, rec.data):
+            if all(r in self.reports for r in self.roles):
+                self.all_in.set()
+
+    def _on_alive(self, key, alive):  # Zenoh thread
+        # a participant that goes away before its report has died (or was stopped)
+        role = self._alive_key.get(key)
+        if role is not None and not alive:
+            self.loop.call_soon_threadsafe(self.gone.setdefault, role, time.monotonic())
+
+    def _on_attack(self, key, payload):
+        rec = wire.safe_decode(payload, self.rejected, run=self.run_id, key=key)
+        if isinstance(rec, wire.AttackEvent):
+            self.jam_denied += 1 if rec.on else -1
+
+    def failure(self) -> str | None:
+        """Why the run has failed by what was heard, or None."""
+        gave_up = [(r, d["error"]) for r, d in self.reports.items() if d.get("error")]
+        if gave_up:
+            return f"{gave_up[0][0]} gave up: {gave_up[0][1]}"
+        vanished = [r for r, t in self.gone.items() if r not in self.reports and time.monotonic() - t > 2.0]
+        if vanished:  # 2 s of grace: its report may still be in flight
+            return (f"{vanished[0]} went away (its liveliness token was dropped) before it "
+                    f"reported: it crashed or was stopped; see its own output")
+        return None
+
+
+def _spawn_all(sc: Scenario, children: Children, *, run_id: str, scen_file: Path, roles: list[str],
+               all_roles: list[str], ports: list[int], seed: str, record: bool, rerun: str,
+               mcap_path: Path | None, timeout: float, python: str) -> None:
+    """The recorder, the jammer and the players, each a child process. Links follow the run's
+    topology (zconf.local_links): each child dials the launcher and whom it talks to, and connects
+    to nobody gossip tells it of; NASHNET_LINKS=mesh: every child links to every other. Scouting
+    delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness barrier is what
+    tells a participant that its peers are there."""
+    N, rt = sc.N, sc.runtime
+    mesh = zconf.links_layout() == "mesh"
+    nbrs = {player_role(i + 1): [player_role(j + 1) for j in set(sc.graph.in_neighbours(i).tolist())
+                                 | set(sc.graph.out_neighbours(i).tolist())] for i in range(N)}
+    dials = zconf.local_links(nbrs, rt.jammer, record)
+    port_of = dict(zip(all_roles, ports[1:]))
+
+    def zargs(role):
+        eps = [seed] + ([] if mesh else [zconf.loopback_endpoint(port_of[r]) for r in dials[role]])
+        return ["-m", "peer", "-l", zconf.loopback_endpoint(port_of[role]), *[a for e in eps for a in ("-e", e)],
+                "--no-multicast-scouting", "--cfg", "scouting/delay:0",
+                *([] if mesh else ["--cfg", zconf.NO_AUTOCONNECT, "--cfg", zconf.FAST_RETRY])]
+    base = [python, "-m", "nashnet.runtime.child"]  # `nashnet <cmd>` without the whole CLI's imports
+    common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # a recorded run's jammer mirrors the hot traffic to the recorder in batches (one put per
+    # 20 ms instead of a second destination for every put); NASHNET_RECORD_FEED=direct: the A/B
+    tap = record and rt.jammer and settings.get().record_feed == "tap"
+    if record:
+        children.spawn("recorder", base + ["recorder", *common, "--out", str(mcap_path), "--rerun", rerun,
+                                           "--feed", "tap" if tap else "direct",
+                                           *[a for r in roles for a in ("--expect", r)], *zargs("recorder")], env)
+    # who waits for whom before step 0: everyone it sends to must be known to it
+    rec_role = ["recorder"] if record else []
+    if rt.jammer:
+        peers = ",".join([player_role(i) for i in range(1, N + 1)] + rec_role)
+        children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *(["--tap"] if tap else []),
+                                         *zargs("jammer")], env)
+    for i in range(1, N + 1):
+        nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
+        peers = ",".join((["jammer"] if rt.jammer else []) + rec_role + [player_role(j + 1) for j in nb])
+        children.spawn(player_role(i), base + ["player", *common, "--id", str(i), "--peers", peers,
+                                               *zargs(player_role(i))], env)
+
+
+async def _barrier(session, keys: Keys, roles: list[str], children: Children, timeout: float) -> None:
+    """Every participant's liveliness token (a child that exits meanwhile fails the run)."""
+    barrier = asyncio.ensure_future(wait_for_roles(session, keys, roles, timeout))
+    while not barrier.done():
+        await asyncio.sleep(0.05)
+        dead = {r: c for r, c in children.poll().items() if c is not None}
+        if dead:
+            barrier.cancel()
+            r, c = next(iter(dead.items()))
+            raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
+    barrier.result()
+
+
+async def _watch(sc: Scenario, hearing: _Hearing, children: Children, say_start, *, timeout: float,
+                 progress: bool, label: str) -> int:
+    """From the start to the last report: progress, failures heard, child exits, the overall
+    timeout; the start said again to a child that missed it. Returns how often it was said."""
+    steps, rt = sc.steps, sc.runtime
+    show = progress and sys.stderr.isatty()
+    deadline = time.monotonic() + timeout + (steps / rt.rate_hz if rt.mode == "realtime" else 0)
+    t_go, resent, start_count = time.perf_counter(), 0.0, 1
+    while not hearing.all_in.is_set():
+        await asyncio.sleep(0.1)
+        k, err = hearing.progress.latest()
+        _progress_line(label, k, steps, err, max(hearing.jam_denied, 0), show)
+        why = hearing.failure()
+        if why:
+            raise RuntimeError(why)
+        status = children.poll()
+        failed = {r: c for r, c in status.items() if c not in (None, 0)}
+        if failed:
+            r, c = next(iter(failed.items()))
+            raise RuntimeError(f"{r} exited with code {c}: {children.tail(r)}")
+        if status and all(c == 0 for c in status.values()):
+            # each child sent its report before it exited, but a loaded launcher may still
+            # have it queued behind thousands of estimates: wait for it, not a fixed time
+            try:
+                await asyncio.wait_for(hearing.all_in.wait(), REPORT_GRACE_S)
+            except asyncio.TimeoutError:
+                pass
+            break
+        if k is None and time.monotonic() - resent > 1.0 and time.perf_counter() - t_go > 1.0:
+            say_start()  # a child that joined the barrier late missed the start: say it again
+            start_count += 1
+            resent = time.monotonic()
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"run did not finish within {timeout:g} s; "
+                               f"still running: {[r for r, c in status.items() if c is None]}")
+    if show:
+        sys.stderr.write("\r\x1b[K")
+    return start_count
+
+
 async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, rerun: str,
                      tol: float, timeout: float, progress: bool, label: str, python: str,
                      attach: bool = False, zenoh_config=None, seed_port: int | None = None,
@@ -219,8 +391,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     """Spawn and coordinate a run, or (``attach``) only coordinate processes started
     elsewhere -- containers, other hosts -- over the given Zenoh config."""
     launch_ns = time.time_ns()
-    N, steps = sc.N, sc.steps
-    rt = sc.runtime
+    N, steps, rt = sc.N, sc.steps, sc.runtime
     keys = Keys(run_id, N)
     scen_file = _scenario_file(sc, run_dir)
     roles = [player_role(i) for i in range(1, N + 1)] + (["jammer"] if rt.jammer else [])
@@ -239,149 +410,23 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     children = Children(run_dir, prefix="" if sc.law.kind == "resilient" else f"{sc.law.kind}-")
     children.creds = creds
     mcap_path = run_dir / f"{sc.name}-{sc.law.kind}.mcap" if record else None
-    tracker = ErrorTracker(sc.x_star, N, steps)
-    progress_tracker = ErrorTracker(sc.x_star, N, steps)
-    first_reports = checks.Reports()
-    reports = first_reports.first  # role -> its first report; later ones are counted, not used
-    rejected = wire.RejectCounter()
-    jam_denied = {"now": 0}
-    loop = asyncio.get_running_loop()
-    all_in = asyncio.Event()
-    gone: dict[str, float] = {}  # role -> when its liveliness token went away
-    alive_key = {keys.alive(r): r for r in all_roles}
-    subs = []
+    hearing = _Hearing(sc, run_id, keys, all_roles)
+    reports = hearing.reports
     try:
-        def on_status(key, payload):  # progress only: x(k) of each player every steps/50
-            rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
-            x = rec.data.get("x") if isinstance(rec, wire.Status) and rec.role.startswith("player/") else None
-            if type(x) is list and len(x) == sc.game.n and all(type(v) is float for v in x):
-                progress_tracker.add(rec.k, np.asarray(x))
-
-        def on_report(key, payload):
-            rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
-            if isinstance(rec, wire.Report) and first_reports.add(rec.role, rec.data):
-                if all(r in reports for r in all_roles):
-                    all_in.set()
-
-        def on_alive(key, alive):
-            # a participant that goes away before its report has died (or was stopped)
-            role = alive_key.get(key)
-            if role is not None and not alive:
-                loop.call_soon_threadsafe(gone.setdefault, role, time.monotonic())
-
-        def on_attack(key, payload):
-            rec = wire.safe_decode(payload, rejected, run=run_id, key=key)
-            if isinstance(rec, wire.AttackEvent):
-                jam_denied["now"] += 1 if rec.on else -1
-
-        def threadsafe(fn):
-            def cb(key, payload):
-                try:
-                    loop.call_soon_threadsafe(fn, key, payload)
-                except RuntimeError:
-                    pass
-            return cb
-
-        subs.append(door.subscribe(session, keys.report_any(), threadsafe(on_report)))
-        subs.append(door.subscribe(session, keys.status_any(), threadsafe(on_status)))
-        subs.append(door.subscribe(session, f"{keys.prefix}/jam/*/*", threadsafe(on_attack)))
-        subs.append(door.watch_alive(session, keys.alive_any(), on_alive))
-
-        # scouting/delay 0: zenoh.open would otherwise wait 500 ms for gossip; the liveliness
-        # barrier is what tells a participant that its peers are there. Links follow the run's
-        # topology (zconf.local_links): each child dials the launcher and whom it talks to, and
-        # connects to nobody gossip tells it of; NASHNET_LINKS=mesh: every child links to every other.
-        mesh = zconf.links_layout() == "mesh"
-        nbrs = {player_role(i + 1): [player_role(j + 1) for j in set(sc.graph.in_neighbours(i).tolist())
-                                     | set(sc.graph.out_neighbours(i).tolist())] for i in range(N)}
-        dials = zconf.local_links(nbrs, rt.jammer, record)
-
-        def zargs(role):
-            eps = [seed] + ([] if mesh else [zconf.loopback_endpoint(port_of[r]) for r in dials[role]])
-            return ["-m", "peer", "-l", zconf.loopback_endpoint(port_of[role]), *[a for e in eps for a in ("-e", e)],
-                    "--no-multicast-scouting", "--cfg", "scouting/delay:0",
-                    *([] if mesh else ["--cfg", zconf.NO_AUTOCONNECT, "--cfg", zconf.FAST_RETRY])]
-        base = [python, "-m", "nashnet.runtime.child"]  # `nashnet <cmd>` without the whole CLI's imports
-        common = ["--scenario", str(scen_file), "--run", run_id, "--json", "--start-timeout", str(timeout)]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        port_of = dict(zip(all_roles, ports[1:]))
-        # a recorded run's jammer mirrors the hot traffic to the recorder in batches (one put per
-        # 20 ms instead of a second destination for every put); NASHNET_RECORD_FEED=direct: the A/B
-        tap = record and rt.jammer and settings.get().record_feed == "tap"
-        if attach:
-            pass  # the participants were started elsewhere
-        elif record:
-            argv = base + ["recorder", *common, "--out", str(mcap_path), "--rerun", rerun,
-                           "--feed", "tap" if tap else "direct",
-                           *[a for r in roles for a in ("--expect", r)], *zargs("recorder")]
-            children.spawn("recorder", argv, env)
-        # who waits for whom before step 0: everyone it sends to must be known to it
-        rec_role = ["recorder"] if record else []
-        if rt.jammer and not attach:
-            peers = ",".join([player_role(i) for i in range(1, N + 1)] + rec_role)
-            children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *(["--tap"] if tap else []),
-                                             *zargs("jammer")], env)
-        for i in range(1, N + 1) if not attach else ():
-            nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
-            peers = ",".join((["jammer"] if rt.jammer else []) + rec_role + [player_role(j + 1) for j in nb])
-            children.spawn(player_role(i), base + ["player", *common, "--id", str(i), "--peers", peers,
-                                                   *zargs(player_role(i))], env)
-
-        # start barrier: every participant's token, then the shared epoch
-        barrier = asyncio.ensure_future(wait_for_roles(session, keys, all_roles, timeout))
-        while not barrier.done():
-            await asyncio.sleep(0.05)
-            dead = {r: c for r, c in children.poll().items() if c is not None}
-            if dead:
-                barrier.cancel()
-                r, c = next(iter(dead.items()))
-                raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
-        barrier.result()
+        hearing.listen(session)
+        if not attach:  # else the participants were started elsewhere
+            _spawn_all(sc, children, run_id=run_id, scen_file=scen_file, roles=roles, all_roles=all_roles,
+                       ports=ports, seed=seed, record=record, rerun=rerun, mcap_path=mcap_path,
+                       timeout=timeout, python=python)
+        await _barrier(session, keys, all_roles, children, timeout)
         epoch = time.time_ns() + 300_000_000  # 0.3 s ahead: every realtime player starts in step
-        start_data = {"steps": steps, "scenario": sc.digest(), "schedule": sc.schedule_digest(steps)}
+        start = wire.Start(run=run_id, epoch_ns=epoch, data={
+            "steps": steps, "scenario": sc.digest(), "schedule": sc.schedule_digest(steps)}).encode()
         start_pub = door.declare_block_publisher(session, keys.start())
-        start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
-        start_count = 1
+        start_pub.put(start)
         t_go = time.perf_counter()
-
-        # watch: progress, child exits, overall timeout
-        show = progress and sys.stderr.isatty()
-        deadline = time.monotonic() + timeout + (steps / rt.rate_hz if rt.mode == "realtime" else 0)
-        resent = 0.0
-        while not all_in.is_set():
-            await asyncio.sleep(0.1)
-            k, err = progress_tracker.latest()
-            _progress_line(label, k, steps, err, max(jam_denied["now"], 0), show)
-            gave_up = [(r, d["error"]) for r, d in reports.items() if d.get("error")]
-            if gave_up:
-                raise RuntimeError(f"{gave_up[0][0]} gave up: {gave_up[0][1]}")
-            vanished = [r for r, t in gone.items() if r not in reports and time.monotonic() - t > 2.0]
-            if vanished:  # 2 s of grace: its report may still be in flight
-                raise RuntimeError(f"{vanished[0]} went away (its liveliness token was dropped) before it "
-                                   f"reported: it crashed or was stopped; see its own output")
-            status = children.poll()
-            failed = {r: c for r, c in status.items() if c not in (None, 0)}
-            if failed:
-                r, c = next(iter(failed.items()))
-                raise RuntimeError(f"{r} exited with code {c}: {children.tail(r)}")
-            if status and all(c == 0 for c in status.values()):
-                # each child sent its report before it exited, but a loaded launcher may still
-                # have it queued behind thousands of estimates: wait for it, not a fixed time
-                try:
-                    await asyncio.wait_for(all_in.wait(), REPORT_GRACE_S)
-                except asyncio.TimeoutError:
-                    pass
-                break
-            if k is None and time.monotonic() - resent > 1.0 and time.perf_counter() - t_go > 1.0:
-                # a child that joined the barrier late missed the start: say it again
-                start_pub.put(wire.Start(run=run_id, epoch_ns=epoch, data=start_data).encode())
-                start_count += 1
-                resent = time.monotonic()
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"run did not finish within {timeout:g} s; "
-                                   f"still running: {[r for r, c in status.items() if c is None]}")
-        if show:
-            sys.stderr.write("\r\x1b[K")
+        start_count = await _watch(sc, hearing, children, lambda: start_pub.put(start), timeout=timeout,
+                                   progress=progress, label=label)
         # processes exit by themselves after reporting
         for role, p in children.procs.items():
             try:
@@ -399,11 +444,7 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
             raise type(exc)(f"{exc}; " + "; ".join(seen)) from None
         raise
     finally:
-        for s in subs:
-            try:
-                s.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        hearing.close()
         children.stop()
         try:
             coordinator_token.undeclare()
@@ -412,28 +453,34 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         door.close(session)
     if attach and record:
         mcap_path = reports.get("recorder", {}).get("path")
-    res = _summarise(sc, run_id, reports, codes, tracker, tol, mcap_path, wall, record, start_count)
+    res = _summarise(sc, run_id, reports, codes, ErrorTracker(sc.x_star, N, steps), tol, mcap_path, wall, record,
+                     start_count)
     res.security = "mtls+acl" if creds is not None else "insecure"
-    res.problems += first_reports.problems() + checks.jam_notice_problems(res.edges, rt.detection, rt.jammer)
+    res.problems += hearing.first_reports.problems() + checks.jam_notice_problems(res.edges, rt.detection, rt.jammer)
     res.problems += checks.security_problems(reports, insecure=creds is None)
+    _judge(res, sc, reports, tol)
+    started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
+    if started and None not in started and not attach:
+        res.startup_s = (max(started) - launch_ns) / 1e9
+    return res
+
+
+def _judge(res: RunResult, sc: Scenario, reports: dict, tol: float) -> None:
+    """The simulator's divergence rule on the error curve, a realtime run's lateness, and ok."""
     err = res.error
-    if err is not None and len(err) and math.isfinite(err[0]):  # the simulator's rule, on the curve
+    if err is not None and len(err) and math.isfinite(err[0]):
         from ..api import divergence_bound, divergence_message
 
         over = np.flatnonzero(err > divergence_bound(err[0]))  # nan (a step not seen whole) is not over
         if len(over):
             res.problems.insert(0, divergence_message(err, int(over[0]), sc.law.h))
-    late = checks.realtime_rate(reports, steps, rt.rate_hz)
+    late = checks.realtime_rate(reports, sc.steps, sc.runtime.rate_hz)
     if late and not res.relative_error < tol:  # not converged, and the machine is why it may not have
         res.problems += late
     else:
         res.notes += late  # converged all the same: said, not failed
     res.ok = not res.problems
     res.messages["rejected_by"] = checks.rejected_by(reports)
-    started = [r.get("started_ns") for role, r in reports.items() if role.startswith("player/")]
-    if started and None not in started and not attach:
-        res.startup_s = (max(started) - launch_ns) / 1e9
-    return res
 
 
 def _check_recorded(recorded: dict, reports: dict, start_count: int, tap: dict | None = None) -> list[str]:
