@@ -105,7 +105,7 @@ def main() -> None:
     ap.add_argument("--writer", action="store_true", help="only the MCAP writer, in-process, per encoding")
     ap.add_argument("--ab-env", action="append", default=[], metavar="KEY=VALUE",
                     help="one more JSON variant with this environment variable set (repeatable), e.g. "
-                         "NASHNET_RECORDER_NICE=0")
+                         "NASHNET_RECORD_PRIORITY=idle")
     a = ap.parse_args()
     if a.writer:
         res = writer_cpu(a.players, a.steps, a.rounds)

@@ -189,6 +189,7 @@ def test_a_killed_participant_fails_the_run_and_every_other_process_exits(tmp_pa
         procs.stop_all()
     assert all(c is not None for c in codes.values()), (codes, procs.logs())
     assert took < 20, f"the others took {took:.1f} s to exit"  # their stall timeout is 30 s
+    print(f"\nkill to every other process exited: {took:.1f} s")
     assert codes["coordinator"] != 0 and "player/2" in procs.stderr("coordinator"), procs.logs()
     for name in others:
         if name != "coordinator":

@@ -389,36 +389,32 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
             for s in range(1, D):
                 e += slot_w[s] * X[slot_rows[s]]
             e -= kwsum_col * X
-            e[owner, cols] -= game.partials(X)
-            X = X + h * e
-            if progress is not None and k % report_every == 0:
-                progress(k, steps, err[k])
-            continue
-        Xs = X[S]
-        c, csum = KW, kwsum
-        if some[k]:
-            dm[rcv, pos] = denied[k]
-            if everyone and (announced is None or told[k]):
-                c = gain * (valid & ~dm)
-                csum = c.sum(axis=1)
-                attacked[k] = N
-            elif resilient:
-                under = dm.any(axis=1)
-                c = np.where(under[:, None], gain * (valid & ~dm), KW)
-                csum = c.sum(axis=1)
-                attacked[k] = int(under.sum())
-            elif pavel:
-                c = (valid & ~dm).astype(float)
-                csum = c.sum(axis=1)
-            if hold:
-                up = ~dm
-                held[up] = Xs[up]
-                Xs = held
-            elif not pavel:
-                Xs = np.where(dm[:, :, None], 0.0, Xs)
-        elif hold:
-            held = Xs
-        e = (c[:, :, None] * Xs).sum(axis=1) - csum[:, None] * X
+        else:
+            Xs = X[S]
+            c, csum = KW, kwsum
+            if some[k]:
+                dm[rcv, pos] = denied[k]
+                if everyone and (announced is None or told[k]):
+                    c = gain * (valid & ~dm)
+                    csum = c.sum(axis=1)
+                    attacked[k] = N
+                elif resilient:
+                    under = dm.any(axis=1)
+                    c = np.where(under[:, None], gain * (valid & ~dm), KW)
+                    csum = c.sum(axis=1)
+                    attacked[k] = int(under.sum())
+                elif pavel:
+                    c = (valid & ~dm).astype(float)
+                    csum = c.sum(axis=1)
+                if hold:
+                    up = ~dm
+                    held[up] = Xs[up]
+                    Xs = held
+                elif not pavel:
+                    Xs = np.where(dm[:, :, None], 0.0, Xs)
+            elif hold:
+                held = Xs
+            e = (c[:, :, None] * Xs).sum(axis=1) - csum[:, None] * X
         e[owner, cols] -= game.partials(X)
         X = X + h * e
         if progress is not None and k % report_every == 0:

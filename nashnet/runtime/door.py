@@ -99,24 +99,21 @@ class Fifo:
         self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
         self._recv, self._try_recv = self._sub.handler.recv, self._sub.handler.try_recv
 
-    def recv(self) -> tuple[str, bytes] | None:
-        """The next ``(key, payload)``, waiting without the GIL; None for a delete. Raises
-        :data:`Closed` once undeclared and drained."""
+    def recv(self) -> tuple[str, bytes] | bool:
+        """The next ``(key, payload)``, waiting without the GIL; False for a delete (taken, not a
+        put). Raises :data:`Closed` once undeclared and drained."""
         return self._pair(self._recv())
 
     def try_recv(self) -> tuple[str, bytes] | None | bool:
-        """The next ``(key, payload)``; None when nothing waits; False for a delete (taken,
-        not a put). Raises :data:`Closed` once undeclared and drained."""
+        """As :meth:`recv`, without waiting: None when nothing waits."""
         smp = self._try_recv()
-        if smp is None:
-            return None
-        return self._pair(smp) or False
+        return None if smp is None else self._pair(smp)
 
     @staticmethod
-    def _pair(smp: Any) -> tuple[str, bytes] | None:
+    def _pair(smp: Any) -> tuple[str, bytes] | bool:
         if smp.kind == _PUT:
             return str(smp.key_expr), smp.payload.to_bytes()
-        return None
+        return False
 
     def undeclare(self) -> None:
         self._sub.undeclare()
