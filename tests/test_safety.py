@@ -136,8 +136,10 @@ def test_a_singular_linear_game_is_refused_at_load(tmp_path, capsys):
 def test_reports_over_64_kib_do_not_block_the_run(tmp_path):
     """Timeout detection with a deadline below a hop: nearly every step of every in-edge is
     listed as lost in the player's report, which it prints on stdout; past 64 KiB a pipe nobody
-    reads blocked it (a correct run reported as failed after 75 s). Now stdout is a file."""
-    sc = nashnet.scenario_from_dict(energy_dict(duration=80.0, attack=False, detection="timeout",
+    reads blocked it (a correct run reported as failed after 75 s). Now stdout is a file.
+    200 s (20,000 steps): on a loaded machine a player can be so late that some messages are in
+    before their deadline; 80 s once made a largest report of 64,297 bytes, just under the case."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=200.0, attack=False, detection="timeout",
                                                 deadline_ms=0.01))
     res = nashnet.run(sc, out_dir=tmp_path, record=False, timeout=300)
     assert res.ok, res.problems
