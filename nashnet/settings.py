@@ -62,6 +62,9 @@ SPECS: tuple[Spec, ...] = (
          "`direct`: the recorder subscribes to the players itself instead of the jammer's tap"),
     Spec("NASHNET_RECORD_ENCODING", "record_encoding", "choice:json|msgpack", "json", "deploy", "recorder/process.py",
          "the MCAP's message encoding: `json` (Foxglove, Lichtblick decode it) or the wire's `msgpack` (`--encoding`)"),
+    Spec("NASHNET_RECORD_JSON_AT", "record_json_at", "choice:close|live", "close", "switch", "recorder/process.py",
+         "when a json record is made: `close` (the wire's bytes while the run is on, JSON when it ends) or `live` "
+         "(JSON as messages arrive, at ~4x the recorder's CPU a message; docs/recording.md)"),
     Spec("NASHNET_RECORD_PRIORITY", "record_priority", "choice:normal|idle", "normal", "switch", "recorder/process.py",
          "`idle`: the recorder's writer runs in the CPU's idle time (SCHED_IDLE): a faster recorded run on a machine "
          "nothing else keeps busy; under other sustained load the record's end waits for it (docs/recording.md)"),
@@ -98,6 +101,7 @@ class Settings:
     sched: str = "batch"
     record_feed: str = "tap"
     record_encoding: str = "json"
+    record_json_at: str = "close"
     record_priority: str = "normal"
     record_foxglove: int | None = None
     links: str = "topology"

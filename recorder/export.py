@@ -15,13 +15,16 @@ import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from .mcap_log import COUNTS_METADATA, ENCODINGS, McapLogReader, McapLogWriter
+from nashnet.cli.output import json_stdout
 
-__all__ = ["export", "ExportResult", "add_export_args", "export_main"]
+from . import transcode
+from .mcap_log import COUNTS_METADATA, ENCODINGS, McapLog, McapLogReader, McapLogWriter, stamp_of
+
+__all__ = ["export", "convert", "ExportResult", "add_export_args", "export_main"]
 
 
 @dataclass
@@ -49,6 +52,56 @@ def default_out(path: str, encoding: str) -> str:
     return f"{stem}.{encoding}.mcap"
 
 
+def convert(src: str, out: str, encoding: str, *, signer: Any = None,
+            metadata: Mapping[str, Mapping[str, str]] | None = None,
+            attachments: Sequence[Any] | None = None) -> tuple[McapLog, McapLogWriter]:
+    """Stream ``src``'s messages into a new ``out`` in ``encoding``, one message at a time (a
+    long run's record is not held in memory). The metadata records (but ``counts``, which the
+    writer writes anew) and the attachments are ``src``'s, or the ones given; ``signer``: the
+    recorder's credentials, to sign ``out`` (recorder/signing.py). Returns the source's log
+    (its messages not kept) and the closed writer."""
+    w = McapLogWriter(out, metadata or {}, attachments or (), encoding=encoding, flush_interval=3600, signer=signer)
+    batch: list = []
+
+    def flush() -> None:
+        w.write_many(batch)
+        batch.clear()
+
+    events: dict[str, bool] = {}  # topic -> its messages are events (also foxglove.Log: write does that)
+
+    def on_message(m) -> None:
+        # in batches (write_many: the JSON of many messages at once, ~2x faster) while a message's
+        # publish time is what write_many gives it (its stamp, else its log time); else one by one
+        event = events.get(m[0])
+        if event is None:
+            event = events[m[0]] = transcode.kind_of_topic(m[0]) in ("attack", "report")
+        pt = stamp_of(m[4])
+        if not event and m[2] == (m[1] if pt is None else pt):
+            batch.append((m[0], m[4], m[1]))
+            if len(batch) >= 4096:
+                flush()
+        else:
+            flush()
+            w.write(m[0], m[4], m[1], m[2])
+
+    try:
+        log = McapLogReader(src).read(keep_messages=False, on_message=on_message)
+        flush()
+        if log.error and log.recovered_bytes <= 8 and not w.messages:
+            raise ValueError(f"{src}: {log.error}")
+    except BaseException:
+        w.close()
+        os.unlink(out)  # nothing half-made is left under the name asked for
+        raise
+    final = None
+    if metadata is None:  # the source's own, after the messages (they are known once it is read)
+        final = {name: rec for name, rec in log.metadata.items() if name != COUNTS_METADATA}
+        for a in log.attachments:
+            w.add_attachment(a)
+    w.close(final)
+    return log, w
+
+
 def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLike | None = None) -> ExportResult:
     """Write ``path``'s messages, metadata and attachments to ``out`` in ``encoding``."""
     t0 = time.perf_counter()
@@ -58,18 +111,9 @@ def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLi
     out = os.fspath(out) if out is not None else default_out(path, encoding)
     if os.path.exists(out) and os.path.samefile(out, path):
         raise ValueError(f"-o {out} is the input file: name another output file")
-    log = McapLogReader(path).read()
-    if log.error and log.recovered_bytes <= 8 and not log.messages:
-        raise ValueError(f"{path}: {log.error}")
-    md = {name: rec for name, rec in log.metadata.items() if name != COUNTS_METADATA}
-    w = McapLogWriter(out, md, log.attachments, encoding=encoding, flush_interval=3600)
-    try:
-        for topic, log_time, publish_time, _seq, data in log.messages:
-            w.write(topic, data, log_time, publish_time)
-    finally:
-        w.close()
+    log, w = convert(path, out, encoding)
     return ExportResult(source=path, out=out, encoding=encoding, source_encodings=dict(log.encodings),
-                        messages=len(log.messages), raw_messages=getattr(w, "raw_messages", 0),
+                        messages=w.messages, raw_messages=getattr(w, "raw_messages", 0),
                         source_closed_cleanly=log.closed_cleanly,
                         source_error=None if log.closed_cleanly else log.error,
                         file_size=os.path.getsize(out), seconds=time.perf_counter() - t0)
@@ -91,11 +135,11 @@ def export_main(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as e:
         msg = str(e) if isinstance(e, ValueError) else f"{getattr(e, 'filename', None) or args.mcap}: {e.strerror or e}"
         if args.json:
-            print(json.dumps({"ok": False, "problems": [msg]}))
+            print(json.dumps({"ok": False, "problems": [msg]}), file=json_stdout())
         print(f"nashnet export: error: {msg}", file=sys.stderr)
         return 1
     if args.json:
-        print(json.dumps(dict(res.as_dict(), ok=True), sort_keys=True))
+        print(json.dumps(dict(res.as_dict(), ok=True), sort_keys=True), file=json_stdout())
     else:
         src = ", ".join(f"{n} {e}" for e, n in sorted(res.source_encodings.items())) or "no"
         print(f"{res.source} ({src} channels) -> {res.out}: {res.messages} messages in {res.encoding}, "

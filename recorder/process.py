@@ -390,6 +390,7 @@ async def run_recorder(
     foxglove: Any = None,
     priority: str | None = None,
     signer: Any = None,
+    json_at: str | None = None,
 ) -> RecorderResult:
     """Record everything under ``keys.all()`` into ``out_path`` until the run ends.
 
@@ -402,6 +403,11 @@ async def run_recorder(
     priority:   the writer thread's, ``normal`` or ``idle`` (None: NASHNET_RECORD_PRIORITY, default
                 normal): see :class:`_Writer`.
     encoding:   the MCAP's message encoding, ``json`` (default) or ``msgpack`` (mcap_log.ENCODINGS).
+    json_at:    for ``json``: ``close`` (None: NASHNET_RECORD_JSON_AT, default) writes the wire's
+                bytes to :func:`spool_path` while the run is on and the JSON file from it when the
+                run is over (:func:`export.convert`; the spool is then removed, or kept if that
+                fails); ``live`` converts each message as it arrives, on the cores the players
+                need while they step (docs/recording.md, "What recording costs").
     stop:       set it to stop early (the file is still closed cleanly).
     timeout:    give up waiting for reports after this many seconds (None: never).
     idle_timeout: stop when nothing has arrived for this long (None: never).
@@ -420,8 +426,15 @@ async def run_recorder(
     expect = [check_role(r) for r in expect]
     report_keys = {keys.report(r): r for r in expect}
     out_path = os.fspath(out_path)
-    writer = McapLogWriter(out_path, metadata or {}, attachments, flush_interval=flush_interval, fsync=fsync,
-                           encoding=encoding, signer=signer)  # signer: the recorder's credentials (signing.py)
+    attachments = list(attachments)  # the spool's writer and the JSON record's both take them
+    json_at = settings.get().record_json_at if json_at is None else json_at
+    if json_at not in ("close", "live"):
+        raise ValueError(f"json_at must be 'close' or 'live', not {json_at!r}")
+    spool = spool_path(out_path) if encoding == "json" and json_at == "close" else None
+    # signer: the recorder's credentials (signing.py); a spool is signed when it becomes the record
+    writer = McapLogWriter(spool or out_path, metadata or {}, attachments, flush_interval=flush_interval,
+                           fsync=fsync, encoding="msgpack" if spool else encoding,
+                           signer=None if spool else signer)
     if foxglove is not None:  # the live Foxglove view is fed beside the live Rerun one
         rerun_sink = _Fanout(rerun_sink, foxglove)
     if feed not in ("direct", "tap"):
@@ -510,6 +523,13 @@ async def run_recorder(
         except Exception as e:  # the live view is best-effort; the MCAP is the record
             live_stats = {"error": repr(e)}
     counts = writer.close()
+    no_stamp = writer.unstamped  # as the messages arrived (the JSON record keeps their stamps)
+    if spool is not None:  # the run is over: now the JSON record, off the players' cores
+        try:
+            writer, data["json_at_close"] = _json_from_spool(spool, out_path, metadata, attachments, signer, counts)
+        except Exception as e:  # the disk filled, say: the spool is the record, and says so
+            data["error"] = f"the JSON record was not made ({e}); the run's record is {spool}"
+            out_path = spool
     if writer.signature_error:  # the file is sound, but nothing will show who wrote it: say so
         print(f"nashnet recorder: {out_path} is unsigned: {writer.signature_error}", file=sys.stderr, flush=True)
     if token is not None:
@@ -527,7 +547,7 @@ async def run_recorder(
         reported=list(wt.reported),
         missing=missing,
         stopped_by=wt.stopped_by,
-        no_stamp=writer.unstamped,
+        no_stamp=no_stamp,
         max_backlog=wt.max_backlog,
         seconds=time.monotonic() - t0,
         file_size=size,
@@ -535,6 +555,30 @@ async def run_recorder(
         live=live_stats,
         data=data,
     )
+
+
+def spool_path(out_path: str) -> str:
+    """Where a json record's wire bytes wait while the run is on: ``X.mcap`` -> ``X.msgpack.mcap``
+    (what ``nashnet export`` turns into ``X.json.mcap`` if the recorder was stopped before)."""
+    stem = out_path[:-5] if out_path.endswith(".mcap") else out_path
+    return stem + ".msgpack.mcap"
+
+
+def _json_from_spool(spool: str, out_path: str, metadata, attachments, signer,
+                     counts: Mapping[str, int]) -> tuple[McapLogWriter, dict[str, Any]]:
+    """``spool`` (closed, msgpack) -> ``out_path`` (json, signed), then the spool is removed. A
+    conversion that fails or does not write every message keeps the spool and raises."""
+    from .export import convert
+
+    t0 = time.monotonic()
+    log, w = convert(spool, out_path, "json", signer=signer, metadata=metadata or {},
+                     attachments=list(attachments))
+    if w.counts != dict(counts) or not log.closed_cleanly:
+        raise RuntimeError(f"{out_path}: the JSON record holds {sum(w.counts.values())} of the "
+                           f"{sum(counts.values())} messages of {spool} (kept; nashnet export converts it)"
+                           + ("" if log.closed_cleanly else f": {log.error}"))
+    os.unlink(spool)
+    return w, {"seconds": round(time.monotonic() - t0, 3), "messages": w.messages, "raw": w.raw_messages}
 
 
 # -- command line -----------------------------------------------------------------------------

@@ -24,6 +24,8 @@ from typing import Any
 
 import rerun as rr
 
+from nashnet.cli.output import json_stdout
+
 from .blueprint import default_blueprint
 from .entities import RunEntities, RunInfo, entity_name, send_run_properties
 from .live import open_recording
@@ -316,12 +318,6 @@ def _fmt_run(r: ReplayedRun) -> list[str]:
     return lines
 
 
-def _json_stdout():
-    """Where one JSON object goes: the real stdout (under ``nashnet ... --json`` the CLI points
-    sys.stdout at stderr, so that nothing else lands in the JSON, and keeps the real one)."""
-    return getattr(sys.modules.get("nashnet.cli.output"), "JSON_OUT", None) or sys.stdout
-
-
 def replay_main(args: argparse.Namespace) -> int:
     """Run ``nashnet replay`` with parsed ``args``. Exit code: 0 ok; with --check, 3 if a file
     was not closed cleanly (its complete chunks are still readable) or does not agree with itself,
@@ -360,7 +356,7 @@ def replay_main(args: argparse.Namespace) -> int:
                         code = 3  # readable, but truncated or damaged: messages were lost
             infos.append(info)
         if args.json:
-            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True), file=_json_stdout())
+            print(json.dumps(infos[0] if len(infos) == 1 else {"files": infos}, sort_keys=True), file=json_stdout())
         else:
             for info in infos:
                 print(format_check(info) if "channels" in info else f"{info['path']}: {info['error']}")
@@ -374,7 +370,7 @@ def replay_main(args: argparse.Namespace) -> int:
                      serve=args.serve, stdout=args.stdout)
     except (OSError, ValueError) as e:
         if args.json:
-            print(json.dumps({"error": str(e)}), file=_json_stdout())
+            print(json.dumps({"error": str(e)}), file=json_stdout())
         else:
             print(f"nashnet replay: {e}", file=sys.stderr)
         return 1
@@ -382,7 +378,7 @@ def replay_main(args: argparse.Namespace) -> int:
     code = 3 if any(not r.closed_cleanly or r.bad_chunks or r.problems for r in res.runs) else 0
     out = sys.stderr if args.stdout else sys.stdout  # with --stdout, stdout is the .rrd stream
     if args.json:  # with --stdout, stdout is the .rrd stream: the JSON goes to stderr
-        print(json.dumps(res.as_dict(), sort_keys=True), file=sys.stderr if args.stdout else _json_stdout())
+        print(json.dumps(res.as_dict(), sort_keys=True), file=sys.stderr if args.stdout else json_stdout())
         return code
     for r in res.runs:
         print("\n".join(_fmt_run(r)), file=out)

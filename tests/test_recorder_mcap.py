@@ -290,3 +290,32 @@ def test_write_many_flushes_by_this_hosts_clock_not_by_the_items_log_times(tmp_p
             w.write_many([(k, d, now + skew) for k, d, _ in msgs])  # 60 ms later: one flush
             assert w.flushes == f0 + 1
         assert ml.read_log(tmp_path / "skew.mcap").closed_cleanly
+
+
+def test_export_streams_a_file_into_the_other_encoding_and_back_losing_nothing(tmp_path):
+    """`nashnet export` (and the recorder's JSON record, made from its wire spool at the end of a run):
+    every message with its topic, times, sequence and bytes; the metadata and attachments; counts anew."""
+    from nashnet.recorder.export import export
+
+    src = tmp_path / "a.msgpack.mcap"
+    msgs = _messages()
+    md = ml.run_metadata(run=RUN, ne=[1.0, 2.0, 3.0], n_players=3, versions={"nashnet": "test"})
+    with ml.McapLogWriter(src, md, [("scenario.toml", b"[game]\n", "application/toml")], encoding="msgpack") as w:
+        for key, data, t, _ in msgs:
+            w.write(key, data, t)
+    res = export(src, "json")
+    assert res.out == str(tmp_path / "a.json.mcap") and res.messages == len(msgs) and res.source_closed_cleanly
+    back = export(res.out, "msgpack", tmp_path / "b.mcap")
+    a, j, b = ml.read_log(src), ml.read_log(res.out), ml.read_log(back.out)
+    assert j.encodings == {"json": 6} and b.encodings == {"msgpack": 5}  # json: P/log too (foxglove.Log)
+    for log in (j, b):
+        assert log.closed_cleanly and list(log.messages) == list(a.messages)  # topic, times, sequence, bytes
+        assert log.metadata == a.metadata  # `counts` written anew: the same
+        assert [(x.name, x.data, x.media_type) for x in log.attachments] == [
+            (x.name, x.data, x.media_type) for x in a.attachments]
+    with pytest.raises(ValueError, match="is the input file"):
+        export(src, "json", src)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap at all")
+    with pytest.raises(ValueError, match="junk.mcap"):
+        export(tmp_path / "junk.mcap", "json", tmp_path / "junk.json.mcap")
+    assert not (tmp_path / "junk.json.mcap").exists()  # nothing half-made left behind

@@ -15,7 +15,7 @@ import zenoh
 from nashnet.core import wire
 from nashnet.core.keys import Keys
 from nashnet.recorder import mcap_log as ml
-from nashnet.recorder.process import recorder_argv, run_recorder
+from nashnet.recorder.process import recorder_argv, run_recorder, spool_path
 from nashnet.recorder.synthetic import SyntheticRun
 from nashnet.runtime.door import declare_block_publisher, wait_for_roles, wait_matching
 from nashnet.runtime.zconf import free_ports, loopback_config, loopback_endpoint, wait_port
@@ -91,8 +91,11 @@ def test_recorder_subprocess_records_exactly_what_was_sent(tmp_path):
 def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     run = "rec-kill"
     (port,) = free_ports(1)
-    out = tmp_path / "killed.mcap"
-    argv = recorder_argv(run, str(out), ["player/1"], listen=[loopback_endpoint(port)], timeout=60, extra=ZFLAGS)
+    asked = tmp_path / "killed.mcap"
+    # a json record is made at the end from the wire's bytes: a killed recorder leaves those
+    out = tmp_path / "killed.msgpack.mcap"
+    assert spool_path(str(asked)) == str(out)
+    argv = recorder_argv(run, str(asked), ["player/1"], listen=[loopback_endpoint(port)], timeout=60, extra=ZFLAGS)
     rec = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pub = None
     try:
@@ -115,6 +118,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
             if p is not None and p.poll() is None:
                 _stop(p)
     assert rec.returncode == -signal.SIGKILL
+    assert not asked.exists()
     sent_total = json.loads(pub_out)["total"]
     log = ml.read_log(out)
     assert not log.closed_cleanly
@@ -145,6 +149,14 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     assert rep.returncode == 3, rep.stderr  # the .rrd is written, but messages were lost: not a success
     assert f"NOT closed cleanly: recovered {len(log.messages)} messages" in rep.stdout, rep.stdout
     assert rrd.stat().st_size > 0
+    # and `nashnet export` makes the json record the recorder did not get to make
+    ex = subprocess.run([PY, "-m", "nashnet", "export", str(out), "--json"], capture_output=True, text=True, timeout=120)
+    assert ex.returncode == 3, ex.stderr  # exported, from a source that was not closed cleanly
+    res = json.loads(ex.stdout)
+    assert res["out"] == str(tmp_path / "killed.json.mcap") and res["messages"] == len(log.messages)
+    back = ml.read_log(res["out"])
+    assert back.closed_cleanly and back.encodings == {"json": len(back.encodings) and back.encodings["json"]}
+    assert [m[4] for m in back.messages] == [m[4] for m in log.messages]
 
 
 @pytest.mark.parametrize("receive", ["fifo", "callback"])

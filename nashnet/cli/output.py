@@ -24,8 +24,14 @@ def scenario_arg(arg: str):
 JSON_OUT = None  # under --json: the real stdout, while sys.stdout is stderr (cli.dispatch)
 
 
+def json_stdout():
+    """Where one JSON object goes: the real stdout, also while ``--json`` points sys.stdout at
+    stderr so that nothing else lands in the JSON."""
+    return JSON_OUT or sys.stdout
+
+
 def emit_json(obj) -> None:
-    (JSON_OUT or sys.stdout).write(json.dumps(jsonable(obj)) + "\n")
+    json_stdout().write(json.dumps(jsonable(obj)) + "\n")
 
 
 def _fmt(v, digits=6) -> str:

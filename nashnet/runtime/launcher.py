@@ -427,10 +427,11 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
         t_go = time.perf_counter()
         start_count = await _watch(sc, hearing, children, lambda: start_pub.put(start), timeout=timeout,
                                    progress=progress, label=label)
-        # processes exit by themselves after reporting
+        # processes exit by themselves after reporting; the recorder once its file is written
+        # (a json record is made from the run's wire bytes after the run: recorder/process.py)
         for role, p in children.procs.items():
             try:
-                await asyncio.get_running_loop().run_in_executor(None, p.wait, 15)
+                await asyncio.get_running_loop().run_in_executor(None, p.wait, max(15.0, timeout) if role == "recorder" else 15)
             except subprocess.TimeoutExpired:
                 pass
         codes = children.poll()
