@@ -54,14 +54,15 @@ def default_out(path: str, encoding: str) -> str:
 
 def convert(src: str, out: str, encoding: str, *, signer: Any = None,
             metadata: Mapping[str, Mapping[str, str]] | None = None,
-            attachments: Sequence[Any] | None = None) -> tuple[McapLog, McapLogWriter]:
+            attachments: Sequence[Any] | None = None) -> tuple[McapLog, McapLogWriter, int]:
     """Stream ``src``'s messages into a new ``out`` in ``encoding``, one message at a time (a
     long run's record is not held in memory). The metadata records (but ``counts``, which the
     writer writes anew) and the attachments are ``src``'s, or the ones given; ``signer``: the
     recorder's credentials, to sign ``out`` (recorder/signing.py). Returns the source's log
-    (its messages not kept) and the closed writer."""
+    (its messages not kept), the closed writer and how many messages had no stamp of their own."""
     w = McapLogWriter(out, metadata or {}, attachments or (), encoding=encoding, flush_interval=3600, signer=signer)
     batch: list = []
+    no_stamp = [0]
 
     def flush() -> None:
         w.write_many(batch)
@@ -76,6 +77,8 @@ def convert(src: str, out: str, encoding: str, *, signer: Any = None,
         if event is None:
             event = events[m[0]] = transcode.kind_of_topic(m[0]) in ("attack", "report")
         pt = stamp_of(m[4])
+        if pt is None:
+            no_stamp[0] += 1
         if not event and m[2] == (m[1] if pt is None else pt):
             batch.append((m[0], m[4], m[1]))
             if len(batch) >= 4096:
@@ -99,7 +102,7 @@ def convert(src: str, out: str, encoding: str, *, signer: Any = None,
         for a in log.attachments:
             w.add_attachment(a)
     w.close(final)
-    return log, w
+    return log, w, no_stamp[0]
 
 
 def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLike | None = None) -> ExportResult:
@@ -111,7 +114,7 @@ def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLi
     out = os.fspath(out) if out is not None else default_out(path, encoding)
     if os.path.exists(out) and os.path.samefile(out, path):
         raise ValueError(f"-o {out} is the input file: name another output file")
-    log, w = convert(path, out, encoding)
+    log, w, _ = convert(path, out, encoding)
     return ExportResult(source=path, out=out, encoding=encoding, source_encodings=dict(log.encodings),
                         messages=w.messages, raw_messages=getattr(w, "raw_messages", 0),
                         source_closed_cleanly=log.closed_cleanly,

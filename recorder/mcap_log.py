@@ -48,6 +48,7 @@ from mcap.records import Attachment, Channel, MessageIndex, Schema
 from mcap.writer import CompressionType, Writer
 
 from nashnet import settings
+from nashnet.core import wire
 from . import transcode
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -538,11 +539,14 @@ class McapLogWriter:
     def counts(self) -> dict[str, int]:
         return dict(self._seq)
 
-    def close(self, final_metadata: Mapping[str, Mapping[str, str]] | None = None) -> dict[str, int]:
-        """Write the ``counts`` record (and any other final metadata), the summary, and close."""
+    def close(self, final_metadata: Mapping[str, Mapping[str, str]] | None = None,
+              counts: Mapping[str, int] | None = None) -> dict[str, int]:
+        """Write the ``counts`` record (and any other final metadata), the summary, and close.
+        ``counts``: the messages the file holds by topic when that is not what was written (a
+        spool whose taps hold many messages each); default, what was written."""
         if self.closed:
             return self.counts
-        counts = self.counts
+        counts = self.counts if counts is None else dict(counts)
         if self.signer is not None:
             self._writer.flush()  # the last chunk before the metadata: everything signed is on disk
         for name, rec in (final_metadata or {}).items():
@@ -884,6 +888,30 @@ class _SchemaInfo:
     encoding: str
 
 
+class _Taps:
+    """The decoder of a ``tap`` channel (msgpack): the jammer's batches as the recorder's spool
+    keeps them while a run is on (recorder/process.py), read as the messages they carry, each
+    on its own topic at the jammer's clock, as the recorder writes them into the record."""
+
+    def __init__(self, topic: str, log: McapLog) -> None:
+        self.prefix = topic[: -len("tap/jammer")]
+        self.log = log
+        self.seq: dict[str, int] = {}
+
+    def expand(self, data: bytes) -> list[LoggedMessage]:
+        rec = wire.safe_decode(bytes(data), key=self.prefix + "tap/jammer")
+        if type(rec) is not wire.Tap:
+            self.log.undecodable += 1
+            return []
+        out, seqs, prefix = [], self.seq, self.prefix
+        for suffix, t, item in rec.items:
+            topic = prefix + suffix
+            seq = seqs[topic] = seqs.get(topic, 0) + 1
+            pt = stamp_of(item)
+            out.append(LoggedMessage(topic, t, t if pt is None else pt, seq, item))
+        return out
+
+
 def _decoder(ch: Channel, schemas: Mapping[int, Schema], log: McapLog) -> Any:
     """How a channel's messages turn back into wire bytes: None (msgpack: as they are), a
     function (json: :func:`transcode.to_msgpack` for the kind, or the raw schema's base64), or
@@ -892,7 +920,8 @@ def _decoder(ch: Channel, schemas: Mapping[int, Schema], log: McapLog) -> Any:
         log._channel_ids.add(ch.id)
         log.encodings[ch.message_encoding] = log.encodings.get(ch.message_encoding, 0) + 1
     if ch.message_encoding != transcode.JSON_ENCODING:
-        return None
+        return _Taps(ch.topic, log) if transcode.kind_of_topic(ch.topic) == "tap" and ch.topic.endswith("/tap/jammer") \
+            else None
     sc = schemas.get(ch.schema_id)
     name = sc.name if sc is not None else ""
     if name == transcode.LOG_SCHEMA:
@@ -955,6 +984,13 @@ class McapLogReader:
                 data = bytes(rbody[22:])
             elif dec is _DERIVED:
                 log.derived_messages += 1
+                return
+            elif type(dec) is _Taps:
+                for m in dec.expand(bytes(rbody[22:])):
+                    if keep_messages:
+                        msgs.append(m)
+                    if on_message is not None:
+                        on_message(m)
                 return
             else:
                 try:
@@ -1026,6 +1062,13 @@ class McapLogReader:
                             data_ = rbody[22:]
                         elif dec is _DERIVED:
                             log.derived_messages += 1
+                            continue
+                        elif type(dec) is _Taps:
+                            for m in dec.expand(rbody[22:]):
+                                if keep_messages:
+                                    append_msg(m)
+                                if on_message is not None:
+                                    on_message(m)
                             continue
                         else:
                             try:

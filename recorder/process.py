@@ -135,7 +135,7 @@ class _Writer:
     def __init__(self, writer: McapLogWriter, report_keys: Mapping[str, str], sink: Any, timeout: float | None,
                  idle_timeout: float | None, linger: float, *, fifos: Sequence[Any] = (),
                  buf: collections.deque | None = None, keys: Keys | None = None, tap: bool = False,
-                 priority: str = "normal") -> None:
+                 priority: str = "normal", spool: bool = False) -> None:
         if priority not in ("idle", "normal"):
             raise ValueError(f"priority must be 'idle' or 'normal', not {priority!r}")
         self.fifos = list(fifos)
@@ -163,6 +163,11 @@ class _Writer:
         self.tap_gaps = 0  # taps whose seq skipped ahead (one lost on the way)
         self.tap_next = 0
         self.tap_rejected = wire.RejectCounter()
+        # spool: each tap is written as it came, one message; the record gets its items when it is
+        # made from the spool (mcap_log reads a tap channel as its items). So the hot traffic costs
+        # the writer a decode (the check) and a count a message, not a write of its own.
+        self.spool = spool
+        self.tap_counts: collections.Counter = collections.Counter()  # suffix -> items in the spool's taps
         self.priority = priority  # asked for
         self.idle = False  # the writer thread runs in idle time
         self.beat = time.monotonic()  # the writer thread's last turn
@@ -276,14 +281,14 @@ class _Writer:
 
     def _write(self, key: str, data: bytes, t: int, batch: list) -> None:
         if key == self.tap_key:
-            self._unpack_tap(key, data, batch)
+            self._unpack_tap(key, data, t, batch)
             return
         self.writer.write(key, data, t)  # publish time: the message's stamp (the writer counts those without)
         batch.append((key, data, t))
         if key in self.report_keys:
             self.reported.append(self.report_keys.pop(key))
 
-    def _unpack_tap(self, key: str, data: bytes, batch: list) -> None:
+    def _unpack_tap(self, key: str, data: bytes, t_in: int, batch: list) -> None:
         rec = wire.safe_decode(data, self.tap_rejected, run=self.run_id, key=key)
         if type(rec) is not wire.Tap:
             return  # dropped and counted; the launcher's per-key counts then say what is missing
@@ -292,10 +297,27 @@ class _Writer:
             self.tap_gaps += rec.seq > self.tap_next
         self.tap_next = max(self.tap_next, rec.seq + 1)
         prefix = self.prefix
+        if self.spool:
+            self.writer.write(key, data, t_in)
+            self.tap_counts.update(it[0] for it in rec.items)
+            if self.sink is not None:  # a live view shows the items
+                batch += [(prefix + suffix, item, t) for suffix, t, item in rec.items]
+            self.tap_items += len(rec.items)
+            return
         msgs = [(prefix + suffix, item, t) for suffix, t, item in rec.items]  # out/in only: never a report
         self.writer.write_many(msgs)
         batch += msgs
         self.tap_items += len(msgs)
+
+    def counts(self) -> dict[str, int]:
+        """Messages recorded by topic: the taps of a spool counted as the messages they carry."""
+        counts = self.writer.counts
+        if self.spool and self.tap_key is not None:
+            counts.pop(self.tap_key, None)
+            for suffix, n in self.tap_counts.items():
+                topic = self.prefix + suffix
+                counts[topic] = counts.get(topic, 0) + n
+        return counts
 
     def tap_stats(self) -> dict:
         return {"messages": self.taps, "items": self.tap_items, "gaps": self.tap_gaps,
@@ -441,7 +463,7 @@ async def run_recorder(
         writer.close()
         raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
     exprs = keys.cold() if feed == "tap" else [keys.all()]
-    feed_kw = dict(keys=keys, tap=feed == "tap",
+    feed_kw = dict(keys=keys, tap=feed == "tap", spool=spool is not None,
                    priority=settings.get().record_priority if priority is None else priority)
     if receive == "fifo":
         subs = [door.subscribe_fifo(session, e, fifo_capacity) for e in exprs]
@@ -477,7 +499,7 @@ async def run_recorder(
         if not wt.done.is_set():
             wt.finish_event.set()
             wt.done.wait(10)
-    counts_before = writer.counts
+    counts_before = wt.counts()
     missing = [r for r in expect if r not in wt.reported]
     out_prefix = keys.prefix + "/out/"
     data = {
@@ -505,7 +527,7 @@ async def run_recorder(
             pass
         # our own report comes back through the subscriber (same session): record it too
         deadline = time.monotonic() + 0.5
-        while time.monotonic() < deadline and writer.counts.get(own, 0) == 0:
+        while time.monotonic() < deadline and wt.counts().get(own, 0) == 0:
             wt.drain_all()
             await asyncio.sleep(0.005)
     for sub in subs:
@@ -522,11 +544,13 @@ async def run_recorder(
             live_stats = rerun_sink.close()
         except Exception as e:  # the live view is best-effort; the MCAP is the record
             live_stats = {"error": repr(e)}
-    counts = writer.close()
+    counts = wt.counts()
+    writer.close(counts=counts)
     no_stamp = writer.unstamped  # as the messages arrived (the JSON record keeps their stamps)
     if spool is not None:  # the run is over: now the JSON record, off the players' cores
         try:
             writer, data["json_at_close"] = _json_from_spool(spool, out_path, metadata, attachments, signer, counts)
+            no_stamp = data["json_at_close"]["no_stamp"]  # the taps' items were not looked at before
         except Exception as e:  # the disk filled, say: the spool is the record, and says so
             data["error"] = f"the JSON record was not made ({e}); the run's record is {spool}"
             out_path = spool
@@ -571,14 +595,15 @@ def _json_from_spool(spool: str, out_path: str, metadata, attachments, signer,
     from .export import convert
 
     t0 = time.monotonic()
-    log, w = convert(spool, out_path, "json", signer=signer, metadata=metadata or {},
-                     attachments=list(attachments))
+    log, w, no_stamp = convert(spool, out_path, "json", signer=signer, metadata=metadata or {},
+                               attachments=list(attachments))
     if w.counts != dict(counts) or not log.closed_cleanly:
         raise RuntimeError(f"{out_path}: the JSON record holds {sum(w.counts.values())} of the "
                            f"{sum(counts.values())} messages of {spool} (kept; nashnet export converts it)"
                            + ("" if log.closed_cleanly else f": {log.error}"))
     os.unlink(spool)
-    return w, {"seconds": round(time.monotonic() - t0, 3), "messages": w.messages, "raw": w.raw_messages}
+    return w, {"seconds": round(time.monotonic() - t0, 3), "messages": w.messages, "raw": w.raw_messages,
+               "no_stamp": no_stamp}
 
 
 # -- command line -----------------------------------------------------------------------------

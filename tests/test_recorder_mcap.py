@@ -319,3 +319,31 @@ def test_export_streams_a_file_into_the_other_encoding_and_back_losing_nothing(t
     with pytest.raises(ValueError, match="junk.mcap"):
         export(tmp_path / "junk.mcap", "json", tmp_path / "junk.json.mcap")
     assert not (tmp_path / "junk.json.mcap").exists()  # nothing half-made left behind
+
+
+def test_a_spools_taps_read_as_the_messages_they_carry(tmp_path):
+    """A recorder's spool keeps the jammer's taps whole while a run is on; read back (replay,
+    export, --check of a spool a killed recorder left), each tap is its items: on their topics, at
+    the jammer's clock, their own stamps, numbered per topic. A tap that does not decode is counted."""
+    path = tmp_path / "s.msgpack.mcap"
+    t0 = 1_800_000_000_000_000_000
+    est = [m for m in _messages(4, 2) if "/out/" in m[0]]
+    items = [[key[len(K.prefix) + 1:], t0 + i, data] for i, (key, data, _t, _s) in enumerate(est)]
+    items.append(["out/1", t0 + 99, b"\x93no stamp"])
+    with ml.McapLogWriter(path, {}, encoding="msgpack") as w:
+        w.write(K.tap(), wire.Tap.pack(RUN, 0, items[:5]), t0 + 1000)
+        w.write(K.report("player/1"), _messages(1, 1)[-1][1], t0 + 1001)
+        w.write(K.tap(), wire.Tap.pack(RUN, 1, items[5:]), t0 + 1002)
+        w.write(K.tap(), b"\x93not a tap", t0 + 1003)
+    log = ml.read_log(path)
+    got = [(m.topic, m.log_time, m.data, m.sequence) for m in log.messages if m.topic != K.report("player/1")]
+    seq: dict[str, int] = {}
+    want = []
+    for s, t, d in items:
+        seq[K.prefix + "/" + s] = seq.get(K.prefix + "/" + s, 0) + 1
+        want.append((K.prefix + "/" + s, t, d, seq[K.prefix + "/" + s]))
+    assert got == want and K.tap() not in log.counts
+    assert [m.topic for m in log.messages].index(K.report("player/1")) == 5  # in file order
+    stamps = {m.data: m.publish_time for m in log.messages}
+    assert stamps[b"\x93no stamp"] == t0 + 99 and stamps[est[0][1]] == est[0][3]
+    assert log.undecodable == 1

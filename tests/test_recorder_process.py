@@ -231,11 +231,13 @@ def test_stop_event_closes_the_file_cleanly(tmp_path):
 
 
 @pytest.mark.net
-def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly(tmp_path):
+@pytest.mark.parametrize("json_at", ["close", "live"])
+def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly(tmp_path, json_at):
     """feed="tap": the jammer's batches become messages on their own topics at the jammer's
     clock; a put straight on out/* or in/* never reaches the recorder (that is the point: no
     second destination for a hot put); a malformed tap is dropped and counted, a skipped seq
-    is counted as a gap; the cold keys are recorded as before."""
+    is counted as a gap; the cold keys are recorded as before. The same record whether the JSON
+    is made as messages arrive (live) or from the spool of whole taps when the run ends (close)."""
     import numpy as np
 
     run = "rec-tap"
@@ -262,7 +264,7 @@ def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly
         try:
             ready = asyncio.Event()
             task = asyncio.create_task(run_recorder(s_rec, keys, ["player/1", "jammer"], out, {}, None, ready=ready,
-                                                    timeout=20, feed="tap"))
+                                                    timeout=20, feed="tap", json_at=json_at))
             await ready.wait()
             await wait_for_roles(s_pub, keys, ["recorder"], 10)
             pubs = {k: declare_block_publisher(s_pub, k) for k in (keys.tap(), keys.out(1), keys.inbox(2),
@@ -302,6 +304,9 @@ def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly
     assert len(junk) == 3 and all(m.publish_time == m.log_time for m in junk)  # no stamp: the log time
     assert res.no_stamp == 3  # and counted, as a message on its own key would be
     assert res.counts == log.counts
+    assert log.encodings == {"json": len(log.encodings) and log.encodings["json"]}
+    assert not (tmp_path / "tap.msgpack.mcap").exists()  # the spool is gone once the record is made
+    assert ("json_at_close" in res.data) == (json_at == "close")
 
 
 def test_the_jammers_tap_buffer_batches_in_order_and_leaves_out_what_no_tap_can_carry():
