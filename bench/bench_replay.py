@@ -35,7 +35,7 @@ def main() -> int:
     subprocess.run([rerun_bin, "analytics", "disable"], capture_output=True, timeout=60, start_new_session=True)
 
     from nashnet.recorder import mcap_log as ml
-    from nashnet.recorder.replay import replay
+    from nashnet.display.replay import replay
     from nashnet.recorder.synthetic import SyntheticRun, write_synthetic_mcap
 
     out_dir = args.keep or tmp.name

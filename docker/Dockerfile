@@ -18,6 +18,7 @@ COPY nashnet /src/nashnet
 COPY agents /src/agents
 COPY attacker /src/attacker
 COPY recorder /src/recorder
+COPY display /src/display
 RUN python3 -m venv /venv \
  && if [ "$OFFLINE" = 1 ]; then set -- --no-index; else set --; fi \
  && /venv/bin/pip wheel -q "$@" --find-links /wheelhouse -w /wheels /src \

@@ -13,7 +13,7 @@ Data path, built so that nothing on a Zenoh thread waits for the disk or for the
 * one writer thread that takes the samples off the channel, stamps the receive time, writes
   them to :class:`McapLogWriter` (which closes a chunk at least every ``flush_interval`` s),
   notes the ``report`` of every expected role, and hands each batch to the live Rerun sink,
-  if any (which decodes it on its own thread, see :mod:`nashnet.recorder.live`);
+  if any (which decodes it on its own thread, see :mod:`nashnet.display.live`);
 * the asyncio side declares the subscriber, *then* the liveliness token ``P/alive/recorder``
   (so the launcher's start barrier implies the recorder is already listening: nothing from
   step 0 on is missed), waits for the writer thread, and publishes ``P/report/recorder``.
@@ -419,8 +419,8 @@ async def run_recorder(
     expect:     roles (``player/<i>``, ``jammer``, ``launcher``) whose ``report`` ends the run.
     metadata:   MCAP metadata records {name: {key: str}} (see :func:`mcap_log.run_metadata`),
                 written at once; ``attachments``: files / (name, bytes[, media type]) to attach.
-    rerun_sink: a started :class:`nashnet.recorder.live.LiveSink` (or None); it is closed here.
-    foxglove:   a :class:`nashnet.recorder.foxglove_live.FoxgloveSink` (or None): the live Foxglove
+    rerun_sink: a started :class:`nashnet.display.live.LiveSink` (or None); it is closed here.
+    foxglove:   a :class:`nashnet.display.foxglove_live.FoxgloveSink` (or None): the live Foxglove
                 WebSocket server, fed the same messages; it is stopped here (stats in the report).
     priority:   the writer thread's, ``normal`` or ``idle`` (None: NASHNET_RECORD_PRIORITY, default
                 normal): see :class:`_Writer`.
@@ -742,7 +742,7 @@ def recorder_main(args: argparse.Namespace) -> int:
 
     watch("recorder")  # a child of `nashnet run` stops (closing its MCAP) when its launcher is gone
 
-    from .live import LiveSink, parse_rerun_spec
+    from nashnet.display.live import LiveSink, parse_rerun_spec
 
     try:
         keys = Keys(args.run)
@@ -764,14 +764,14 @@ def recorder_main(args: argparse.Namespace) -> int:
         signer = _cr.load(cred_path) if cred_path else None
         signer = signer if signer is not None and signer.role == ROLE else None
         if args.foxglove is not None:
-            from .foxglove_live import available
+            from nashnet.display.foxglove_live import available
 
             why = available()
             if why:
                 raise ValueError(f"--foxglove: {why}")
             if not 0 <= args.foxglove <= 65535:
                 raise ValueError(f"--foxglove {args.foxglove}: a port is 0..65535")
-            from .foxglove_live import FoxgloveSink
+            from nashnet.display.foxglove_live import FoxgloveSink
 
             try:
                 fox = FoxgloveSink(args.foxglove, args.foxglove_host, run=args.run)

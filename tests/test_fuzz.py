@@ -213,7 +213,7 @@ def _mutate_chunk(payload: bytes, data) -> bytes:
 
 def _read_never_raises(path, replay_too: bool):
     from nashnet.recorder import mcap_log as ml
-    from nashnet.recorder.replay import replay
+    from nashnet.display.replay import replay
 
     log = ml.read_log(path)
     assert all(isinstance(n, int) and n > 0 for n in log.malformed.values())

@@ -16,8 +16,8 @@ import pytest
 import mcap_craft as mc
 from nashnet.core import scenario as scn
 from nashnet.recorder import mcap_log as ml
-from nashnet.recorder.replay import main as replay_main
-from nashnet.recorder.replay import replay
+from nashnet.display.replay import main as replay_main
+from nashnet.display.replay import replay
 from nashnet.recorder.synthetic import SyntheticRun
 
 
@@ -301,8 +301,8 @@ def kb(field):
         if line.startswith(field):
             return int(line.split()[1])
 from nashnet.recorder import mcap_log as ml
-from nashnet.recorder.replay import main
-import nashnet.recorder.replay, rerun  # everything imported before the baseline
+from nashnet.display.replay import main
+import nashnet.display.replay, rerun  # everything imported before the baseline
 base = kb('VmRSS:')
 info = ml.check(sys.argv[1])
 code = main([sys.argv[1], '--headless'])

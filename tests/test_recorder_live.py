@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nashnet.recorder import mcap_log as ml
-from nashnet.recorder.live import LiveSink, parse_rerun_spec
+from nashnet.display.live import LiveSink, parse_rerun_spec
 from nashnet.recorder.process import recorder_argv
 from nashnet.recorder.synthetic import SyntheticRun
 from nashnet.runtime.zconf import free_ports, loopback_endpoint, wait_port

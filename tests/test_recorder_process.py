@@ -136,7 +136,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     # the user-facing check says so
     info = ml.check(out)
     assert not info["closed_cleanly"] and info["messages"] == len(log.messages)
-    chk = subprocess.run([PY, "-m", "nashnet.recorder.replay", "--check", "--json", str(out)],
+    chk = subprocess.run([PY, "-m", "nashnet.display.replay", "--check", "--json", str(out)],
                          capture_output=True, text=True, timeout=60)
     assert chk.returncode == 3, chk.stderr
     j = json.loads(chk.stdout)
@@ -144,7 +144,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     assert j["recovered_bytes"] == log.recovered_bytes and j["file_size"] == log.file_size
     # and it still replays into a Rerun recording that says what it recovered
     rrd = tmp_path / "killed.rrd"
-    rep = subprocess.run([PY, "-m", "nashnet.recorder.replay", str(out), "--save", str(rrd)], env=rerun_env,
+    rep = subprocess.run([PY, "-m", "nashnet.display.replay", str(out), "--save", str(rrd)], env=rerun_env,
                          capture_output=True, text=True, timeout=120, start_new_session=True)
     assert rep.returncode == 3, rep.stderr  # the .rrd is written, but messages were lost: not a success
     assert f"NOT closed cleanly: recovered {len(log.messages)} messages" in rep.stdout, rep.stdout

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from nashnet.recorder import mcap_log as ml
-from nashnet.recorder.entities import paths
-from nashnet.recorder.replay import replay
+from nashnet.display.entities import paths
+from nashnet.display.replay import replay
 from nashnet.recorder.synthetic import SyntheticRun, write_synthetic_mcap
 
 PY = sys.executable
@@ -66,7 +66,7 @@ def test_replay_cli_to_rrd_verified_and_read_back(tmp_path, rerun_env):
     mcap = tmp_path / "run.mcap"
     run, counts = write_synthetic_mcap(str(mcap), SyntheticRun(steps=150))
     rrd = tmp_path / "run.rrd"
-    r = subprocess.run([PY, "-m", "nashnet.recorder.replay", str(mcap), "--save", str(rrd), "--json"], env=rerun_env,
+    r = subprocess.run([PY, "-m", "nashnet.display.replay", str(mcap), "--save", str(rrd), "--json"], env=rerun_env,
                        capture_output=True, text=True, timeout=120, start_new_session=True)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)  # exactly one JSON object
@@ -148,7 +148,7 @@ def test_replay_of_a_truncated_file_says_what_it_recovered(tmp_path, rerun_home)
     cut.write_bytes(full.read_bytes()[: int(os.path.getsize(full) * 0.6)])
     w.close()
     rrd = tmp_path / "cut.rrd"
-    r = subprocess.run([PY, "-m", "nashnet.recorder.replay", str(cut), "--save", str(rrd)], env=rerun_home,
+    r = subprocess.run([PY, "-m", "nashnet.display.replay", str(cut), "--save", str(rrd)], env=rerun_home,
                        capture_output=True, text=True, timeout=120, start_new_session=True)
     assert r.returncode == 3, r.stderr  # the .rrd is written, but messages were lost: not a success
     assert "messages were lost" in r.stderr

@@ -118,12 +118,12 @@ def test_the_runtime_and_components_never_import_the_cli():
 
 
 def test_the_components_sit_at_the_top_level_and_import_as_nashnet():
-    """The design card's layout: agents/, attacker/, recorder/ beside nashnet/ in the repository,
-    one import namespace once installed."""
-    import nashnet.agents.player, nashnet.attacker.jammer, nashnet.recorder.replay  # noqa: E401
+    """The design card's layout: agents/, attacker/, recorder/ (and display/) beside nashnet/ in
+    the repository, one import namespace once installed."""
+    import nashnet.agents.player, nashnet.attacker.jammer, nashnet.display.replay, nashnet.recorder.process  # noqa: E401
     root = Path(__file__).resolve().parents[1]
     for mod, folder in ((nashnet.agents.player, "agents"), (nashnet.attacker.jammer, "attacker"),
-                        (nashnet.recorder.replay, "recorder")):
+                        (nashnet.recorder.process, "recorder"), (nashnet.display.replay, "display")):
         name = Path(mod.__file__).name
         assert (root / folder / name).is_file() and not (root / "nashnet" / folder).exists()
         assert Path(mod.__file__).parent.name == folder  # installed under the same folder name

@@ -211,7 +211,7 @@ def test_a_chunk_that_fails_its_crc_is_not_closed_cleanly_and_intact(tmp_path, c
     """A cleanly closed file whose chunk bytes were damaged afterwards: --check reads every chunk,
     names the loss and the per-channel counts that no longer agree, and exits 3."""
     from nashnet.recorder import mcap_log as ml
-    from nashnet.recorder.replay import main as replay_main
+    from nashnet.display.replay import main as replay_main
 
     p = _synthetic(tmp_path / "ok.mcap")
     clean = ml.check(p)
@@ -234,7 +234,7 @@ def test_a_chunk_that_fails_its_crc_is_not_closed_cleanly_and_intact(tmp_path, c
 @pytest.mark.parametrize("n", ["1000000000", "-5", "five"])
 def test_crafted_metadata_cannot_hang_or_crash_replay(tmp_path, capsys, n):
     from nashnet.recorder import mcap_log as ml
-    from nashnet.recorder.replay import main as replay_main
+    from nashnet.display.replay import main as replay_main
 
     p = _synthetic(tmp_path / "crafted.mcap", lambda md: md["graph"].update(n=n))
     info = ml.check(p)

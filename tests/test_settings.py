@@ -9,7 +9,7 @@ from nashnet import settings
 from nashnet.cli import COMMANDS, build_parser, main
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SOURCES = [p for d in ("nashnet", "agents", "attacker", "recorder") for p in (REPO / d).rglob("*.py")]
+SOURCES = [p for d in ("nashnet", "agents", "attacker", "recorder", "display") for p in (REPO / d).rglob("*.py")]
 
 
 def test_the_docs_table_is_the_generated_one():

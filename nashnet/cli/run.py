@@ -110,7 +110,7 @@ def _foxglove(args, command: str) -> int | None:
     if the request cannot be met."""
     if args.foxglove is None:
         return None
-    from ..recorder.foxglove_live import available
+    from ..display.foxglove_live import available
 
     why = ("it is served by the recorder: drop --no-record" if args.no_record else
            "with --attach the recorder runs elsewhere: start it with `nashnet recorder --foxglove PORT`"
@@ -223,7 +223,7 @@ def _print_laws(laws: list[dict], steps: int) -> None:
 def _replay_to_rrd(res: RunResult, args) -> str | None:
     """The demo's .rrd: both runs' MCAP logs replayed into one recording."""
     try:
-        from ..recorder.replay import replay
+        from ..display.replay import replay
     except ImportError:
         return None
     paths = [res.mcap] + ([res.baseline.mcap] if res.baseline is not None and res.baseline.mcap else [])

@@ -40,7 +40,7 @@ def check_plot_extra() -> None:
 def network_runs(exp: Experiment, out: Path, quick: bool, log=print) -> tuple[list[str], list[str]]:
     """Each run of the experiment again, lockstep over Zenoh through the jammer, recorded; its
     difference from the simulator on the same scenario goes into the run's row."""
-    from ..recorder.replay import replay
+    from ..display.replay import replay
 
     files, problems = [], []
     for run in exp.runs:

@@ -1,5 +1,5 @@
 """The default Rerun layout of one or more runs, beside the code that logs what it shows
-(:mod:`nashnet.recorder.entities`; the entity paths come from :func:`entities.paths`).
+(:mod:`nashnet.display.entities`; the entity paths come from :func:`entities.paths`).
 
 Left: per run, a tab per player with its estimates x^i_j(t) against the NE (paper Fig. 5b)
 and a tab with every player's action x_i(t); below, the relative error of every run overlaid

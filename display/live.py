@@ -2,7 +2,7 @@
 
 The recorder's writer thread calls :meth:`LiveSink.feed` with each batch it has written (a
 list append, nothing more). The sink's own thread wakes every ``interval`` (0.1 s), decodes
-what has arrived with :class:`nashnet.recorder.entities.RunEntities` and sends it as columns
+what has arrived with :class:`nashnet.display.entities.RunEntities` and sends it as columns
 (``send_columns``), so the viewer gets a few large chunks per second instead of one log call
 per message. The live view is best-effort: if the sink falls more than ``max_backlog``
 messages behind it drops the oldest forwarded-estimate copies (``in/...`` ``est`` messages,

@@ -21,7 +21,7 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
-from . import transcode
+from nashnet.recorder import transcode
 
 __all__ = ["FoxgloveSink", "DEFAULT_PORT", "available"]
 

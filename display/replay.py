@@ -3,8 +3,8 @@
 Rerun's own MCAP import understands protobuf and ROS 2, not msgpack, so replay reads the log
 itself (:mod:`nashnet.recorder.mcap_log`: every complete chunk, also of a truncated file),
 decodes each message strictly (:mod:`nashnet.core.wire`) and logs in bulk with
-``send_columns`` (:mod:`nashnet.recorder.entities`), with the default layout of
-:mod:`nashnet.recorder.blueprint`. Several files make one recording, each a named run (by
+``send_columns`` (:mod:`nashnet.display.entities`), with the default layout of
+:mod:`nashnet.display.blueprint`. Several files make one recording, each a named run (by
 default the algorithm kind from its metadata: ``resilient``, ``baseline``), so that their
 relative errors overlay.
 """
@@ -29,7 +29,7 @@ from nashnet.cli.output import json_stdout
 from .blueprint import default_blueprint
 from .entities import RunEntities, RunInfo, entity_name, send_run_properties
 from .live import open_recording
-from .mcap_log import MAX_PLAYERS, McapLogReader, check, format_check, verify_metadata
+from nashnet.recorder.mcap_log import MAX_PLAYERS, McapLogReader, check, format_check, verify_metadata
 
 __all__ = ["replay", "ReplayResult", "add_replay_args", "replay_main"]
 
@@ -323,7 +323,7 @@ def replay_main(args: argparse.Namespace) -> int:
     was not closed cleanly (its complete chunks are still readable) or does not agree with itself,
     4 if its signature does not match (or, with --verify, it has none); 1 on an unreadable file."""
     if args.check:
-        from . import signing
+        from nashnet.recorder import signing
 
         ca_pem = None
         if args.ca is not None:
