@@ -13,6 +13,8 @@ from ..core.dynamics import Law, check_law
 from ..core.games import Game
 from ..core.graph import Graph
 
+BLOCK = 256  # steps whose mask-derived arrays (and, with curve, states) are built at once
+
 
 def batched_partials(game: Game):
     """X (B, N, n) -> (B, n): game.partials for every batch member, same arithmetic (the game's
@@ -51,34 +53,49 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     denom = np.sqrt(game.N) * np.linalg.norm(x_star)
     denom = denom if denom > 0 else 1.0
     errs = np.empty((B, steps + 1)) if curve else None
-    for k in range(steps):
-        if curve:
-            errs[:, k] = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / denom
-        d = denied[:, k]  # (B, E)
-        Xs = X[:, snd]
-        c, csum = C, Csum
-        if resilient:
-            if d.any():
+    # What depends only on the mask (the gains, their sums, which steps have a denied edge) is
+    # computed for a block of steps at once, and with ``curve`` the states of a block are kept
+    # and their errors taken together: the per-step loop is left with the arithmetic on X.
+    # Elementwise the same operations as one step at a time, so the same bits.
+    block = BLOCK
+    for k0 in range(0, steps, block):
+        dblk = np.asarray(denied[:, k0:k0 + block])  # (B, K, E)
+        K = dblk.shape[1]
+        hit = dblk.any(axis=(0, 2))  # (K,): some member has a denied edge at that step
+        if resilient or pavel:
+            if resilient:
                 if everyone:
-                    under = d.any(axis=1)[:, None]  # (B, 1): some edge of member b denied
+                    under = dblk.any(axis=2)[:, :, None]  # (B, K, 1): some edge of member b denied
                 else:
-                    under = np.logical_or.reduceat(d, starts, axis=1)[:, rcv]  # (B, E): receiver hit
-                c = np.where(under, law.attack_gain * ~d, kw)
-                Xs = np.where(d[:, :, None], 0.0, Xs)
-                csum = np.add.reduceat(c, starts, axis=1)
-        elif pavel:
-            if d.any():
-                c = (~d).astype(float)
-                Xs = np.where(d[:, :, None], 0.0, Xs)
-                csum = np.add.reduceat(c, starts, axis=1)
-        elif zero_loss:
-            Xs = np.where(d[:, :, None], 0.0, Xs)
-        else:
-            held = np.where(d[:, :, None], held, Xs)
-            Xs = held
-        e = np.add.reduceat(c[:, :, None] * Xs, starts, axis=1) - csum[:, :, None] * X
-        e[:, owner, cols] -= partials(X)
-        X = X + law.h * e
+                    under = np.logical_or.reduceat(dblk, starts, axis=2)[:, :, rcv]  # (B, K, E): receiver hit
+                cblk = np.where(under, law.attack_gain * ~dblk, kw)
+            else:
+                cblk = (~dblk).astype(float)
+            csblk = np.add.reduceat(cblk, starts, axis=2)
+        if curve:
+            states = np.empty((K,) + X.shape)
+        for j in range(K):
+            if curve:
+                states[j] = X
+            Xs = X[:, snd]
+            c, csum = C, Csum
+            if hit[j]:
+                d = dblk[:, j]  # (B, E)
+                if resilient or pavel:
+                    c, csum = cblk[:, j], csblk[:, j]
+                    Xs = np.where(d[:, :, None], 0.0, Xs)
+                elif zero_loss:
+                    Xs = np.where(d[:, :, None], 0.0, Xs)
+                else:
+                    held = np.where(d[:, :, None], held, Xs)
+            if not (resilient or pavel or zero_loss):
+                held = held if hit[j] else Xs  # nothing denied: every held copy is the latest
+                Xs = held
+            e = np.add.reduceat(c[:, :, None] * Xs, starts, axis=1) - csum[:, :, None] * X
+            e[:, owner, cols] -= partials(X)
+            X = X + law.h * e
+        if curve:
+            errs[:, k0:k0 + K] = (np.linalg.norm((states - x_star).reshape(K, B, -1), axis=2) / denom).T
     err = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / denom
     if curve:
         errs[:, steps] = err
