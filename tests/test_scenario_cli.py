@@ -257,7 +257,7 @@ def test_a_diverging_simulation_says_so_and_fails(tmp_path, capsys, monkeypatch)
     """Not a scenario error -- the run is valid and diverges: 'diverged at step k', exit 3."""
     (tmp_path / "usergrad_cli.py").write_text(GRADIENTS)
     monkeypatch.syspath_prepend(str(tmp_path))
-    d = energy_dict(duration=200.0, attack=False)
+    d = energy_dict(duration=20.0, attack=False)  # it diverges within the first 2 s: no longer a run needed
     d["game"] = {"kind": "python", "gradient": "usergrad_cli:blows_up", "players": 5, "x0": [-0.1] * 5}
     sc = nashnet.scenario_from_dict(d)
     res = nashnet.simulate(sc)
