@@ -3,10 +3,9 @@ either law: the same operations in the same order as ``PlayerRule.step``, so the
 without numpy.
 
 Why: a lockstep player steps once per message it receives, and in a run its code runs with
-cold caches. Each numpy call then costs microseconds of dispatch and allocation; for n = 5
-the whole numpy step (rows to an array, the weighted sum, the gradient, the squared norm,
-the bytes) took 37.6-39.4 us cold against 9.6-10.6 us in floats (a micro-benchmark of the two,
-docs/performance.md; in a run, a player's RX thread 0.18-0.19 -> 0.15 ms a step).
+cold caches. Each numpy call then costs microseconds of dispatch and allocation, which for
+small n outweigh the arithmetic itself; in floats the step makes no such calls (the
+measurements are in CHANGELOG.md, where the float step came in).
 
 Bit-identity with numpy is not assumed, it is checked: ``float_step`` runs both on probe
 inputs for the rule's own shape and returns None (use numpy) if any bit differs -- as it would
