@@ -68,6 +68,25 @@ def test_batched_loop_equals_the_simulator_on_random_per_edge_schedules(kind, on
         assert np.abs(X[b] - F).max() <= 1e-12 * np.abs(F).max()
 
 
+@pytest.mark.parametrize("kind,on_loss", LAWS + [("pavel", "hold")])
+def test_batched_loop_has_the_same_bits_whatever_its_block_of_steps(kind, on_loss, monkeypatch):
+    # the mask-derived gains and, with curve, the error norms are taken a block of steps at a time
+    d = energy_dict(duration=6.0)
+    d["algorithm"].update(kind=kind, on_loss=on_loss)
+    scs = [nashnet.scenario_from_dict({**d, "attack": {**d["attack"], "seed": s}}) for s in (1, 2)]
+    sc, denied = scs[0], np.stack([s.denied() for s in scs])
+
+    def run():
+        return [a.tobytes() for a in batch.simulate_batch(sc.game, sc.graph, sc.law, denied, sc.X0, sc.x_star,
+                                                          curve=True)]
+    whole = run()
+    for blk, cap in ((1, batch.BLOCK_ELEMENTS), (7, batch.BLOCK_ELEMENTS), (10_000, batch.BLOCK_ELEMENTS),
+                     (256, 3 * denied.shape[0] * sc.X0.size)):  # the element cap: 3 steps a block
+        monkeypatch.setattr(batch, "BLOCK", blk)
+        monkeypatch.setattr(batch, "BLOCK_ELEMENTS", cap)
+        assert run() == whole, (blk, cap)
+
+
 def test_batched_loop_refuses_a_game_it_cannot_vectorise():
     sc = nashnet.bundled_scenario("nonquadratic")
     with pytest.raises(ValueError, match="energy, cournot and linear"):
@@ -110,7 +129,7 @@ def quick(tmp_path_factory):
     return out, {oc.experiment.name: oc.experiment for oc in outcomes}
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_quick_writes_every_figure_table_and_the_csv(quick):
     out, exps = quick
     assert list(exps) == list(E.EXPERIMENTS)
@@ -140,7 +159,7 @@ def test_quick_writes_every_figure_table_and_the_csv(quick):
         assert c["rho_below_1"] == str(int(float(c["ln_rho"]) < -1e-9))
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_resilient_law_converges_under_attacks_that_meet_the_conditions(quick):
     _, exps = quick
     inside, outside = exps["attacks"].runs
@@ -155,7 +174,7 @@ def test_resilient_law_converges_under_attacks_that_meet_the_conditions(quick):
     assert exps["energy"].runs[0].theory.kappa_min > 10 and not exps["energy"].runs[0].theory.kappa_ok
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_larger_kappa_converges_faster(quick):
     runs = quick[1]["gain"].runs
     kappas = [r.scenario.law.kappa for r in runs]
@@ -166,7 +185,7 @@ def test_larger_kappa_converges_faster(quick):
     assert all(a > b for a, b in zip(errs, errs[1:])), errs
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_larger_lambda2_converges_faster_though_not_every_added_link_helps(quick):
     runs = quick[1]["topology"].runs
     by_l2 = sorted(runs, key=lambda r: r.scenario.graph.lambda2)
@@ -178,7 +197,7 @@ def test_larger_lambda2_converges_faster_though_not_every_added_link_helps(quick
     assert paper.scenario.graph.lambda2 < cycle.scenario.graph.lambda2 and paper.decay_rate < cycle.decay_rate
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_fewer_players_converge_faster(quick):
     runs = quick[1]["players"].runs
     assert [r.scenario.N for r in runs] == [3, 5, 10]
@@ -187,7 +206,7 @@ def test_fewer_players_converge_faster(quick):
     assert runs[0].sim.time_to_tol < runs[1].sim.time_to_tol < runs[2].sim.time_to_tol
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_the_baseline_holding_the_last_estimate_converges_only_zero_fails(quick):
     # the paper says the baseline fails under attack; that is true of the `zero` reading only
     for name in ("comparison", "motivating"):
@@ -200,7 +219,7 @@ def test_the_baseline_holding_the_last_estimate_converges_only_zero_fails(quick)
     assert quick[1]["motivating"].runs[0].sim.time_to_tol is not None  # no attacks: the baseline converges
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_nonquadratic_ne_is_computed_from_the_printed_costs(quick):
     run = quick[1]["nonquadratic"].runs[0]
     game, x = run.scenario.game, np.array(run.sim.ne)
@@ -210,7 +229,7 @@ def test_nonquadratic_ne_is_computed_from_the_printed_costs(quick):
     assert run.sim.relative_error < 1e-3 * run.sim.error[0] and run.decay_rate > 0
 
 
-@pytest.mark.slow  # the module fixture `quick` runs every quick experiment (~20 s CPU)
+@pytest.mark.slow  # the module fixture `quick` runs every quick experiment
 def test_lossmap_against_the_theorem(quick):
     exp = quick[1]["lossmap"]
     d = exp.data

@@ -14,6 +14,7 @@ from ..core.games import Game
 from ..core.graph import Graph
 
 BLOCK = 256  # steps whose mask-derived arrays (and, with curve, states) are built at once
+BLOCK_ELEMENTS = 1 << 20  # and at most this many elements in each: fewer steps a block for large B, N, E
 
 
 def batched_partials(game: Game):
@@ -57,7 +58,7 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     # computed for a block of steps at once, and with ``curve`` the states of a block are kept
     # and their errors taken together: the per-step loop is left with the arithmetic on X.
     # Elementwise the same operations as one step at a time, so the same bits.
-    block = BLOCK
+    block = int(max(1, min(BLOCK, BLOCK_ELEMENTS // max(X.size, B * E, 1))))
     for k0 in range(0, steps, block):
         dblk = np.asarray(denied[:, k0:k0 + block])  # (B, K, E)
         K = dblk.shape[1]
