@@ -446,12 +446,15 @@ async def run_recorder(
     """
     t0 = time.monotonic()
     expect = [check_role(r) for r in expect]
-    report_keys = {keys.report(r): r for r in expect}
-    out_path = os.fspath(out_path)
-    attachments = list(attachments)  # the spool's writer and the JSON record's both take them
+    if feed not in ("direct", "tap"):
+        raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
+    if receive not in ("fifo", "callback"):
+        raise ValueError(f"receive must be 'fifo' or 'callback', not {receive!r}")
     json_at = settings.get().record_json_at if json_at is None else json_at
     if json_at not in ("close", "live"):
         raise ValueError(f"json_at must be 'close' or 'live', not {json_at!r}")
+    out_path = os.fspath(out_path)
+    attachments = list(attachments)  # the spool's writer and the JSON record's both take them
     spool = spool_path(out_path) if encoding == "json" and json_at == "close" else None
     # signer: the recorder's credentials (signing.py); a spool is signed when it becomes the record
     writer = McapLogWriter(spool or out_path, metadata or {}, attachments, flush_interval=flush_interval,
@@ -459,91 +462,25 @@ async def run_recorder(
                            signer=None if spool else signer)
     if foxglove is not None:  # the live Foxglove view is fed beside the live Rerun one
         rerun_sink = _Fanout(rerun_sink, foxglove)
-    if feed not in ("direct", "tap"):
-        writer.close()
-        raise ValueError(f"feed must be 'direct' or 'tap', not {feed!r}")
-    exprs = keys.cold() if feed == "tap" else [keys.all()]
-    feed_kw = dict(keys=keys, tap=feed == "tap", spool=spool is not None,
-                   priority=settings.get().record_priority if priority is None else priority)
-    if receive == "fifo":
-        subs = [door.subscribe_fifo(session, e, fifo_capacity) for e in exprs]
-        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, fifos=subs, **feed_kw)
-    elif receive == "callback":
-        buf: collections.deque = collections.deque()
-        append = buf.append
-        now = time.time_ns
-
-        def on_put(key: str, payload: bytes) -> None:  # Zenoh thread: minimal work
-            append((key, payload, now()))
-
-        subs = [door.subscribe(session, e, on_put) for e in exprs]
-        wt = _Writer(writer, report_keys, rerun_sink, timeout, idle_timeout, linger, buf=buf, **feed_kw)
-    else:
-        writer.close()
-        raise ValueError(f"receive must be 'fifo' or 'callback', not {receive!r}")
+    subs, wt = _listen(session, keys, writer, {keys.report(r): r for r in expect}, rerun_sink,
+                       feed=feed, receive=receive, fifo_capacity=fifo_capacity, spool=spool is not None,
+                       priority=settings.get().record_priority if priority is None else priority,
+                       timeout=timeout, idle_timeout=idle_timeout, linger=linger)
     token = door.declare_alive(session, keys, ROLE) if declare_token else None
     if ready is not None:
         ready.set()
-    wt.start()
-    try:
-        while not wt.done.is_set():
-            if stop is not None and stop.is_set():
-                wt.stop_event.set()
-            wt.watch()
-            await asyncio.sleep(0.02)
-    except asyncio.CancelledError:
-        wt.finish_event.set()
-        wt.done.wait(10)
-        raise
-    finally:
-        if not wt.done.is_set():
-            wt.finish_event.set()
-            wt.done.wait(10)
-    counts_before = wt.counts()
+    await _record(wt, stop)
     missing = [r for r in expect if r not in wt.reported]
-    out_prefix = keys.prefix + "/out/"
-    data = {
-        "counts": dict(sorted(counts_before.items())),
-        "total": sum(counts_before.values()),
-        "est_out": sum(n for k, n in counts_before.items() if k.startswith(out_prefix)),
-        "path": os.path.abspath(out_path),
-        "stopped_by": wt.stopped_by,
-        "missing_reports": missing,
-        "no_stamp": writer.unstamped,
-        "max_backlog": wt.max_backlog,
-        "error": None if wt.error is None else repr(wt.error),
-        "feed": feed,
-        "writer": wt.stats(),
-        **({"tap": wt.tap_stats()} if feed == "tap" else {}),
-        # the run is over: the live Foxglove server stops, and says what it served
-        **({"foxglove": foxglove.close()} if foxglove is not None else {}),
-    }
+    data = _report_data(wt, keys, out_path, missing, feed, foxglove)
     if publish_report:
-        report = wire.Report(keys.run, ROLE, data).encode()
-        own = keys.report(ROLE)
-        try:
-            door.put(session, own, report)
-        except Exception:
-            pass
-        # our own report comes back through the subscriber (same session): record it too
-        deadline = time.monotonic() + 0.5
-        while time.monotonic() < deadline and wt.counts().get(own, 0) == 0:
-            wt.drain_all()
-            await asyncio.sleep(0.005)
+        await _publish_report(session, keys, wt, data)
     for sub in subs:
         try:
             sub.undeclare()
         except Exception:
             pass
     wt.drain_all()
-    live_stats = None
-    if foxglove is not None:
-        rerun_sink = rerun_sink.rerun
-    if rerun_sink is not None:
-        try:
-            live_stats = rerun_sink.close()
-        except Exception as e:  # the live view is best-effort; the MCAP is the record
-            live_stats = {"error": repr(e)}
+    live_stats = _close_live(rerun_sink.rerun if foxglove is not None else rerun_sink)
     counts = wt.counts()
     writer.close(counts=counts)
     no_stamp = writer.unstamped  # as the messages arrived (the JSON record keeps their stamps)
@@ -561,24 +498,96 @@ async def run_recorder(
             token.undeclare()
         except Exception:
             pass
-    size = os.path.getsize(out_path)
     if wt.error is not None and not isinstance(wt.error, Exception):
         raise wt.error  # KeyboardInterrupt, SystemExit: after the file was closed
     return RecorderResult(
-        path=out_path,
-        counts=dict(sorted(counts.items())),
-        total=sum(counts.values()),
-        reported=list(wt.reported),
-        missing=missing,
-        stopped_by=wt.stopped_by,
-        no_stamp=no_stamp,
-        max_backlog=wt.max_backlog,
-        seconds=time.monotonic() - t0,
-        file_size=size,
-        flushes=writer.flushes,
-        live=live_stats,
-        data=data,
-    )
+        path=out_path, counts=dict(sorted(counts.items())), total=sum(counts.values()), reported=list(wt.reported),
+        missing=missing, stopped_by=wt.stopped_by, no_stamp=no_stamp, max_backlog=wt.max_backlog,
+        seconds=time.monotonic() - t0, file_size=os.path.getsize(out_path), flushes=writer.flushes,
+        live=live_stats, data=data)
+
+
+def _listen(session, keys: Keys, writer: McapLogWriter, report_keys: dict, sink, *, feed: str, receive: str,
+            fifo_capacity: int, **writer_kw) -> tuple[list, _Writer]:
+    """The subscriptions (``feed``: everything, or the cold keys and the jammer's tap) and the
+    writer thread that drains them (``receive``: from Zenoh FIFOs, or a callback's deque)."""
+    exprs = keys.cold() if feed == "tap" else [keys.all()]
+    kw = dict(keys=keys, tap=feed == "tap", **writer_kw)
+    timeout, idle_timeout, linger = kw.pop("timeout"), kw.pop("idle_timeout"), kw.pop("linger")
+    if receive == "fifo":
+        subs = [door.subscribe_fifo(session, e, fifo_capacity) for e in exprs]
+        return subs, _Writer(writer, report_keys, sink, timeout, idle_timeout, linger, fifos=subs, **kw)
+    buf: collections.deque = collections.deque()
+    append, now = buf.append, time.time_ns
+
+    def on_put(key: str, payload: bytes) -> None:  # Zenoh thread: minimal work
+        append((key, payload, now()))
+
+    subs = [door.subscribe(session, e, on_put) for e in exprs]
+    return subs, _Writer(writer, report_keys, sink, timeout, idle_timeout, linger, buf=buf, **kw)
+
+
+async def _record(wt: _Writer, stop) -> None:
+    """Until the writer thread is done (every report in, a stop, a timeout), watching over it."""
+    wt.start()
+    try:
+        while not wt.done.is_set():
+            if stop is not None and stop.is_set():
+                wt.stop_event.set()
+            wt.watch()
+            await asyncio.sleep(0.02)
+    except asyncio.CancelledError:
+        wt.finish_event.set()
+        wt.done.wait(10)
+        raise
+    finally:
+        if not wt.done.is_set():
+            wt.finish_event.set()
+            wt.done.wait(10)
+
+
+def _report_data(wt: _Writer, keys: Keys, out_path: str, missing: list, feed: str, foxglove) -> dict[str, Any]:
+    """What ``report/recorder`` carries: the per-key counts the launcher checks against the others'."""
+    counts = wt.counts()
+    out_prefix = keys.prefix + "/out/"
+    return {
+        "counts": dict(sorted(counts.items())),
+        "total": sum(counts.values()),
+        "est_out": sum(n for k, n in counts.items() if k.startswith(out_prefix)),
+        "path": os.path.abspath(out_path),
+        "stopped_by": wt.stopped_by,
+        "missing_reports": missing,
+        "no_stamp": wt.writer.unstamped,
+        "max_backlog": wt.max_backlog,
+        "error": None if wt.error is None else repr(wt.error),
+        "feed": feed,
+        "writer": wt.stats(),
+        **({"tap": wt.tap_stats()} if feed == "tap" else {}),
+        # the run is over: the live Foxglove server stops, and says what it served
+        **({"foxglove": foxglove.close()} if foxglove is not None else {}),
+    }
+
+
+async def _publish_report(session, keys: Keys, wt: _Writer, data: dict) -> None:
+    own = keys.report(ROLE)
+    try:
+        door.put(session, own, wire.Report(keys.run, ROLE, data).encode())
+    except Exception:
+        pass
+    # our own report comes back through the subscriber (same session): record it too
+    deadline = time.monotonic() + 0.5
+    while time.monotonic() < deadline and wt.counts().get(own, 0) == 0:
+        wt.drain_all()
+        await asyncio.sleep(0.005)
+
+
+def _close_live(rerun_sink) -> dict | None:
+    if rerun_sink is None:
+        return None
+    try:
+        return rerun_sink.close()
+    except Exception as e:  # the live view is best-effort; the MCAP is the record
+        return {"error": repr(e)}
 
 
 def spool_path(out_path: str) -> str:
