@@ -489,6 +489,28 @@ def test_a_runs_recorder_signs_its_file_unless_insecure(tmp_path, capsys, insecu
 
 
 @pytest.mark.net
+def test_compare_baseline_keeps_each_runs_ca_so_both_records_verify(tmp_path, capsys):
+    """`run --compare-baseline`: the baseline's credentials go beside the resilient run's instead
+    of over them, so each MCAP is pinned by its own run's CA, and not by the other's."""
+    import nashnet
+    from nashnet.runtime.launcher import run
+
+    from conftest import energy_dict
+
+    sc = nashnet.scenario_from_dict(energy_dict(duration=0.5, attack=False))
+    res = run(sc, out_dir=tmp_path, record=True, timeout=120, compare_baseline=True)
+    assert res.ok and res.baseline.ok, (res.problems, res.baseline.problems)
+    ca = {"resilient": tmp_path / res.run / "credentials" / "launcher.json",
+          "baseline": tmp_path / res.run / "baseline-credentials" / "launcher.json"}
+    for law, r in (("resilient", res), ("baseline", res.baseline)):
+        assert replay_main(["--check", "--verify", str(r.mcap), "--ca", str(ca[law])]) == 0, capsys.readouterr().out
+        assert f"signed by the recorder of run {r.run}" in capsys.readouterr().out
+        other = ca["baseline" if law == "resilient" else "resilient"]
+        assert replay_main(["--check", "--verify", str(r.mcap), "--ca", str(other)]) == 4, law
+        capsys.readouterr()
+
+
+@pytest.mark.net
 def test_no_mutation_of_a_signed_file_verifies(tmp_path_factory):
     """Any byte of a signed file's chunks changed (the chunk's CRC made valid again) and the
     signature no longer verifies; verify never raises."""

@@ -121,9 +121,9 @@ def _openssl_all(commands: list[list[str]], cwd: Path) -> None:
             raise CredentialsError(failed)
 
 
-def generate(run_dir: str | os.PathLike, n_players: int) -> RunCredentials:
-    """A fresh CA and one certificate per role in ``run_dir/credentials`` (see the module doc)."""
-    out = Path(run_dir) / DIR_NAME
+def generate(run_dir: str | os.PathLike, n_players: int, dir_name: str = DIR_NAME) -> RunCredentials:
+    """A fresh CA and one certificate per role in ``run_dir/<dir_name>`` (see the module doc)."""
+    out = Path(run_dir) / dir_name
     out.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(out, 0o700)
     users = [f"player-{i}" for i in range(1, n_players + 1)] + ["jammer", "recorder", "launcher"]

@@ -400,7 +400,10 @@ async def _run_async(sc: Scenario, *, run_id: str, run_dir: Path, record: bool, 
     if seed_port:
         ports[0] = seed_port
     seed = zconf.loopback_endpoint(ports[0])
-    creds = None if insecure or attach else credentials.generate(run_dir, N)
+    # a baseline run beside the resilient one (--compare-baseline) has its own CA, so neither
+    # run's record loses the CA that pins its signature (replay --check --ca)
+    creds = None if insecure or attach else credentials.generate(
+        run_dir, N, credentials.DIR_NAME if sc.law.kind == "resilient" else f"{sc.law.kind}-{credentials.DIR_NAME}")
     session = door.open_session(zenoh_config if attach else
                                 zconf.loopback_config(ports[0], scouting_delay_ms=0,
                                                       creds=creds and creds.role("launcher")))
