@@ -433,8 +433,8 @@ class McapLogWriter:
         stamp, else the log time), as :meth:`write` would one by one; returns how many.
 
         The same bytes on disk as :meth:`write` (tests/test_recorder_mcap.py compares the files),
-        at ~40 % of its CPU (bench/bench_recorder.py: 407,000-435,000 against 166,000-168,000 msg/s
-        here): python-mcap builds a record object and makes six small writes per
+        at a fraction of its CPU (bench/bench_recorder.py times both): python-mcap builds a
+        record object and makes six small writes per
         message, which made its ``add_message`` the recorder's largest cost once the jammer's
         taps came in batches. The records go straight into python-mcap's open chunk, with its
         message index and statistics kept as ``add_message`` keeps them; with a python-mcap

@@ -8,7 +8,7 @@ Data path, built so that nothing on a Zenoh thread waits for the disk or for the
   inside the jammer's ``tap`` batches and are written one by one, at the jammer's clock, on
   their own topics: the MCAP is the same either way. Samples wait in Rust, and
   no Python code runs on Zenoh's threads (a Python callback appending to a deque is the
-  alternative, ``receive="callback"``; it costs ~3x more CPU per message at 50k msg/s,
+  alternative, ``receive="callback"``; it costs more CPU a message (bench/bench_recorder.py),
   because the GIL then bounces between the Zenoh thread and the writer thread);
 * one writer thread that takes the samples off the channel, stamps the receive time, writes
   them to :class:`McapLogWriter` (which closes a chunk at least every ``flush_interval`` s),
@@ -116,8 +116,8 @@ class _Writer:
     the idle writer gets no CPU for ``STARVED_S`` while it sleeps, the recorder's asyncio thread
     writes in its place (:meth:`watch`). What no stand-in can undo: an idle thread preempted while
     it holds the GIL stops every Python thread of the process until it runs again, so under
-    sustained load from other work the record's end waits for that load (measured: a run beside
-    two busy loops ended when they did, 40 s instead of 18 s). Hence not the default.
+    sustained load from other work the record's end waits for that load (docs/recording.md
+    has the measurement). Hence not the default.
     """
 
     BATCH = 4096
@@ -437,12 +437,12 @@ async def run_recorder(
     receive:    ``fifo`` (default): a Zenoh FifoChannel of ``fifo_capacity`` samples that the
                 writer thread drains (no GIL on the Zenoh thread; when full it holds the sender
                 back instead of dropping); ``callback``: a callback appending to a deque.
-                Measured here (bench/bench_recorder.py): fifo takes ~3x fewer CPU per message.
+                fifo takes less CPU a message (bench/bench_recorder.py).
                 The receive time is taken when the writer takes the sample off the channel.
     feed:       ``direct`` (default): subscribe to ``P/**``; ``tap``: the run's jammer mirrors
                 ``out/*`` and ``in/*`` on ``tap/jammer`` (``nashnet jammer --tap``), so subscribe
-                to every other key kind and to the tap (:meth:`Keys.cold`). Measured here
-                (bench/bench_floor.py --record): see docs/performance.md, "cost of recording".
+                to every other key kind and to the tap (:meth:`Keys.cold`); what each costs:
+                docs/recording.md, "Cost" (bench/bench_floor.py --record).
     """
     t0 = time.monotonic()
     expect = [check_role(r) for r in expect]
