@@ -257,3 +257,39 @@ def test_a_linear_game_concave_in_a_players_own_action_is_refused(tmp_path):
     d["game"] = {"kind": "linear", "M": np.diag([2.0, -1.0, 2.0, 2.0, 2.0]).tolist(), "r": [1, 1, 1, 1, 1]}
     with pytest.raises(ScenarioError, match="player 2's own block has eigenvalue -1 <= 0"):
         nashnet.load_scenario(_scen(tmp_path, d))
+
+
+# ---------------------------------------------------------------- 5. a port taken between pick and bind
+
+@pytest.mark.net
+def test_a_listener_port_taken_before_the_child_binds_it_restarts_the_run_on_fresh_ports(tmp_path, monkeypatch):
+    """The launcher picks its children's listener ports free, releases them, and each child binds
+    its own a moment later; another process (a second run beside this one) can take one between.
+    Here every child port of the first pick is held by the test: a child fails with "Address
+    already in use" before the start, and the run is started again on fresh ports and succeeds."""
+    import socket
+
+    from nashnet.runtime import zconf
+
+    real, calls, held = zconf.free_ports, [], []
+
+    def pick(n):
+        ports = real(n)
+        calls.append(ports)
+        if len(calls) == 1:
+            for p in ports[1:]:  # ports[0] is the launcher's own; the rest its children's
+                s = socket.socket()
+                s.bind(("127.0.0.1", p))
+                s.listen()
+                held.append(s)
+        return ports
+
+    monkeypatch.setattr(zconf, "free_ports", pick)
+    try:
+        sc = nashnet.scenario_from_dict(energy_dict(duration=0.5, attack=False))
+        res = nashnet.run(sc, out_dir=tmp_path, record=False, timeout=120)
+    finally:
+        for s in held:
+            s.close()
+    assert len(calls) == 2 and set(calls[0][1:]).isdisjoint(calls[1]), calls
+    assert res.ok, res.problems

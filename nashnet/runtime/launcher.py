@@ -618,12 +618,30 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, record:
 
 
 def _guarded(sc, **kw) -> RunResult:
-    """Run with SIGTERM turned into an exception, so the children are always stopped."""
+    """Run with SIGTERM turned into an exception, so the children are always stopped.
+
+    A listener port is picked free, released, and bound by the child a moment later: another
+    process (a second run started beside this one, say) can take it in between. A run whose child
+    lost its port that way before the start is started once more on fresh ports; a port the
+    caller chose (``seed_port``) or an attach run's endpoints are the caller's, and not retried."""
     def on_term(signum, frame):
         raise KeyboardInterrupt
     old = signal.signal(signal.SIGTERM, on_term) if threading.current_thread() is threading.main_thread() else None
     try:
-        return asyncio.run(_run_async(sc, **kw))
+        for attempt in range(PORT_RETRIES + 1):
+            try:
+                return asyncio.run(_run_async(sc, **kw))
+            except RuntimeError as exc:
+                if attempt == PORT_RETRIES or kw.get("attach") or kw.get("seed_port") or not _port_taken(exc):
+                    raise
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
+
+
+PORT_RETRIES = 1
+
+
+def _port_taken(exc: BaseException) -> bool:
+    msg = str(exc)
+    return "before the start" in msg and "Address already in use" in msg
