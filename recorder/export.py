@@ -37,6 +37,7 @@ class ExportResult:
     raw_messages: int  # messages written on nashnet.raw channels (json: not a well-formed record)
     source_closed_cleanly: bool
     source_error: str | None
+    skipped: dict[str, int]  # what the source held that could not be carried over, by kind (empty: nothing)
     file_size: int
     seconds: float
 
@@ -105,6 +106,15 @@ def convert(src: str, out: str, encoding: str, *, signer: Any = None,
     return log, w, no_stamp[0]
 
 
+def skipped(log: McapLog) -> dict[str, int]:
+    """What a read left out, by kind: malformed records, refused chunks, messages whose channel
+    was never defined, JSON that does not give back wire bytes (nothing is dropped silently)."""
+    out = {f"malformed {k}": n for k, n in sorted(log.malformed.items())}
+    out.update({k: n for k, n in (("bad chunks", log.bad_chunks), ("orphan messages", log.orphan_messages),
+                                  ("undecodable messages", log.undecodable)) if n})
+    return out
+
+
 def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLike | None = None) -> ExportResult:
     """Write ``path``'s messages, metadata and attachments to ``out`` in ``encoding``."""
     t0 = time.perf_counter()
@@ -118,7 +128,7 @@ def export(path: str | os.PathLike, encoding: str = "json", out: str | os.PathLi
     return ExportResult(source=path, out=out, encoding=encoding, source_encodings=dict(log.encodings),
                         messages=w.messages, raw_messages=getattr(w, "raw_messages", 0),
                         source_closed_cleanly=log.closed_cleanly,
-                        source_error=None if log.closed_cleanly else log.error,
+                        source_error=None if log.closed_cleanly else log.error, skipped=skipped(log),
                         file_size=os.path.getsize(out), seconds=time.perf_counter() - t0)
 
 
@@ -150,7 +160,9 @@ def export_main(args: argparse.Namespace) -> int:
               + (f"; {res.raw_messages} not well-formed, kept as nashnet.raw (base64)" if res.raw_messages else ""))
         if not res.source_closed_cleanly:
             print(f"  the source was not closed cleanly ({res.source_error}): exported what it holds")
-    return 0 if res.source_closed_cleanly else 3
+        if res.skipped:
+            print("  skipped (not in the output): " + ", ".join(f"{n} {k}" for k, n in res.skipped.items()))
+    return 0 if res.source_closed_cleanly and not res.skipped else 3
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -347,3 +347,9 @@ def test_a_spools_taps_read_as_the_messages_they_carry(tmp_path):
     stamps = {m.data: m.publish_time for m in log.messages}
     assert stamps[b"\x93no stamp"] == t0 + 99 and stamps[est[0][1]] == est[0][3]
     assert log.undecodable == 1
+    # export carries the items over and says what it could not
+    from nashnet.recorder.export import export, main as export_main
+
+    res = export(path, "json")
+    assert res.messages == len(log.messages) and res.skipped == {"undecodable messages": 1}
+    assert export_main([str(path), "-o", str(tmp_path / "again.mcap")]) == 3  # not all of it: not a success
