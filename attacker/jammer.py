@@ -1,9 +1,10 @@
 """The jammer: a man-in-the-middle relay between the players.
 
 Players publish on ``out/<j>``. For every receiving edge [i, j] the jammer decides on its own:
-it forwards the estimate unless the schedule denies that edge at the message's step
-(``schedule.denied_at``, the same definition the simulator uses). A denied message is dropped;
-with carrier detection the receiver is told so (the paper's assumed detector). What receiver i
+the scenario's attack behaviour (``core.behaviour``, default ``drop``) decides from the edges
+the schedule denies at the message's step (``schedule.denied_at``) whether the estimate is
+forwarded or dropped, the same decision the simulator's mask is built from. A dropped message
+is not relayed; with carrier detection the receiver is told so (the paper's assumed detector). What receiver i
 gets for step k travels as one ``bundle`` on ``in/<i>``, sent once the step-k estimates of all
 of i's in-neighbours are in: the forwarded estimates byte for byte, and the jammed senders.
 One put per receiver and step instead of one per edge (realtime relays at once, a bundle of
@@ -39,6 +40,7 @@ import time
 from ..core import wire
 from ..core.hotpath import BundleWriter, Reader
 from ..core.keys import Keys, player_role
+from ..core.behaviour import Drop, check_maskable
 from ..core.scenario import load as load_scenario
 from ..core.schedule import denied_at
 from ..runtime.node import Node, add_common_args, open_session, process_main
@@ -128,7 +130,10 @@ class Jammer:
         self.lock = threading.Lock()
         self.reader = Reader(node.keys.run, self.n, self.N)
         self.bundles = BundleWriter(node.keys.run)
-        self.attacked = bool(scenario.schedule.intervals)
+        self.behaviour = scenario.behaviour
+        check_maskable(self.behaviour, "the jammer")  # it forwards or drops, nothing else yet
+        # drop decides nothing on an undenied edge: with no interval, no step need ask
+        self.attacked = bool(scenario.schedule.intervals) or type(self.behaviour) is not Drop
         self._denied_k, self._denied = None, frozenset()
         law = scenario.law  # announce the network's attack state where a player switches on it
         self.announce = law.kind == "resilient" and law.switching == "global"
@@ -243,9 +248,11 @@ class Jammer:
                     pub.put(data)
 
     def denied(self, k: int) -> frozenset:
-        """The schedule's denied edges at step k (every sender's step-k message asks)."""
+        """The edges whose step-k message is dropped: the behaviour's decision on the schedule's
+        denied edges at step k, asked once per step (every sender's step-k message needs it)."""
         if k != self._denied_k:
-            self._denied_k, self._denied = k, denied_at(self.sc.schedule, self.h, k)
+            self._denied_k = k
+            self._denied = self.behaviour.dropped(denied_at(self.sc.schedule, self.h, k), k, self.edges)
             self._atk = not self._edge_set.isdisjoint(self._denied)
         return self._denied
 

@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from . import behaviour as behave
 from . import schedule as sched
 from .dynamics import KINDS, SWITCHINGS, Law, initial_estimates
 from .errors import ScenarioError
@@ -25,10 +26,10 @@ ALLOWED = {
     "graph": {"edges", "weights", "kind", "n", "seed", "chords"},
     "algorithm": {"kind", "kappa", "step", "duration", "init_own", "init_others", "init",
                   "attack_gain", "on_loss", "switching"},
-    "attack.none": {"kind"},
-    "attack.intervals": {"kind", "intervals"},
-    "attack.periodic": {"kind", "edges", "period", "duty", "phase"},
-    "attack.random": {"kind", "seed", "edges", "N0", "Tf", "T0", "Ta"},
+    "attack.none": {"kind", "behaviour"},
+    "attack.intervals": {"kind", "intervals", "behaviour"},
+    "attack.periodic": {"kind", "edges", "period", "duty", "phase", "behaviour"},
+    "attack.random": {"kind", "seed", "edges", "N0", "Tf", "T0", "Ta", "behaviour"},
     "runtime": {"mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms"},
     "theory": {"alpha", "beta", "N0", "T0", "eta_star"},
 }
@@ -161,6 +162,7 @@ class Scenario:
     X0: np.ndarray
     schedule: "sched.Schedule"
     runtime: Runtime = field(default_factory=Runtime)
+    behaviour: "behave.Behaviour" = field(default_factory=lambda: behave.BEHAVIOURS["drop"])
     theory_opts: dict = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
     text: str | None = None
@@ -186,14 +188,19 @@ class Scenario:
         return self._x_star
 
     def denied(self, steps: int | None = None) -> np.ndarray:
-        """(steps, E) bool: edge e denied at step k, in graph.edges order."""
+        """(steps, E) bool: edge e's step-k message dropped, in graph.edges order: the schedule's
+        denied pairs as the attack behaviour decides them (the jammer's own decision)."""
         steps = self.steps if steps is None else steps
-        return sched.denied_steps(self.schedule, self.law.h, steps, self.edge_index())
+        return behave.denied_mask(self.schedule, self.behaviour, self.law.h, steps, self.edge_index())
 
     def schedule_digest(self, steps: int | None = None) -> str:
         """Fingerprint of the denied (edge, step) pairs this process built (``digest`` is the
-        input's): processes agree on both before they step."""
-        return sched.denied_digest(self.schedule, self.law.h, self.steps if steps is None else steps)
+        input's): processes agree on both before they step. A behaviour other than ``drop``
+        adds its name (the same input, the same decisions)."""
+        d = sched.denied_digest(self.schedule, self.law.h, self.steps if steps is None else steps)
+        if self.behaviour.name == "drop":
+            return d
+        return hashlib.sha256(f"{d}:{self.behaviour.name}".encode()).hexdigest()[:16]
 
     def edge_index(self) -> list[tuple[int, int]]:
         """1-based (i, j) of every edge, in graph.edges order (the simulator's column order)."""
@@ -366,7 +373,9 @@ def _from_dict(d, source, text) -> Scenario:
     X0 = initial_estimates(game, alg.get("init_own"), alg.get("init_others"), alg.get("init"))
     if not np.all(np.isfinite(X0)):
         raise ScenarioError("algorithm.init", "initial values must be finite")
-    schedule = _build_schedule(_table(d, "attack", ""), graph, duration, law.h)
+    attack = _table(d, "attack", "")
+    schedule = _build_schedule(attack, graph, duration, law.h)
+    behaviour = behave.behaviour(attack.get("behaviour", "drop"))
     rt = _table(d, "runtime", "")
     _check_keys(rt, "runtime", "runtime.")
     # realtime: one Euler step per tick, so giving time_scale (algorithm s per wall s) fixes
@@ -398,7 +407,7 @@ def _from_dict(d, source, text) -> Scenario:
             _num(th, key, "theory", positive=key != "T0", nonneg=key == "T0")
     name = d.get("name") or (Path(source).stem if source else "scenario")
     return Scenario(name=str(name), game=game, graph=graph, law=law, duration=duration, X0=X0,
-                    schedule=schedule, runtime=runtime, theory_opts=dict(th), raw=d, text=text,
+                    schedule=schedule, runtime=runtime, behaviour=behaviour, theory_opts=dict(th), raw=d, text=text,
                     path=str(source) if source else None)
 
 
