@@ -4,11 +4,11 @@ Players publish on ``out/<j>``. For every receiving edge [i, j] the jammer decid
 the scenario's attack behaviour (``core.behaviour``, default ``drop``) decides from the edges
 the schedule denies at the message's step (``schedule.denied_at``) whether the estimate is
 forwarded or dropped, the same decision the simulator's mask is built from. A dropped message
-is not relayed; with carrier detection the receiver is told so (the paper's assumed detector). What receiver i
-gets for step k travels as one ``bundle`` on ``in/<i>``, sent once the step-k estimates of all
-of i's in-neighbours are in: the forwarded estimates byte for byte, and the jammed senders.
-One put per receiver and step instead of one per edge (realtime relays at once, a bundle of
-one). Attack on/off events go to ``jam/<i>/<j>``, per edge as before. Under the paper's global
+is not relayed; with carrier detection the receiver is told so (the paper's assumed detector).
+What receiver i gets for step k travels as one ``bundle`` on ``in/<i>``, sent once the step-k
+estimates of all of i's in-neighbours are in: the forwarded estimates byte for byte, and the
+jammed senders. One put per receiver and step instead of one per edge (realtime relays at
+once, a bundle of one). Attack on/off events go to ``jam/<i>/<j>``, per edge as before. Under the paper's global
 switch (resilient law, ``switching = "global"``) every bundle also says whether any channel of
 the network is denied at its step (``atk``; docs/protocol.md, "The network's attack state").
 
@@ -38,9 +38,9 @@ import threading
 import time
 
 from ..core import wire
+from ..core.behaviour import Drop, check_maskable
 from ..core.hotpath import BundleWriter, Reader
 from ..core.keys import Keys, player_role
-from ..core.behaviour import Drop, check_maskable
 from ..core.scenario import load as load_scenario
 from ..core.schedule import denied_at
 from ..runtime.node import Node, add_common_args, open_session, process_main

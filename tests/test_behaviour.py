@@ -177,3 +177,11 @@ def test_a_networked_run_carries_out_the_registered_behaviour(even_steps, tmp_pa
     assert res.messages["dropped"] == sim.denied_pairs == int(sc.denied().sum()) > 0
     assert sim.denied_pairs < drop.denied_pairs
     assert np.abs(S - np.asarray(drop.final_estimates)).max() > 1e-6
+
+
+def test_with_no_jammer_only_drop_is_allowed(even_steps):
+    d = energy_dict(attack=False, jammer=False)
+    assert nashnet.scenario_from_dict(d).behaviour.name == "drop"
+    d["attack"]["behaviour"] = "even_steps"
+    with pytest.raises(ScenarioError, match=r"^attack\.behaviour: 'even_steps', but runtime\.jammer = false"):
+        nashnet.scenario_from_dict(d)

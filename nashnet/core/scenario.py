@@ -400,6 +400,9 @@ def _from_dict(d, source, text) -> Scenario:
         raise ScenarioError("runtime.jammer", f"false, but the attack schedule denies {len(schedule.intervals)} "
                             "interval(s) and with no jammer nobody carries them out; set attack.kind = \"none\" "
                             "or runtime.jammer = true")
+    if not runtime.jammer and type(behaviour) is not behave.Drop:  # as above: nobody would carry it out
+        raise ScenarioError("attack.behaviour", f"{behaviour.name!r}, but runtime.jammer = false and with no "
+                            "jammer nobody carries it out; remove attack.behaviour or set runtime.jammer = true")
     th = _table(d, "theory", "")
     _check_keys(th, "theory", "theory.")
     for key in ("alpha", "beta", "N0", "T0", "eta_star"):  # what theory() needs of them, checked at load
@@ -407,8 +410,8 @@ def _from_dict(d, source, text) -> Scenario:
             _num(th, key, "theory", positive=key != "T0", nonneg=key == "T0")
     name = d.get("name") or (Path(source).stem if source else "scenario")
     return Scenario(name=str(name), game=game, graph=graph, law=law, duration=duration, X0=X0,
-                    schedule=schedule, runtime=runtime, behaviour=behaviour, theory_opts=dict(th), raw=d, text=text,
-                    path=str(source) if source else None)
+                    schedule=schedule, runtime=runtime, behaviour=behaviour, theory_opts=dict(th), raw=d,
+                    text=text, path=str(source) if source else None)
 
 
 def load(path) -> Scenario:
