@@ -1,4 +1,5 @@
-"""Attack behaviours: what the jammer does to one edge's step-k message (pure, no I/O).
+"""Attack behaviours: what the jammer does to one edge's step-k message (pure: no I/O of its
+own; a ``"module:name"`` is imported as ``game.gradient``'s module is).
 
 The schedule (``schedule.py``) says *when* a channel is denied; a behaviour says *what* denying
 does to the message: today's ``drop`` throws a denied edge's message away and forwards every
@@ -50,9 +51,10 @@ class UnsupportedBehaviour(ScenarioError):
 
 
 class Behaviour:
-    """The decision for each edge's step-k message. Subclasses set ``name`` and ``kinds`` (the
-    Decision kinds ``decide`` may return) and write ``decide``; it must be a pure function of
-    its arguments, since the jammer and the simulator each call it on their own.
+    """The decision for each edge's step-k message. A subclass writes ``decide``, a pure
+    function of its arguments (the jammer and the simulator each call it on their own), and
+    sets ``kinds`` if it may return more than forward and drop; ``register_behaviour`` names
+    the instance.
 
     ``dropped`` (the jammer's question, once per step) and ``mask`` (the simulator's, once per
     run) derive from ``decide``; a behaviour may override them for speed (``drop`` does)."""
