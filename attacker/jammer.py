@@ -134,6 +134,8 @@ class Jammer:
         check_maskable(self.behaviour, "the jammer")  # it forwards or drops, nothing else yet
         # drop decides nothing on an undenied edge: with no interval, no step need ask
         self.attacked = bool(scenario.schedule.intervals) or type(self.behaviour) is not Drop
+        # drop's decision is the denied set itself (Drop.dropped): no call on the hot path
+        self._decide = None if type(self.behaviour) is Drop else self.behaviour.dropped
         self._denied_k, self._denied = None, frozenset()
         law = scenario.law  # announce the network's attack state where a player switches on it
         self.announce = law.kind == "resilient" and law.switching == "global"
@@ -251,8 +253,8 @@ class Jammer:
         """The edges whose step-k message is dropped: the behaviour's decision on the schedule's
         denied edges at step k, asked once per step (every sender's step-k message needs it)."""
         if k != self._denied_k:
-            self._denied_k = k
-            self._denied = self.behaviour.dropped(denied_at(self.sc.schedule, self.h, k), k, self.edges)
+            d = denied_at(self.sc.schedule, self.h, k)
+            self._denied_k, self._denied = k, d if self._decide is None else self._decide(d, k, self.edges)
             self._atk = not self._edge_set.isdisjoint(self._denied)
         return self._denied
 
