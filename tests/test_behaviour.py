@@ -185,3 +185,19 @@ def test_with_no_jammer_only_drop_is_allowed(even_steps):
     d["attack"]["behaviour"] = "even_steps"
     with pytest.raises(ScenarioError, match=r"^attack\.behaviour: 'even_steps', but runtime\.jammer = false"):
         nashnet.scenario_from_dict(d)
+
+
+def test_worst_scores_each_candidate_schedule_under_the_scenarios_behaviour(even_steps):
+    """`nashnet worst` simulates its candidate schedules through the same mask as the simulator:
+    under even_steps a schedule's decay rate is the one `simulate` gives, not drop's."""
+    from nashnet.reproduce import metrics
+    from nashnet.reproduce.worst import Search
+
+    rates = {}
+    for name in ("drop", "even_steps"):
+        sc = with_behaviour(name, duration=20.0)
+        search = Search(sc, "resilient", budget=1.0)
+        (rates[name],) = search.rates([search.sc.schedule])
+        sim = nashnet.simulate(search.sc, compare_baseline=False)
+        assert rates[name] == pytest.approx(metrics.decay_rate(search.t, sim.error), rel=1e-9), name
+    assert rates["drop"] != rates["even_steps"]

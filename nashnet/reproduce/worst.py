@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from ..core import behaviour as behave
 from ..core import schedule as sched
 from ..core.errors import ScenarioError
 from ..core.scenario import Scenario
@@ -101,7 +102,8 @@ class Search:
         out = []
         for c in range(0, len(schedules), self.chunk):
             part = schedules[c:c + self.chunk]
-            den = np.stack([sched.denied_steps(s, self.h, self.steps, self.edges) for s in part])
+            # what the scenario's attack behaviour drops under each schedule (the jammer's decision)
+            den = np.stack([behave.denied_mask(s, self.sc.behaviour, self.h, self.steps, self.edges) for s in part])
             with np.errstate(over="ignore", invalid="ignore"):
                 _, err = batch.simulate_batch(self.sc.game, self.sc.graph, self.sc.law, den, self.sc.X0,
                                               self.sc.x_star, curve=True)
