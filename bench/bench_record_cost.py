@@ -7,11 +7,15 @@ the no-recorder run of the same round, so the load of other work on the machine 
 as far as it is steady over a round.
 
     python bench/bench_record_cost.py [--players 5] [--steps 3000] [--rounds 4] [--json]
-    python bench/bench_record_cost.py --writer     # the MCAP writer alone, CPU per step and encoding
+    python bench/bench_record_cost.py --writer     # the recorder's writer alone, CPU per step and way
 
 The step rate on a shared machine swings more between runs than recording costs; ``--writer``
-measures what the encodings cost the recorder's writer thread (process CPU time, in-process,
-the jammer's tap batches of a lockstep run at N players: N estimates and N bundles a step).
+measures what the recorder's writer thread spends on the jammer's taps of a lockstep run at N
+players (N estimates and N bundles a step, 200 to a tap), process CPU time, in-process, each
+way: ``spool`` (the default: each tap checked, counted and written whole while the run is on),
+``json at close`` (the JSON record made from that spool when the run is over), ``json``
+(JSON as the taps arrive, NASHNET_RECORD_JSON_AT=live) and ``msgpack`` (every message written
+in the wire's bytes).
 """
 from __future__ import annotations
 
@@ -79,20 +83,42 @@ def writer_cpu(N: int, steps: int, rounds: int) -> dict:
             b = wire.Bundle.assemble(run, i, k, [ests[j] for a, j in edges if a == i], [], stamp=t)
             items.append((f"{prefix}/in/{i}", b, t))
             t += 1000
-    batches = [items[i:i + 200] for i in range(0, len(items), 200)]
+    # the jammer's taps of those messages, 200 items each, as the recorder receives them
+    from nashnet.core.keys import Keys
+    from nashnet.recorder.export import convert
+    from nashnet.recorder.process import _Writer
+
+    keys = Keys(run)
+    taps = [wire.Tap.pack(run, n, [[key[len(prefix) + 1:], t_, data] for key, data, t_ in items[i:i + 200]])
+            for n, i in enumerate(range(0, len(items), 200))]
     out = {}
     tmp = tempfile.mkdtemp(prefix="nashnet-bench-")
+    # json: JSON as taps arrive (NASHNET_RECORD_JSON_AT=live); msgpack: the wire's bytes, each
+    # message written; spool (the default): each tap checked, its items counted, written whole;
+    # "json at close": what making the JSON record from that spool costs, after the run
     for rnd in range(rounds):
-        for enc in ("msgpack", "json"):
+        for name, enc, spool in (("msgpack", "msgpack", False), ("json", "json", False), ("spool", "msgpack", True)):
             tc._EST_CACHE.clear()
-            with ml.McapLogWriter(os.path.join(tmp, f"w-{enc}.mcap"), encoding=enc) as w:
+            path = os.path.join(tmp, f"w-{name}.mcap")
+            with ml.McapLogWriter(path, encoding=enc) as w:
+                wt = _Writer(w, {}, None, None, None, 0.3, keys=keys, tap=True, spool=spool)
                 c0 = time.process_time()
-                for b in batches:
-                    w.write_many(b)
+                for n, tap in enumerate(taps):
+                    wt._unpack_tap(keys.tap(), tap, t + n, [])
                 cpu = time.process_time() - c0
-            out.setdefault(enc, []).append(round(cpu / steps * 1e6, 1))
-            print(f"round {rnd + 1} writer {enc:<8} {cpu / steps * 1e6:6.1f} us CPU a step "
+                counts = wt.counts()
+            out.setdefault(name, []).append(round(cpu / steps * 1e6, 1))
+            print(f"round {rnd + 1} writer {name:<14} {cpu / steps * 1e6:6.1f} us CPU a step "
                   f"({cpu / len(items) * 1e6:.2f} us a message)", flush=True)
+            if spool:
+                tc._EST_CACHE.clear()
+                c0 = time.process_time()
+                _, jw, _ = convert(path, os.path.join(tmp, "w-record.mcap"), "json")
+                cpu = time.process_time() - c0
+                assert jw.counts == counts and sum(counts.values()) == len(items)
+                out.setdefault("json at close", []).append(round(cpu / steps * 1e6, 1))
+                print(f"round {rnd + 1} writer {'json at close':<14} {cpu / steps * 1e6:6.1f} us CPU a step "
+                      f"({cpu / len(items) * 1e6:.2f} us a message), after the run", flush=True)
     return out
 
 
