@@ -29,7 +29,8 @@ ALLOWED = {
     "attack.intervals": {"kind", "intervals"},
     "attack.periodic": {"kind", "edges", "period", "duty", "phase"},
     "attack.random": {"kind", "seed", "edges", "N0", "Tf", "T0", "Ta"},
-    "runtime": {"mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms"},
+    "runtime": {"mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms",
+                "players_per_process"},
     "theory": {"alpha", "beta", "N0", "T0", "eta_star"},
 }
 ATTACK_KINDS = ("none", "intervals", "periodic", "random")
@@ -149,6 +150,7 @@ class Runtime:
     time_scale: float = 2.0  # realtime: algorithm seconds per wall second, = rate_hz * h
     deadline_ms: float = 200.0  # lockstep + timeout: how long to wait for a step's message
     staleness_ms: float = 50.0  # realtime + timeout: older data counts as lost
+    players_per_process: int | None = None  # players a local run hosts per OS process; None: "auto"
 
 
 @dataclass
@@ -384,7 +386,8 @@ def _from_dict(d, source, text) -> Scenario:
         jammer=bool(rt.get("jammer", True)),
         rate_hz=rate_hz, time_scale=rate_hz * law.h,
         deadline_ms=_num(rt, "deadline_ms", "runtime", 200.0, positive=True),
-        staleness_ms=_num(rt, "staleness_ms", "runtime", 50.0, positive=True))
+        staleness_ms=_num(rt, "staleness_ms", "runtime", 50.0, positive=True),
+        players_per_process=_per_process(rt))
     if not isinstance(rt.get("jammer", True), bool):
         raise ScenarioError("runtime.jammer", "expected true or false")
     if not runtime.jammer and schedule.intervals:  # the simulator would deny what no network process does
@@ -400,6 +403,16 @@ def _from_dict(d, source, text) -> Scenario:
     return Scenario(name=str(name), game=game, graph=graph, law=law, duration=duration, X0=X0,
                     schedule=schedule, runtime=runtime, theory_opts=dict(th), raw=d, text=text,
                     path=str(source) if source else None)
+
+
+def _per_process(rt) -> int | None:
+    """``runtime.players_per_process``: a whole number >= 1, or "auto" (the default: None)."""
+    v = rt.get("players_per_process", "auto")
+    if v == "auto":
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ScenarioError("runtime.players_per_process", f"expected a whole number >= 1 or \"auto\", got {_short(v)}")
+    return v
 
 
 def load(path) -> Scenario:

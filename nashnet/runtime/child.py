@@ -10,21 +10,26 @@ import os
 import sys
 
 CHILDREN = ("player", "jammer", "recorder")  # their entries in nashnet.cli.COMMANDS
+HOST = "host"  # several players in one process (nashnet.runtime.host): the launcher's only
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in CHILDREN:
-        print(f"usage: python -m nashnet.runtime.child {{{','.join(CHILDREN)}}} ARGS...", file=sys.stderr)
+    if not argv or argv[0] not in (*CHILDREN, HOST):
+        print(f"usage: python -m nashnet.runtime.child {{{','.join((*CHILDREN, HOST))}}} ARGS...", file=sys.stderr)
         return 2
+    # one BLAS thread: a participant's arrays are a few numbers long; each idle OpenBLAS thread
+    # still holds a stack and a malloc arena
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if argv[0] == HOST:
+        from .host import main as host_main
+
+        return host_main(argv[1:])
     # the CLI's command table and error handling, without building (importing) every parser
     from ..cli import COMMAND, dispatch
     from ..core.errors import ScenarioError
 
     command = COMMAND[argv[0]]
-    # one BLAS thread: a participant's arrays are a few numbers long; each idle OpenBLAS thread
-    # still holds a stack and a malloc arena
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     p = argparse.ArgumentParser(prog=f"nashnet {argv[0]}")
     try:
         command.add_args(p)

@@ -16,6 +16,7 @@ steps/50 steps)."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import signal
@@ -121,20 +122,28 @@ class ErrorTracker:
 
 
 class Children:
-    """The spawned processes; each in its own process group, all stopped on exit."""
+    """The spawned processes; each in its own process group, all stopped on exit. A process is
+    one role, or a player host holding several players (``spawn_host``); ``poll`` and ``tail``
+    answer per role either way."""
 
     def __init__(self, log_dir: Path, prefix: str = ""):
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen] = {}  # a role, or a host's name (``host/<h>``)
         self.creds = None  # RunCredentials: each child gets its own role's file, and nobody else's
         self.logs: dict[str, Path] = {}
         self.outs: dict[str, Path] = {}  # each child's stdout (its --json report)
+        self.held: dict[str, list[str]] = {}  # host name -> the roles it runs
+        self.host_of: dict[str, str] = {}  # hosted role -> its host's name
+        self.rcs: dict[str, Path] = {}  # hosted role -> the file its host writes its exit code to
         self.log_dir, self.prefix = log_dir, prefix
 
+    def _file(self, role: str, suffix: str) -> Path:
+        return self.log_dir / (self.prefix + role.replace("/", "-") + suffix)
+
     def spawn(self, role: str, argv: list[str], env=None) -> None:
-        log = self.log_dir / (self.prefix + role.replace("/", "-") + ".log")
+        log = self._file(role, ".log")
         self.logs[role] = log
         env = {**(env or os.environ), orphan.ENV: str(os.getpid())}  # children stop when we are gone
-        if self.creds is not None:
+        if self.creds is not None and role not in self.held:
             env[credentials.ENV] = str(self.creds.file_for(role))
         # stdout to a file, never a pipe: a pipe nobody reads until the end fills at 64 KiB and
         # blocks the child in the middle of printing its report (the reports travel over Zenoh)
@@ -144,8 +153,57 @@ class Children:
             self.procs[role] = subprocess.Popen(argv, stdout=fo, stderr=fh, stdin=subprocess.DEVNULL,
                                                 process_group=0, env=env)
 
+    def spawn_host(self, name: str, players: dict[str, list[str]], base: list[str], env=None) -> None:
+        """One process running ``players`` (role -> its ``nashnet player`` arguments), each with
+        its own credentials file (``--credentials``), report, log and exit code
+        (nashnet.runtime.host)."""
+        spec = []
+        for role, argv in players.items():
+            self.logs[role], self.outs[role], self.rcs[role] = (self._file(role, s) for s in (".log", ".out", ".rc"))
+            if self.creds is not None:
+                argv = [*argv, "--credentials", str(self.creds.file_for(role))]
+            spec.append({"role": role, "argv": argv, "out": str(self.outs[role]), "log": str(self.logs[role]),
+                         "rc": str(self.rcs[role])})
+            self.host_of[role] = name
+        self.held[name] = list(players)
+        spec_file = self._file(name, ".json")
+        spec_file.write_text(json.dumps(spec))
+        self.spawn(name, [*base, "host", "--spec", str(spec_file), "--name", name.split("/")[-1]], env)
+
     def poll(self) -> dict[str, int | None]:
-        return {r: p.poll() for r, p in self.procs.items()}
+        """Exit code per role (a hosted player's as its host wrote it, else its host's once the
+        host has exited), None while running."""
+        codes = {}
+        for name, p in self.procs.items():
+            code = p.poll()
+            if name not in self.held:
+                codes[name] = code
+                continue
+            for role in self.held[name]:
+                codes[role] = self._own_rc(role)
+                if codes[role] is None and code is not None:
+                    codes[role] = code if code != 0 else 1  # a host that ended without its player's code
+        return codes
+
+    def _own_rc(self, role: str) -> int | None:
+        try:
+            return int(self.rcs[role].read_text())
+        except (OSError, ValueError):
+            return None
+
+    def exit_line(self, role: str, code: int, when: str = "") -> str:
+        """Why ``role`` ended with ``code``: its own exit, or (no code of its own) its host's end,
+        naming every player the host held and how each ended."""
+        host = self.host_of.get(role)
+        if host is None or self._own_rc(role) is not None:
+            return f"{role} exited with code {code}{when}: {self.tail(role)}"
+        hc = self.procs[host].poll()
+        how = _how_ended(hc)
+        held = self.held[host]
+        ends = [f"{r} {'exited with code ' + str(self._own_rc(r)) if self._own_rc(r) is not None else 'with it'}"
+                for r in held]
+        return (f"{role} ended with its player host {host}, which {how}{when} ({', '.join(ends)}): "
+                f"{self.tail(host)}")
 
     def stop(self, grace: float = 3.0) -> None:
         live = [p for p in self.procs.values() if p.poll() is None]
@@ -172,7 +230,8 @@ class Children:
             return ""
 
     def tail(self, role: str, n: int = 5) -> str:
-        """The last lines of the child's log, or (never an empty tail) what is known without them."""
+        """The last lines of the child's log, or (never an empty tail) what is known without them;
+        a hosted player with an empty log: its host's."""
         log = self.logs.get(role)
         try:
             lines = log.read_text(errors="replace").strip().splitlines() if log else []
@@ -180,10 +239,20 @@ class Children:
             lines = []
         if lines:
             return " | ".join(lines[-n:])
+        if role in self.host_of:
+            return self.tail(self.host_of[role], n)
         code = self.procs[role].poll() if role in self.procs else None
         how = (f"killed by signal {-code} ({signal.Signals(-code).name})" if code is not None and code < 0
                and -code in signal.valid_signals() else "it printed nothing")
         return f"{how}; its log {log} is empty" if log else how
+
+
+def _how_ended(code: int | None) -> str:
+    if code is None:
+        return "is still running"
+    if code < 0 and -code in signal.valid_signals():
+        return f"was killed by signal {-code} ({signal.Signals(-code).name})"
+    return f"exited with code {code}"
 
 
 def _signal_group(p: subprocess.Popen, sig) -> None:
@@ -324,11 +393,33 @@ def _spawn_all(sc: Scenario, children: Children, *, run_id: str, scen_file: Path
         peers = ",".join([player_role(i) for i in range(1, N + 1)] + rec_role)
         children.spawn("jammer", base + ["jammer", *common, "--peers", peers, *(["--tap"] if tap else []),
                                          *zargs("jammer")], env)
+    players = {}
     for i in range(1, N + 1):
         nb = sorted(set(sc.graph.in_neighbours(i - 1).tolist()) | set(sc.graph.out_neighbours(i - 1).tolist()))
         peers = ",".join((["jammer"] if rt.jammer else []) + rec_role + [player_role(j + 1) for j in nb])
-        children.spawn(player_role(i), base + ["player", *common, "--id", str(i), "--peers", peers,
-                                               *zargs(player_role(i))], env)
+        players[player_role(i)] = [*common, "--id", str(i), "--peers", peers, *zargs(player_role(i))]
+    k = players_per_process(sc)
+    if k == 1:
+        for role, argv in players.items():
+            children.spawn(role, base + ["player", *argv], env)
+        return
+    roles_ = list(players)
+    for h, at in enumerate(range(0, N, k), 1):  # consecutive ids: host h holds players (h-1)k+1 .. hk
+        children.spawn_host(f"host/{h}", {r: players[r] for r in roles_[at:at + k]}, base, env)
+
+
+AUTO_ONE_UP_TO = 10  # "auto": one player per process up to this N (docs/performance.md, "Scale")
+AUTO_HOSTS = 4  # ... and past it, the players spread over this many host processes
+
+
+def players_per_process(sc: Scenario) -> int:
+    """How many players a local run puts in each OS process: ``runtime.players_per_process``,
+    or for "auto" one while N <= AUTO_ONE_UP_TO (what was measured fastest there), else
+    ceil(N / AUTO_HOSTS)."""
+    k = sc.runtime.players_per_process
+    if k is None:
+        k = 1 if sc.N <= AUTO_ONE_UP_TO else math.ceil(sc.N / AUTO_HOSTS)
+    return max(1, min(k, sc.N))
 
 
 async def _barrier(session, keys: Keys, roles: list[str], children: Children, timeout: float) -> None:
@@ -340,7 +431,7 @@ async def _barrier(session, keys: Keys, roles: list[str], children: Children, ti
         if dead:
             barrier.cancel()
             r, c = next(iter(dead.items()))
-            raise RuntimeError(f"{r} exited with code {c} before the start: {children.tail(r)}")
+            raise RuntimeError(children.exit_line(r, c, " before the start"))
     barrier.result()
 
 
@@ -363,7 +454,7 @@ async def _watch(sc: Scenario, hearing: _Hearing, children: Children, say_start,
         failed = {r: c for r, c in status.items() if c not in (None, 0)}
         if failed:
             r, c = next(iter(failed.items()))
-            raise RuntimeError(f"{r} exited with code {c}: {children.tail(r)}")
+            raise RuntimeError(children.exit_line(r, c))
         if status and all(c == 0 for c in status.values()):
             # each child sent its report before it exited, but a loaded launcher may still
             # have it queued behind thousands of estimates: wait for it, not a fixed time
