@@ -1,6 +1,7 @@
 """Many players, one process each: step rate, start-up, memory and links per process against N.
 
-    python bench/bench_scale.py [--players 5,10,20,50,100,200] [--steps 300] [--plot docs/figures/scale.png]
+    python bench/bench_scale.py [--players 5,10,20,50,100,200] [--steps 300] [--per-process 1,auto]
+                                [--plot docs/figures/scale.png]
 
 Each N runs the energy game on a ring-with-chords digraph through the jammer, under a bounded
 random attack schedule, with no recorder, twice: a 10-step run and a ``--steps`` run. The rate
@@ -15,6 +16,12 @@ RssAnon, Threads) and counts its established TCP connections (its socket inodes 
 ``/proc/net/tcp``): the largest player and the jammer are reported at their peak. ``--detail``
 prints the per-role peaks. Memory and link counts do not depend on how loaded the machine is;
 the rates do, so compare rates only within one invocation on a quiet machine.
+
+``--per-process`` runs each N once per ``runtime.players_per_process`` value given (k: 1 is a
+process per player, "auto" the launcher's choice): "k" is the value used, "procs" the player
+processes, "proc MB" the largest player process's peak VmRSS (a host's, with k players in
+it), "MB/pl" the player processes' peak VmRSS summed over N (shared library pages counted in
+every process, as VmRSS does).
 """
 import argparse
 import json
@@ -27,7 +34,8 @@ import time
 sys.path.insert(0, os.path.dirname(__file__))
 
 from bench_lockstep import scenario  # noqa: E402
-from nashnet.runtime.launcher import run  # noqa: E402
+import nashnet  # noqa: E402
+from nashnet.runtime.launcher import players_per_process, run  # noqa: E402
 
 SHORT = 10
 
@@ -44,7 +52,22 @@ def _role(pid: int) -> str | None:
     cmd = argv[i + 1].decode() if len(argv) > i + 1 else "?"
     if cmd == "player" and b"--id" in argv:
         return f"player/{argv[argv.index(b'--id') + 1].decode()}"
+    if cmd == "host" and b"--name" in argv:
+        return f"player/host-{argv[argv.index(b'--name') + 1].decode()}"
     return cmd
+
+
+def _hosted(pid: int) -> int:
+    """Players in the process: a host's spec lists them; any other process holds one."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            argv = fh.read().split(b"\0")
+        if b"--spec" in argv:
+            with open(argv[argv.index(b"--spec") + 1]) as fh:
+                return len(json.load(fh))
+    except (OSError, ValueError, IndexError):
+        pass
+    return 1
 
 
 def _status(pid: int) -> dict:
@@ -131,6 +154,7 @@ class Sampler(threading.Thread):
             except OSError:
                 continue
             st["links"] = _links(pid, est)
+            st["players"] = _hosted(pid) if role.startswith("player/") else 0
             try:  # USS: what this process alone holds (shared libraries' pages count once per machine)
                 with open(f"/proc/{pid}/smaps_rollup") as fh:
                     st["Private"] = sum(int(ln.split()[1]) for ln in fh if ln.startswith("Private_"))
@@ -149,13 +173,20 @@ class Sampler(threading.Thread):
             self.sample()
 
 
-def one(N: int, steps: int, out: str, sample: bool, threads: bool = False):
+def with_k(N: int, steps: int, k: str):
+    """The bench scenario with runtime.players_per_process = k ("auto" or a whole number)."""
+    raw = dict(scenario(N, steps, True).raw)
+    raw["runtime"] = {"players_per_process": k if k == "auto" else int(k)}
+    return nashnet.scenario_from_dict(raw)
+
+
+def one(N: int, steps: int, out: str, sample: bool, threads: bool = False, k: str = "1"):
     sampler = Sampler(threads=threads) if sample else None
     if sampler:
         sampler.start()
     t0 = time.monotonic()
     try:
-        res = run(scenario(N, steps, True), out_dir=out, record=False, timeout=900, progress=False)
+        res = run(with_k(N, steps, k), out_dir=out, record=False, timeout=900, progress=False)
     finally:
         if sampler:
             sampler.stop_ev.set()
@@ -180,7 +211,12 @@ def main():
     ap.add_argument("--plot", metavar="PNG", help="write player-steps/s and memory against N")
     ap.add_argument("--detail", action="store_true", help="print every role's peak RSS, threads and links")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    ap.add_argument("--per-process", default="1", metavar="K,...",
+                    help="runtime.players_per_process values to run each N with (whole numbers or auto)")
     args = ap.parse_args()
+    ks = [k.strip() for k in args.per_process.split(",") if k.strip()]
+    if not ks or any(k != "auto" and not (k.isdigit() and int(k) >= 1) for k in ks):
+        ap.error(f"--per-process: expected comma-separated whole numbers >= 1 or auto, got {args.per_process!r}")
     if args.steps <= SHORT:
         ap.error(f"--steps: must be more than {SHORT} (the short run's), e.g. --steps 300")
     try:
@@ -188,15 +224,17 @@ def main():
     except ValueError:
         ap.error(f"--players: expected comma-separated integers, got {args.players!r}")
     out = tempfile.mkdtemp(prefix="nashnet-scale-")
-    print(f"{'N':>4} {'steps/s':>8} {'pl-steps/s':>10} {'x N0':>5} {'start s':>7} {'10-step s':>9} "
-          f"{'player MB':>9} {'jammer MB':>9} {'pl links':>8} {'jam links':>9} {'|run-sim|':>9} {'ok':>3}")
+    print(f"{'N':>4} {'k':>3} {'procs':>5} {'steps/s':>8} {'pl-steps/s':>10} {'x N0':>5} {'start s':>7} "
+          f"{'10-step s':>9} {'proc MB':>7} {'MB/pl':>6} {'jammer MB':>9} {'pl links':>8} {'jam links':>9} "
+          f"{'|run-sim|':>9} {'ok':>3}")
     rows = []
-    for N in Ns:
+    for N, kk in [(N, kk) for N in Ns for kk in ks]:
+        k = players_per_process(with_k(N, SHORT + 1, kk))
         try:
-            short, short_wall, _ = one(N, SHORT, out, False)
-            long, _, peak = one(N, args.steps, out, True, args.detail)
+            short, short_wall, _ = one(N, SHORT, out, False, k=kk)
+            long, _, peak = one(N, args.steps, out, True, args.detail, k=kk)
         except (RuntimeError, TimeoutError) as e:  # a run that failed outright: say so, go on
-            print(f"{N:>4} failed: {e}", flush=True)
+            print(f"{N:>4} {k:>3} failed: {e}", flush=True)
             continue
         dt = long.wall_s - short.wall_s
         rate = (args.steps - SHORT) / dt if dt > 0 else float("nan")
@@ -208,7 +246,9 @@ def main():
         except Exception as e:  # noqa: BLE001 - a failed run has no estimates
             diff = float("nan")
             print(f"  (N = {N}: no comparison with the simulator: {e})")
-        row = {"N": N, "steps_per_s": rate, "player_steps_per_s": N * rate,
+        per_player = sum(v.get("VmRSS", 0) for v in players.values()) / 1024 / N
+        row = {"N": N, "k": k, "k_asked": kk, "procs": len(players), "player_mb_per_player": per_player,
+               "steps_per_s": rate, "player_steps_per_s": N * rate,
                "startup_s": short.startup_s, "short_wall_s": short_wall,
                "player_rss_mb": top.get("VmRSS", 0) / 1024, "player_anon_mb": top.get("RssAnon", 0) / 1024,
                "player_private_mb": max((v.get("Private", 0) for v in players.values()), default=0) / 1024,
@@ -222,8 +262,9 @@ def main():
         rows.append(row)
         row["ratio"] = row["player_steps_per_s"] / rows[0]["player_steps_per_s"] if rows[0]["ok"] else float("nan")
         st = f"{row['startup_s']:.1f}" if row["startup_s"] is not None else "-"
-        print(f"{N:>4} {rate:>8.1f} {N * rate:>10.0f} {row['ratio']:>5.2f} {st:>7} {short_wall:>9.1f} "
-              f"{row['player_rss_mb']:>9.1f} {row['jammer_rss_mb']:>9.1f} {row['player_links']:>8} "
+        print(f"{N:>4} {k:>3} {len(players):>5} {rate:>8.1f} {N * rate:>10.0f} {row['ratio']:>5.2f} {st:>7} "
+              f"{short_wall:>9.1f} {row['player_rss_mb']:>7.1f} {per_player:>6.1f} {row['jammer_rss_mb']:>9.1f} "
+              f"{row['player_links']:>8} "
               f"{row['jammer_links']:>9} {diff:>9.1e} {'yes' if row['ok'] else 'NO':>3}", flush=True)
         if row["problems"]:
             print(f"  problems: {row['problems']}")
@@ -247,15 +288,19 @@ def plot(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    Ns = [r["N"] for r in rows]
+    Ns = sorted({r["N"] for r in rows})
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    a.plot(Ns, [r["player_steps_per_s"] for r in rows], "o-", label="nashnet, through the jammer")
+    for kk in dict.fromkeys(r["k_asked"] for r in rows):  # one line per players_per_process asked
+        rs = [r for r in rows if r["k_asked"] == kk]
+        x = [r["N"] for r in rs]
+        a.plot(x, [r["player_steps_per_s"] for r in rs], "o-", label=f"through the jammer, k = {kk}")
+        b.plot(x, [r["player_rss_mb"] for r in rs], "o-", label=f"largest player process, k = {kk}")
+        b.plot(x, [r["player_mb_per_player"] for r in rs], "^--", label=f"per player, k = {kk}")
     a.set_xscale("log")
     a.set_xlabel("players N")
     a.set_ylabel("player-steps/s (start-up excluded)")
     a.legend()
-    b.plot(Ns, [r["player_rss_mb"] for r in rows], "o-", label="largest player")
-    b.plot(Ns, [r["jammer_rss_mb"] for r in rows], "s-", label="jammer")
+    b.plot([r["N"] for r in rows], [r["jammer_rss_mb"] for r in rows], "s", c="k", label="jammer")
     b.axhline(40, ls=":", c="grey", label="40 MB")
     b.set_xscale("log")
     b.set_xlabel("players N")

@@ -197,13 +197,15 @@ class Children:
         host = self.host_of.get(role)
         if host is None or self._own_rc(role) is not None:
             return f"{role} exited with code {code}{when}: {self.tail(role)}"
-        hc = self.procs[host].poll()
-        how = _how_ended(hc)
-        held = self.held[host]
-        ends = [f"{r} {'exited with code ' + str(self._own_rc(r)) if self._own_rc(r) is not None else 'with it'}"
-                for r in held]
-        return (f"{role} ended with its player host {host}, which {how}{when} ({', '.join(ends)}): "
-                f"{self.tail(host)}")
+        held, log = self.held[host], self.logs[host]
+        ended = [f"{r} had exited with code {self._own_rc(r)}" for r in held if self._own_rc(r) is not None]
+        try:
+            lines = log.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            lines = []
+        said = " | ".join(lines[-5:]) if lines else f"its log {log} is empty"
+        return (f"player host {host} ({', '.join(held)}) {_how_ended(self.procs[host].poll())}{when}, "
+                f"{'; '.join(ended) + ', the others with it' if ended else 'before any of its players ended'}: {said}")
 
     def stop(self, grace: float = 3.0) -> None:
         live = [p for p in self.procs.values() if p.poll() is None]
