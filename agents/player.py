@@ -1,4 +1,5 @@
-"""A player process: one asyncio process per player, with its own Zenoh session.
+"""A player: an asyncio task with its own Zenoh session, in a process of its own or, several
+to a process, in a player host (nashnet.runtime.host, ``runtime.players_per_process``).
 
 It knows its own cost (gradient), its in-neighbours and their normal-law weights, kappa
 and the step rules -- ``PlayerRule`` from the core -- and nothing of anyone else's cost.
@@ -562,8 +563,8 @@ def add_player_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-jammer", action="store_true", help="talk to neighbours directly (overrides runtime.jammer)")
 
 
-async def _amain(args) -> int:
-    sc = load_scenario(args.scenario)
+async def _amain(args, load=load_scenario) -> int:
+    sc = load(args.scenario)  # a player host passes one load shared by its players
     if not 1 <= args.id <= sc.N:
         raise ScenarioError("--id", f"expected a player number in 1..{sc.N}, got {args.id}")
     rt = sc.runtime

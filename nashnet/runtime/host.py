@@ -59,7 +59,22 @@ class _Follow:
         return getattr(self._default, name)
 
 
-async def _one(entry: dict, parse) -> int:
+def _shared_load():
+    """``load(path)`` that parses each scenario file once for all the host's players: they only
+    read the Scenario, and at N = 200 loading it (the graph's checks) took 0.4 s, per player."""
+    from ..core.scenario import load
+
+    seen: dict[str, object] = {}
+
+    def shared(path):
+        key = os.path.realpath(path)
+        if key not in seen:
+            seen[key] = load(path)  # a bad file raises, for each player, and is not kept
+        return seen[key]
+    return shared
+
+
+async def _one(entry: dict, parse, load) -> int:
     """One player, in its own task (so its own context): its _amain, as ``nashnet player``
     would run it, with the exit code ``nashnet player`` would have had."""
     from ..core.errors import ScenarioError
@@ -73,7 +88,7 @@ async def _one(entry: dict, parse) -> int:
             args = parse(entry["argv"])
             from ..agents.player import _amain
 
-            rc = int(await _amain(args) or 0)
+            rc = int(await _amain(args, load) or 0)
         except SystemExit as exc:  # argparse, or a bad flag or credentials file (node.open_session)
             rc = exc.code if isinstance(exc.code, int) else 2
         except ScenarioError as exc:
@@ -102,7 +117,8 @@ async def _one(entry: dict, parse) -> int:
 
 
 async def _all(spec: list[dict], parse) -> int:
-    tasks = [asyncio.create_task(_one(e, parse), name=e["role"]) for e in spec]
+    load = _shared_load()
+    tasks = [asyncio.create_task(_one(e, parse, load), name=e["role"]) for e in spec]
     codes = await asyncio.gather(*tasks)
     return next((c for c in codes if c), 0)
 
