@@ -28,6 +28,7 @@ Keys are matched as ``nashnet/*/...`` so one set of files serves a run and its b
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import os
 import re
@@ -242,5 +243,12 @@ def acl_config(players: int) -> dict:
 
 
 def zenoh_entries(creds: RoleCredentials) -> dict:
-    """``{config path: value}``: log in as the credentials' role over mTLS, enforce the run's ACL."""
-    return {"transport/link/tls": creds.tls(), "access_control": acl_config(creds.players)}
+    """``{config path: JSON text}``: log in as the credentials' role over mTLS, enforce the run's ACL."""
+    return {"transport/link/tls": json.dumps(creds.tls()), "access_control": _acl_json(creds.players)}
+
+
+@functools.lru_cache(maxsize=4)
+def _acl_json(players: int) -> str:
+    """acl_config as JSON, made once per process: it is O(N) long, and a player host opens a
+    session per player (at N = 200 each one's took ~30 ms to build and encode)."""
+    return json.dumps(acl_config(players))

@@ -86,9 +86,16 @@ def session_config(conf) -> None:
         conf.insert_json5("transport/shared_memory/enabled", "false")
 
 
+_SET_FOR: list = []  # the modes before_session has run for in this process
+
+
 def before_session(mode: str | None) -> None:
     """Everything above, for a process about to open its Zenoh session; ``mode`` is the run's
-    ``runtime.mode`` (None: not known, e.g. the recorder, which only ever sinks data)."""
+    ``runtime.mode`` (None: not known, e.g. the recorder, which only ever sinks data). Once per
+    process: a player host opens a session per player (find_library forks a subprocess)."""
+    if mode in _SET_FOR:
+        return
+    _SET_FOR.append(mode)
     one_rx_thread()
     few_arenas()
     if mode != "realtime":

@@ -142,7 +142,7 @@ def secure(conf: zenoh.Config, creds: "credentials.RoleCredentials") -> zenoh.Co
             eps = tls(eps)
         _insert(conf, key, json.dumps(eps), key)
     for key, value in credentials.zenoh_entries(creds).items():
-        _insert(conf, key, json.dumps(value), "--credentials")
+        _insert(conf, key, value, "--credentials")
     return conf
 
 
