@@ -26,6 +26,7 @@ import asyncio
 import contextvars
 import json
 import os
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -119,8 +120,39 @@ async def _one(entry: dict, parse, load) -> int:
 async def _all(spec: list[dict], parse) -> int:
     load = _shared_load()
     tasks = [asyncio.create_task(_one(e, parse, load), name=e["role"]) for e in spec]
+    _say_where_on_term(tasks, {e["role"]: e["log"] for e in spec})
     codes = await asyncio.gather(*tasks)
     return next((c for c in codes if c), 0)
+
+
+def _awaiting(coro) -> list[str]:
+    """The chain of coroutines ``coro`` is suspended in, outermost first."""
+    out = []
+    while coro is not None and len(out) < 30:
+        f = getattr(coro, "cr_frame", None) or getattr(coro, "gi_frame", None)
+        if f is None:
+            break
+        out.append(f"{f.f_code.co_name} ({Path(f.f_code.co_filename).name}:{f.f_lineno})")
+        coro = getattr(coro, "cr_await", None) or getattr(coro, "gi_yieldfrom", None)
+    return out
+
+
+def _say_where_on_term(tasks, logs: dict[str, str]) -> None:
+    """On SIGTERM (the launcher stopping a failed run), each player still running writes to its
+    log where it was waiting, then the host ends as SIGTERM ends a process: a player that hangs
+    in a host has no process of its own to ask."""
+    def on_term(signum, frame):
+        for t in tasks:
+            if not t.done():
+                where = " -> ".join(_awaiting(t.get_coro()))
+                try:
+                    with open(logs[t.get_name()], "a") as fh:
+                        fh.write(f"nashnet player: stopped (SIGTERM) while in {where or 'nothing'}\n")
+                except OSError:
+                    pass
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+    signal.signal(signal.SIGTERM, on_term)
 
 
 def main(argv: list[str]) -> int:
