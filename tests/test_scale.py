@@ -165,12 +165,13 @@ def test_a_bad_players_per_process_is_one_line_naming_the_field(bad):
 
 
 def test_players_per_process_auto_keeps_small_runs_one_per_process():
-    from nashnet.runtime.launcher import AUTO_ONE_UP_TO, players_per_process
+    from nashnet.runtime.launcher import AUTO_HOSTS, AUTO_ONE_UP_TO, players_per_process
 
     assert _scenario(5, per_process="auto").runtime.players_per_process is None
     assert players_per_process(_scenario(5, per_process="auto")) == 1
     assert players_per_process(_scenario(AUTO_ONE_UP_TO, per_process="auto")) == 1
-    assert players_per_process(_scenario(AUTO_ONE_UP_TO + 10, per_process="auto")) > 1
+    big = players_per_process(_scenario(AUTO_ONE_UP_TO + 10, per_process="auto"))
+    assert big == (-(-(AUTO_ONE_UP_TO + 10) // AUTO_HOSTS) if AUTO_HOSTS else 1)
     assert players_per_process(_scenario(12, per_process=5)) == 5
     assert players_per_process(_scenario(12, per_process=40)) == 12  # one host at most
 

@@ -133,6 +133,9 @@ def _awaiting(coro) -> list[str]:
         if f is None:
             break
         out.append(f"{f.f_code.co_name} ({Path(f.f_code.co_filename).name}:{f.f_lineno})")
+        if f.f_code.co_name == "wait_for_roles":  # a start barrier: whose token it still lacks
+            want, present = f.f_locals.get("want", {}), f.f_locals.get("present", set())
+            out[-1] += f" [no token yet from {sorted(set(want.values()) - set(present))}]"
         coro = getattr(coro, "cr_await", None) or getattr(coro, "gi_yieldfrom", None)
     return out
 

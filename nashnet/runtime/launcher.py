@@ -410,17 +410,19 @@ def _spawn_all(sc: Scenario, children: Children, *, run_id: str, scen_file: Path
         children.spawn_host(f"host/{h}", {r: players[r] for r in roles_[at:at + k]}, base, env)
 
 
-AUTO_ONE_UP_TO = 10  # "auto": one player per process up to this N (docs/performance.md, "Scale")
-AUTO_HOSTS = 4  # ... and past it, the players spread over this many host processes
+AUTO_ONE_UP_TO = 10  # "auto": one player per process up to this N (docs/performance.md, "Player hosts")
+# ... and past it, the players spread over this many host processes; 0: no hosts unless asked.
+# 0 for now: at N = 50, hosts of 13 sometimes stalled at the start barrier on a loaded machine
+# (a host's last players saw no token from some peers; cause not found, docs/performance.md)
+AUTO_HOSTS = 0
 
 
 def players_per_process(sc: Scenario) -> int:
     """How many players a local run puts in each OS process: ``runtime.players_per_process``,
-    or for "auto" one while N <= AUTO_ONE_UP_TO (what was measured fastest there), else
-    ceil(N / AUTO_HOSTS)."""
+    or for "auto" one while N <= AUTO_ONE_UP_TO or AUTO_HOSTS is 0, else ceil(N / AUTO_HOSTS)."""
     k = sc.runtime.players_per_process
     if k is None:
-        k = 1 if sc.N <= AUTO_ONE_UP_TO else math.ceil(sc.N / AUTO_HOSTS)
+        k = 1 if sc.N <= AUTO_ONE_UP_TO or not AUTO_HOSTS else math.ceil(sc.N / AUTO_HOSTS)
     return max(1, min(k, sc.N))
 
 
