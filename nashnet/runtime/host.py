@@ -102,9 +102,15 @@ async def _one(entry: dict, parse, load) -> int:
             why = exc.args[0] if exc.args else "cancelled"
             print(f"nashnet player: error: stopped: {why}", file=sys.stderr)
             rc = 1
-        except Exception:  # noqa: BLE001 - a bug in one player: its traceback in its log, the others go on
-            traceback.print_exc(file=err)
-            rc = 1
+        except Exception as exc:  # noqa: BLE001 - one player's failure: in its log, the others go on
+            if type(exc).__name__ == "ZError":  # a port in use, a bad endpoint: one line, as nashnet player says it
+                msg = str(exc).split(" at /")[0].rstrip(".")
+                print(f"nashnet: error: Zenoh: {msg} (check -e/--connect, -l/--listen, -c/--config and --cfg)",
+                      file=sys.stderr)
+                rc = 2
+            else:  # a bug: its traceback
+                traceback.print_exc(file=err)
+                rc = 1
         rc_file = Path(entry["rc"])
         tmp = rc_file.with_suffix(".rc.tmp")
         tmp.write_text(f"{rc}\n")
