@@ -21,8 +21,9 @@ model can reach; with --disropt every row also gets its ratio to DISROPT's rate 
 floor whose relay puts a step once for all receivers (``floor_broadcast.py``).
 
 --before DIR: A/B against another version of nashnet, interleaved in the same rounds: DIR holds
-a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/ and
-recorder/ copied under nashnet/) that the "before" runs import through PYTHONPATH.
+a ``nashnet`` package (e.g. ``git archive`` of an older commit with agents/, attacker/,
+recorder/ and, from 2026-12-22 on, display/ copied under nashnet/) that the "before" runs
+import through PYTHONPATH.
 
 The floor and DISROPT are external anchors (``bench/_common.py``: ``../shared/bench`` beside the
 checkout, ``--anchor-dir`` or ``NASHNET_FLOOR_DIR``); where one is missing its columns are skipped

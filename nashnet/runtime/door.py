@@ -148,10 +148,9 @@ def zid(session: Session) -> str:
 
 
 EXPRESS_DEFAULT = False
-"""Measured with bench/bench_zenoh_floor.py (zenoh 1.10.2, 2 CPUs, 6 runs each): ``express=True``
-does not lower latency (ping-pong RTT median 326 vs 299 us direct, 678 vs 689 us through a
-relay process: noise) but cuts pipelined throughput by half or more (12k vs 19k msg/s direct,
-6.8k vs 15k via a relay), so publishers keep Zenoh's batching."""
+"""``express=True`` does not lower latency here but cuts pipelined throughput by half or more
+(bench/bench_zenoh_floor.py; the numbers in docs/performance.md), so publishers keep Zenoh's
+batching."""
 
 _PUT = zenoh.SampleKind.PUT
 _Callback = zenoh.handlers.Callback

@@ -5,8 +5,8 @@ Every child runs in its own process group (``process_group=0``) and is stopped, 
 and all, whatever happens: normal end, error, Ctrl-C or SIGTERM to the launcher. The children
 stay in the launcher's session: a new session per child (``start_new_session``) also puts each in
 a scheduler autogroup of its own where the kernel has autogroups on (most Linux distributions),
-and N + 2 autogroups sharing two cores made a lockstep run 1.11-1.13x slower than one does
-(docs/performance.md). Ports are
+and N + 2 autogroups sharing two cores made a lockstep run measurably slower than one does
+(docs/performance.md, CHANGELOG.md). Ports are
 free ones chosen at start, so two runs on one machine never collide.
 
 The launcher does not listen to ``out/*`` (a second destination for every put cost the

@@ -274,8 +274,7 @@ class Node:
     def shutdown(self) -> None:
         """Close the session, then wait for every pump thread to see it end. A thread still in
         Zenoh when the interpreter finalizes is unwound by force on its way back to the GIL, and
-        the process aborts ("FATAL: exception not rethrown", rc -6: seen once in CI, after the
-        jammer's work was done)."""
+        the process aborts ("FATAL: exception not rethrown", rc -6), its work done or not."""
         self.close()
         door.close(self.session)
         for t in self._pumps:

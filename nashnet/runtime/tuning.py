@@ -13,13 +13,13 @@ each of these A/B). Three settings, all per process and all overridable:
   to the reactor of the runtime that accepted or connected it, so by default every message that
   arrives wakes that runtime's thread (``acc-0`` or ``net-0``, about once per message in
   bench/thread_cpu.py), which then wakes ``rx-0`` to read it: two wake-ups per message. Handed
-  over, ``rx-0`` waits on the sockets itself. Through the jammer that is 1.06-1.17x the rate in
-  the same rounds (bench_floor.py --ab-env, N = 5 and 10). Not TX: handed over too, it ran
-  at 0.85x on the floor tool (docs/performance.md).
+  over, ``rx-0`` waits on the sockets itself, a faster lockstep step through the jammer
+  (bench_floor.py --ab-env; CHANGELOG.md). Not TX: handed over too, it was slower on the floor
+  tool (docs/performance.md).
 - ``SCHED_BATCH`` for lockstep runs (``NASHNET_SCHED=normal`` keeps the default policy). The
   kernel then lets a running callback finish instead of preempting it for every thread that
-  wakes up (a put wakes the process's own TX thread at once); a player's RX thread was
-  preempted 1.3-1.5 times a step before, 0.6-0.8 after (bench/thread_cpu.py). Needs no
+  wakes up (a put wakes the process's own TX thread at once): a player's RX thread is
+  preempted about half as often (bench/thread_cpu.py; CHANGELOG.md). Needs no
   privilege. Realtime runs keep the normal policy: their ticks must wake on time.
 
 Two more keep a process's resident set down (docs/performance.md, "Memory and links at scale"):

@@ -240,7 +240,7 @@ def free_ports(n: int) -> list[int]:
     Taken below the kernel's ephemeral range where it is known (Linux): a port that the kernel
     handed out for ``bind(0)`` can be handed out again at once as the source port of some
     outgoing connection -- a run's peers open dozens -- and the listener that wanted it then
-    fails with "Address already in use" (seen once in a benchmark). Below that range only
+    fails with "Address already in use". Below that range only
     another process that binds the same number by hand can take it. All candidates are bound
     together, so the ports are distinct.
     """
