@@ -259,12 +259,12 @@ def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_pat
         assert all(ep.startswith("tls/") for ep in svc["command"] if "/" in ep and ":" in ep), name
         assert svc["environment"]["NASHNET_CREDENTIALS"] == f"/run/secrets/{svc['secrets'][0]}", name
     proj = docker.project("kill", secure["services"], secrets=secure["secrets"])
-    mcap = proj.runs / "demo.mcap"
+    mcap = proj.runs / "demo.msgpack.mcap"  # the recorder's spool while the run is on (docs/recording.md)
     try:
         proj("up", "-d", "--no-build", timeout=300)
         coord = proj.cid("coordinator")
         deadline = time.monotonic() + 120
-        while True:  # until player 3's estimates are in the MCAP (the recorder flushes twice a second)
+        while True:  # until player 3's estimates are in the spool (the recorder flushes twice a second)
             assert time.monotonic() < deadline, proj.logs("coordinator")
             assert sh(["docker", "inspect", "-f", "{{.State.Running}}", coord], 30).stdout.strip() == "true", \
                 proj.logs("coordinator")
@@ -295,12 +295,12 @@ def test_up_in_front_returns_non_zero_when_a_player_container_is_killed(docker):
     """`docker-compose up --exit-code-from coordinator`, as docs/containers.md says to run it:
     a killed player makes `up` return, non-zero, within seconds (not after any timeout)."""
     proj = docker.project("upkill", services())
-    mcap = proj.runs / "demo.mcap"
+    mcap = proj.runs / "demo.msgpack.mcap"  # the recorder's spool while the run is on (docs/recording.md)
     up = subprocess.Popen([*proj.base, "up", "--no-build", "--no-color", "--exit-code-from", "coordinator"],
                           cwd=proj.dir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 120
-        while True:  # until player 3's estimates are in the MCAP
+        while True:  # until player 3's estimates are in the spool
             assert time.monotonic() < deadline and up.poll() is None, "the run never stepped"
             if mcap.exists() and any(t == "nashnet/demo/out/3" for t, *_ in read_log(mcap).messages):
                 break

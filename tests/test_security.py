@@ -426,14 +426,16 @@ def test_a_flag_from_a_non_neighbour_fails_the_run(tmp_path):
 def test_far_ahead_steps_are_refused_not_buffered(tmp_path):
     """Player 2's certificate, 40 distinct steps far ahead of each real one (the issue's 300k of
     them took the jammer to 1.49 GB): the jammer takes only each sender's next step, so every one
-    is refused and counted, none is held, and the run fails naming them."""
+    is refused and counted, none is held, and the run fails naming them. 100 steps ahead at
+    least: a forger that lags the run by 10 steps (a loaded machine, once in CI) put "ahead"
+    steps that were the jammer's next, a race with the real ones the test is not about."""
     sc = nashnet.scenario_from_dict(energy_dict(duration=3.0))
 
     def far_ahead(run_id, rec):
         if not isinstance(rec, wire.Estimate):
             return []
         return [("out/2", wire.Estimate(run=run_id, src=2, k=rec.k + d, t=0.0, x=rec.x, psi_in=rec.psi_in,
-                                        psi_out=rec.psi_out).encode()) for d in range(10, 50)]
+                                        psi_out=rec.psi_out).encode()) for d in range(100, 140)]
     res, puts = race_run(tmp_path, sc, "player/2", "out/2", far_ahead, run_id="ahead")
     assert puts > 1000
     _failed_naming(res, "out/2", "jammer refused", "ahead of the sender's next one")
