@@ -19,6 +19,7 @@ import asyncio
 import json
 import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -717,7 +718,7 @@ def _guarded(sc, **kw) -> RunResult:
 
     A listener port is picked free, released, and bound by the child a moment later: another
     process (a second run started beside this one, say) can take it in between. A run whose child
-    lost its port that way before the start is started once more on fresh ports; a port the
+    lost its port that way before the start is started again on fresh ports (PORT_RETRIES times); a port the
     caller chose (``seed_port``) or an attach run's endpoints are the caller's, and not retried."""
     def on_term(signum, frame):
         raise KeyboardInterrupt
@@ -729,12 +730,16 @@ def _guarded(sc, **kw) -> RunResult:
             except RuntimeError as exc:
                 if attempt == PORT_RETRIES or kw.get("attach") or kw.get("seed_port") or not _port_taken(exc):
                     raise
+                # two runs started together pick and bind in step: a random pause parts them
+                time.sleep(random.uniform(0.0, 0.5))
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
 
 
-PORT_RETRIES = 1
+# Two N = 50 runs started together collide on a port in about one attempt of four (55 listeners
+# each, picked from the ~12,800 below the ephemeral range): three more attempts.
+PORT_RETRIES = 3
 
 
 def _port_taken(exc: BaseException) -> bool:
