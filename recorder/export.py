@@ -21,7 +21,6 @@ from typing import Any
 
 from nashnet.cli.output import json_stdout
 
-from . import transcode
 from .mcap_log import COUNTS_METADATA, ENCODINGS, McapLog, McapLogReader, McapLogWriter, stamp_of
 
 __all__ = ["export", "convert", "ExportResult", "add_export_args", "export_main"]
@@ -56,8 +55,8 @@ def default_out(path: str, encoding: str) -> str:
 def convert(src: str, out: str, encoding: str, *, signer: Any = None,
             metadata: Mapping[str, Mapping[str, str]] | None = None,
             attachments: Sequence[Any] | None = None) -> tuple[McapLog, McapLogWriter, int]:
-    """Stream ``src``'s messages into a new ``out`` in ``encoding``, one message at a time (a
-    long run's record is not held in memory). The metadata records (but ``counts``, which the
+    """Stream ``src``'s messages into a new ``out`` in ``encoding``, a batch at a time (a long
+    run's record is not held in memory). The metadata records (but ``counts``, which the
     writer writes anew) and the attachments are ``src``'s, or the ones given; ``signer``: the
     recorder's credentials, to sign ``out`` (recorder/signing.py). Returns the source's log
     (its messages not kept), the closed writer and how many messages had no stamp of their own."""
@@ -69,18 +68,13 @@ def convert(src: str, out: str, encoding: str, *, signer: Any = None,
         w.write_many(batch)
         batch.clear()
 
-    events: dict[str, bool] = {}  # topic -> its messages are events (also foxglove.Log: write does that)
-
     def on_message(m) -> None:
         # in batches (write_many: the JSON of many messages at once, ~2x faster) while a message's
         # publish time is what write_many gives it (its stamp, else its log time); else one by one
-        event = events.get(m[0])
-        if event is None:
-            event = events[m[0]] = transcode.kind_of_topic(m[0]) in ("attack", "report")
         pt = stamp_of(m[4])
         if pt is None:
             no_stamp[0] += 1
-        if not event and m[2] == (m[1] if pt is None else pt):
+        if m[2] == (m[1] if pt is None else pt):
             batch.append((m[0], m[4], m[1]))
             if len(batch) >= 4096:
                 flush()

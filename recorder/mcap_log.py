@@ -366,6 +366,31 @@ class McapLogWriter:
             self.flush()
         return n
 
+    def _write_around_events(self, items: list) -> int:
+        """write_many of a json batch that holds events: each event through :meth:`write`
+        (which puts it on P/log too, right after its message), the runs between them through
+        the batch path; flushing by this host's clock, as the batch path does."""
+        every, self._flush_ns = self._flush_ns, 1 << 62
+        kinds, events = self._kinds, transcode.EVENT_KINDS
+        n, run = 0, []
+        try:
+            for it in items:
+                if kinds[it[0]] in events:
+                    if run:
+                        n += self.write_many(run)
+                        run = []
+                    self.write(*it)
+                    n += 1
+                else:
+                    run.append(it)
+            if run:
+                n += self.write_many(run)
+        finally:
+            self._flush_ns = every
+        if time.time_ns() - self._last_flush >= every:
+            self.flush()
+        return n
+
     def _convert_batch(self, items: list) -> list | None:
         """(topic, log time, channel, bytes to write, wire bytes) of each item, or None when one
         of them needs a raw channel not yet registered (registering it here would put its record
@@ -419,7 +444,7 @@ class McapLogWriter:
             wcid, wdata = self._to_record(topic, cid, data)
             self._writer.add_message(wcid, log_time=log_time, data=wdata, publish_time=publish_time,
                                      sequence=seq & 0xFFFFFFFF)
-            if wcid == cid and self._kinds[topic] in ("attack", "report"):
+            if wcid == cid and self._kinds[topic] in transcode.EVENT_KINDS:
                 self._log_event(topic, data, log_time)
         else:
             self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time,
@@ -443,12 +468,12 @@ class McapLogWriter:
         fast = self._fast
         if self._json and fast is not None and not self.count_only:
             items = items if type(items) is list else list(items)
-            kinds = self._kinds
+            kinds, events = self._kinds, transcode.EVENT_KINDS
             for topic in dict.fromkeys(it[0] for it in items):  # new channels first, as below
                 if topic not in kinds:
                     self.channel_id(topic)
-                if kinds[topic] in ("attack", "report"):
-                    fast = None  # events go to P/log too, right after their message: write does that
+            if any(kinds[it[0]] in events for it in items):
+                return self._write_around_events(items)
         if fast is None or self.count_only:
             return self._write_each(items)
         chunk, stats, rec, chunk_size = fast

@@ -429,7 +429,7 @@ async def run_recorder(
                 bytes to :func:`spool_path` while the run is on and the JSON file from it when the
                 run is over (:func:`export.convert`; the spool is then removed, or kept if that
                 fails); ``live`` converts each message as it arrives, on the cores the players
-                need while they step (docs/recording.md, "What recording costs").
+                need while they step (docs/recording.md, "Cost").
     stop:       set it to stop early (the file is still closed cleanly).
     timeout:    give up waiting for reports after this many seconds (None: never).
     idle_timeout: stop when nothing has arrived for this long (None: never).
@@ -508,12 +508,11 @@ async def run_recorder(
 
 
 def _listen(session, keys: Keys, writer: McapLogWriter, report_keys: dict, sink, *, feed: str, receive: str,
-            fifo_capacity: int, **writer_kw) -> tuple[list, _Writer]:
+            fifo_capacity: int, timeout, idle_timeout, linger, spool: bool, priority: str) -> tuple[list, _Writer]:
     """The subscriptions (``feed``: everything, or the cold keys and the jammer's tap) and the
     writer thread that drains them (``receive``: from Zenoh FIFOs, or a callback's deque)."""
     exprs = keys.cold() if feed == "tap" else [keys.all()]
-    kw = dict(keys=keys, tap=feed == "tap", **writer_kw)
-    timeout, idle_timeout, linger = kw.pop("timeout"), kw.pop("idle_timeout"), kw.pop("linger")
+    kw = dict(keys=keys, tap=feed == "tap", spool=spool, priority=priority)
     if receive == "fifo":
         subs = [door.subscribe_fifo(session, e, fifo_capacity) for e in exprs]
         return subs, _Writer(writer, report_keys, sink, timeout, idle_timeout, linger, fifos=subs, **kw)

@@ -583,10 +583,13 @@ def to_msgpack(kind: str | None, js: bytes) -> bytes:
 
 # -- events as foxglove.Log --------------------------------------------------------------------
 
+EVENT_KINDS = frozenset({"attack", "report"})  # record kinds also written as foxglove.Log on P/log
+
+
 def log_event(topic: str, data: bytes, log_time: int) -> bytes | None:
     """A ``foxglove.Log`` message (JSON) for an attack or a report, or None for other messages."""
     kind = kind_of_topic(topic)
-    if kind not in ("attack", "report"):
+    if kind not in EVENT_KINDS:
         return None
     try:
         obj = _unpackb(data)

@@ -155,7 +155,7 @@ def test_sigkilled_recorder_leaves_all_but_the_last_second(tmp_path, rerun_env):
     res = json.loads(ex.stdout)
     assert res["out"] == str(tmp_path / "killed.json.mcap") and res["messages"] == len(log.messages)
     back = ml.read_log(res["out"])
-    assert back.closed_cleanly and back.encodings == {"json": len(back.encodings) and back.encodings["json"]}
+    assert back.closed_cleanly and set(back.encodings) == {"json"}  # every channel json
     assert [m[4] for m in back.messages] == [m[4] for m in log.messages]
 
 
@@ -304,7 +304,7 @@ def test_a_tap_fed_recorder_writes_the_taps_items_and_hears_nothing_hot_directly
     assert len(junk) == 3 and all(m.publish_time == m.log_time for m in junk)  # no stamp: the log time
     assert res.no_stamp == 3  # and counted, as a message on its own key would be
     assert res.counts == log.counts
-    assert log.encodings == {"json": len(log.encodings) and log.encodings["json"]}
+    assert set(log.encodings) == {"json"}  # every channel json, none msgpack
     assert not (tmp_path / "tap.msgpack.mcap").exists()  # the spool is gone once the record is made
     assert ("json_at_close" in res.data) == (json_at == "close")
 
