@@ -122,6 +122,10 @@ class Graph:
     # --- queries -------------------------------------------------------------------------
     def check_strongly_connected(self, field_name="graph.edges"):
         adj = self.Abar.T > 0  # adj[u, v]: information flows from u to v (v receives from u)
+        # Strongly connected iff player 1 reaches everyone and everyone reaches player 1: two
+        # searches. Only a graph that fails is searched from every node, for the first pair to name.
+        if _reach(adj, 0).all() and _reach(adj.T, 0).all():
+            return
         for start in range(self.N):
             seen = _reach(adj, start)
             if not seen.all():
