@@ -185,6 +185,8 @@ def test_acl_allows_each_role_only_its_own_keys():
                                                   "nashnet/*/out/2", "nashnet/*/flag/2/*"]
     assert set(by_id["put-jammer"]["key_exprs"]) >= {"nashnet/*/in/**", "nashnet/*/jam/**"}
     assert "nashnet/*/ctl/**" in by_id["put-launcher"]["key_exprs"]
+    # its tokens: alive, and ready (the start barrier's second phase), nobody else's
+    assert by_id["alive-player-2"]["key_exprs"] == ["nashnet/*/alive/player/2", "nashnet/*/ready/player/2"]
     for r in acl["rules"]:
         if r["permission"] == "allow" and "put" in r["messages"] and r["flows"] == ["ingress"]:
             assert "**" not in r["key_exprs"]

@@ -12,6 +12,7 @@ method                         key                        kind returned by ``par
 ``flag(i, j)``                 ``P/flag/<i>/<j>``         ``"flag"``    {i, j}
 ``jam(i, j)``                  ``P/jam/<i>/<j>``          ``"jam"``     {i, j}
 ``alive(role)``                ``P/alive/<role>``         ``"alive"``   {role}
+``ready(role)``                ``P/ready/<role>``         ``"ready"``   {role}
 ``status(role)``               ``P/status/<role>``        ``"status"``  {role}
 ``report(role)``               ``P/report/<role>``        ``"report"``  {role}
 ``start()``                    ``P/ctl/start``            ``"start"``   {}
@@ -48,7 +49,7 @@ __all__ = [
 
 PREFIX = "nashnet"
 ROLES = ("jammer", "recorder", "launcher")  # plus player/<i>
-KEY_KINDS = ("out", "in", "flag", "jam", "alive", "status", "report", "start", "tap")
+KEY_KINDS = ("out", "in", "flag", "jam", "alive", "ready", "status", "report", "start", "tap")
 
 _RUN_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _NUM_RE = re.compile(r"[1-9][0-9]{0,8}")  # canonical decimal, no leading zero
@@ -142,7 +143,7 @@ def _parse_cached(key: str) -> tuple[str, str, int, int, str | None]:
         i, j = int(rest[0]), int(rest[1])
         if i != j:
             return run, kind, i, j, None
-    elif kind in ("alive", "status", "report") and rest:
+    elif kind in ("alive", "ready", "status", "report") and rest:
         role = "/".join(rest)
         if valid_role(role):
             return run, kind, 0, 0, role
@@ -157,7 +158,7 @@ def parse_key(key: str) -> tuple[str, str, dict]:
     """Map a concrete key back to ``(run, kind, fields)``.
 
     ``fields`` is ``{"j": j}`` for ``out``, ``{"i": i}`` for ``in``, ``{"i": i, "j": j}`` for ``flag``/``jam``,
-    ``{"role": role}`` for ``alive``/``status``/``report`` and ``{}`` for ``start``.
+    ``{"role": role}`` for ``alive``/``ready``/``status``/``report`` and ``{}`` for ``start``.
     Raises :class:`KeyParseError` (a ValueError) for anything else, wildcards included.
     """
     if type(key) is not str:
@@ -230,6 +231,11 @@ class Keys:
         """``P/alive/<role>``: liveliness token of a participant."""
         return f"{self.prefix}/alive/{self._role(role)}"
 
+    def ready(self, role: str) -> str:
+        """``P/ready/<role>``: liveliness token of a participant that has seen its peers' (the
+        second phase of the start barrier: the coordinator starts the run once every one is up)."""
+        return f"{self.prefix}/ready/{self._role(role)}"
+
     def status(self, role: str) -> str:
         return f"{self.prefix}/status/{self._role(role)}"
 
@@ -265,6 +271,9 @@ class Keys:
 
     def alive_any(self) -> str:
         return f"{self.prefix}/alive/**"
+
+    def ready_any(self) -> str:
+        return f"{self.prefix}/ready/**"
 
     def status_any(self) -> str:
         return f"{self.prefix}/status/**"

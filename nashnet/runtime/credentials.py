@@ -19,7 +19,7 @@ an ACL acts only on the node that holds it, so every participant holds the same 
 - only the jammer may put on ``in/**``, ``jam/**`` and ``tap/jammer``;
 - only player i on ``out/<i>`` and ``flag/<i>/*``;
 - only the launcher on ``ctl/**``;
-- each role only its own ``status/``, ``report/`` and ``alive/`` keys.
+- each role only its own ``status/``, ``report/``, ``alive/`` and ``ready/`` keys.
 
 Declarations (subscribers, liveliness subscribers and queries, replies) are allowed for every
 role (without them subscriptions never propagate); egress is open: the receiver decides.
@@ -218,7 +218,7 @@ def own_keys(role: str) -> tuple[list[str], list[str]]:
         own += [f"{p}/in/**", f"{p}/jam/**", f"{p}/tap/jammer"]
     elif role == "launcher":
         own += [f"{p}/ctl/**"]
-    return own, [f"{p}/alive/{role}"]
+    return own, [f"{p}/alive/{role}", f"{p}/ready/{role}"]
 
 
 def acl_config(players: int) -> dict:

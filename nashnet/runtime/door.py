@@ -159,12 +159,13 @@ _Callback = zenoh.handlers.Callback
 class BarrierTimeout(TimeoutError):
     """Raised by :func:`wait_for_roles`; ``missing`` lists the roles without a token."""
 
-    def __init__(self, missing: Iterable[str], timeout: float, run: str | None = None):
+    def __init__(self, missing: Iterable[str], timeout: float, run: str | None = None, kind: str = "alive"):
         self.missing = sorted(missing)
         self.timeout = timeout
         where = f" of run {run}" if run else ""
-        super().__init__(f"start barrier{where} timed out after {timeout:g} s; "
-                         f"still missing: {', '.join(self.missing)}")
+        what = ("still missing" if kind == "alive" else
+                "not ready (each still waits for the tokens of peers it exchanges data with)")
+        super().__init__(f"start barrier{where} timed out after {timeout:g} s; {what}: {', '.join(self.missing)}")
 
 
 def declare_alive(session: zenoh.Session, keys: Keys, role: str) -> zenoh.LivelinessToken:
@@ -176,6 +177,12 @@ def declare_alive(session: zenoh.Session, keys: Keys, role: str) -> zenoh.Liveli
     return session.liveliness().declare_token(keys.alive(role))
 
 
+def declare_ready(session: zenoh.Session, keys: Keys, role: str) -> zenoh.LivelinessToken:
+    """Declare ``P/ready/<role>``: this participant has seen the tokens of every peer it
+    exchanges data with (``wait_for_roles``), so it may be started (docs/protocol.md, "Start")."""
+    return session.liveliness().declare_token(keys.ready(role))
+
+
 def _safe_call(loop: asyncio.AbstractEventLoop, fn: Callable, *args: Any) -> None:
     try:
         loop.call_soon_threadsafe(fn, *args)
@@ -184,8 +191,9 @@ def _safe_call(loop: asyncio.AbstractEventLoop, fn: Callable, *args: Any) -> Non
 
 
 async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str],
-                         timeout: float) -> set[str]:
-    """Return (the set of roles) once a liveliness token exists for every role in ``roles``.
+                         timeout: float, kind: str = "alive") -> set[str]:
+    """Return (the set of roles) once a liveliness token exists for every role in ``roles``:
+    ``P/alive/<role>`` (``kind="alive"``) or ``P/ready/<role>`` (``kind="ready"``).
 
     A token that disappears before all are present no longer counts. Raises
     :class:`BarrierTimeout` (a TimeoutError naming the missing roles) after ``timeout`` s.
@@ -196,7 +204,8 @@ async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str
     out: while waiting (every ``_REQUERY_S``) and once more before returning.
     """
     loop = asyncio.get_running_loop()
-    want = {keys.alive(r): r for r in roles}  # validates the roles
+    token, any_token = (keys.alive, keys.alive_any()) if kind == "alive" else (keys.ready, keys.ready_any())
+    want = {token(r): r for r in roles}  # validates the roles
     if not want:
         return set()
     present: set[str] = set()
@@ -231,7 +240,7 @@ async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str
         def on_end() -> None:  # zenoh thread, after the last reply
             _safe_call(loop, lambda: over.done() or over.set_result(None))
 
-        lv.get(keys.alive_any(), _Callback(on_reply, on_end, indirect=False), timeout=max(0.1, min(wait, 10.0)))
+        lv.get(any_token, _Callback(on_reply, on_end, indirect=False), timeout=max(0.1, min(wait, 10.0)))
         try:
             await asyncio.wait_for(over, wait + 0.5)
         except TimeoutError:
@@ -240,7 +249,7 @@ async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str
             if last_event.get(key, -1.0) < asked:
                 (present.add if key in seen else present.discard)(role)
 
-    sub = lv.declare_subscriber(keys.alive_any(), _Callback(on_sample, indirect=False), history=True)
+    sub = lv.declare_subscriber(any_token, _Callback(on_sample, indirect=False), history=True)
     try:
         deadline = loop.time() + timeout
         await settle(max(0.1, min(timeout, 2.0)))  # a query nobody finishes must not hold the barrier
@@ -252,7 +261,7 @@ async def wait_for_roles(session: zenoh.Session, keys: Keys, roles: Iterable[str
                     return set(present)
                 left = deadline - loop.time()
             if left <= 0:
-                raise BarrierTimeout(set(want.values()) - present, timeout, keys.run)
+                raise BarrierTimeout(set(want.values()) - present, timeout, keys.run, kind)
             changed.clear()
             try:
                 await asyncio.wait_for(changed.wait(), min(_REQUERY_S, left))

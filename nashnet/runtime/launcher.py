@@ -427,17 +427,27 @@ def players_per_process(sc: Scenario) -> int:
     return max(1, min(k, sc.N))
 
 
+def _ready_roles(roles: list[str]) -> list[str]:
+    """Who declares a ready token (Node.wait_start): everyone but the recorder, which only listens."""
+    return [r for r in roles if r != "recorder"]
+
+
 async def _barrier(session, keys: Keys, roles: list[str], children: Children, timeout: float) -> None:
-    """Every participant's liveliness token (a child that exits meanwhile fails the run)."""
-    barrier = asyncio.ensure_future(wait_for_roles(session, keys, roles, timeout))
-    while not barrier.done():
-        await asyncio.sleep(0.05)
-        dead = {r: c for r, c in children.poll().items() if c is not None}
-        if dead:
-            barrier.cancel()
-            r, c = next(iter(dead.items()))
-            raise RuntimeError(children.exit_line(r, c, " before the start"))
-    barrier.result()
+    """Every participant's liveliness token, then the ready token of each that steps or relays
+    (it has seen its peers' tokens): only then may the start go out (docs/protocol.md, "Start").
+    A child that exits meanwhile fails the run."""
+    deadline = time.monotonic() + timeout
+    for kind, want in (("alive", roles), ("ready", _ready_roles(roles))):
+        barrier = asyncio.ensure_future(wait_for_roles(session, keys, want, max(0.1, deadline - time.monotonic()),
+                                                       kind=kind))
+        while not barrier.done():
+            await asyncio.sleep(0.05)
+            dead = {r: c for r, c in children.poll().items() if c is not None}
+            if dead:
+                barrier.cancel()
+                r, c = next(iter(dead.items()))
+                raise RuntimeError(children.exit_line(r, c, " before the start"))
+        barrier.result()
 
 
 async def _watch(sc: Scenario, hearing: _Hearing, children: Children, say_start, *, timeout: float,

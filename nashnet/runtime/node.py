@@ -91,6 +91,7 @@ class Node:
         self._subs, self._pubs = [], {}
         self._pumps: list[threading.Thread] = []  # subscribe_pumped's threads, joined by shutdown
         self._token = None
+        self._ready = None  # the ready token (wait_start), undeclared with the alive one
         self._start = self.loop.create_future()
         self._starts: list = []  # every start heard: a forged one must not decide for us
         self._main = asyncio.current_task()  # what stops when the coordinator goes away
@@ -201,12 +202,19 @@ class Node:
                 self._start.set_result(rec)
 
     async def wait_start(self, peers: list[str], timeout: float, scenario=None) -> "wire.Start":
-        """Wait for the launcher's start signal, then for the liveliness tokens of the
-        peers this node exchanges data with (so their subscriptions have reached us).
+        """The start barrier, on this side: wait for the liveliness tokens of the peers this
+        node exchanges data with (so their subscriptions have reached us), say so with a
+        ``ready`` token, then wait for the launcher's start, which comes once every
+        participant is ready. Waiting for the peers *after* the start let a neighbour that
+        needs nothing from us run a short run to its end and leave before we saw its token,
+        and we then waited for it for ever (docs/protocol.md, "Start").
         With ``scenario``, the start must name the same scenario digest (a coordinator and
         participants started from different files would otherwise compute nonsense)."""
         from .door import wait_for_roles
 
+        if peers:
+            await wait_for_roles(self.session, self.keys, peers, timeout)
+        self._ready = door.declare_ready(self.session, self.keys, self.role)
         try:
             start = await asyncio.wait_for(asyncio.shield(self._start), timeout)
         except asyncio.TimeoutError:
@@ -217,7 +225,15 @@ class Node:
             # is rejected, and only if no start with ours follows is the scenario file to blame
             from .checks import matching_start
 
-            start = await matching_start(self._starts, scenario.digest(), self.rejected)
+            try:
+                start = await matching_start(self._starts, scenario.digest(), self.rejected)
+            except asyncio.CancelledError:
+                if not self.abandoned:
+                    raise
+                # the coordinator that sent the other digest left while we waited for ours (it
+                # heard another participant refuse first): say why we would not step, not only that
+                asyncio.current_task().uncancel()
+                start = None
         if start is None:
             msg = (f"{self.role}: my scenario ({scenario.path or scenario.name}, digest {scenario.digest()}) "
                    f"is not the coordinator's (digest {theirs}): start every participant with the same "
@@ -225,8 +241,6 @@ class Node:
             await self._refuse(msg)
         if scenario is not None:
             await self._check_schedule(scenario, start)
-        if peers:
-            await wait_for_roles(self.session, self.keys, peers, timeout)
         return start
 
     async def _check_schedule(self, scenario, start) -> None:
@@ -286,11 +300,12 @@ class Node:
                 s.undeclare()
             except Exception:  # noqa: BLE001 - best effort at shutdown
                 pass
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        for token in (self._ready, self._token):
+            if token is not None:
+                try:
+                    token.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
 
 
 class CountingPublisher:
