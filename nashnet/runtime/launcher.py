@@ -413,9 +413,7 @@ def _spawn_all(sc: Scenario, children: Children, *, run_id: str, scen_file: Path
 
 AUTO_ONE_UP_TO = 10  # "auto": one player per process up to this N (docs/performance.md, "Player hosts")
 # ... and past it, the players spread over this many host processes; 0: no hosts unless asked.
-# 0 for now: at N = 50, hosts of 13 sometimes stalled at the start barrier on a loaded machine
-# (a host's last players saw no token from some peers; cause not found, docs/performance.md)
-AUTO_HOSTS = 0
+AUTO_HOSTS = 4
 
 
 def players_per_process(sc: Scenario) -> int:
