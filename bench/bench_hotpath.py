@@ -21,9 +21,20 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import parser  # noqa: E402
 from bench_lockstep import scenario  # noqa: E402
 from nashnet.attacker.jammer import Jammer  # noqa: E402
-from nashnet.agents.player import Player  # noqa: E402
 from nashnet.core import wire  # noqa: E402
 from nashnet.core.keys import Keys  # noqa: E402
+
+try:
+    from nashnet.agents.lockstep import LockstepPlayer
+
+    def lockstep_player(node, sc, jammer: bool):
+        """Player 1, lockstep, carrier detection."""
+        return LockstepPlayer(node, sc, 1, "carrier", jammer, 0.1)
+except ImportError:  # a tree from before the per-mode split (an A/B through PYTHONPATH)
+    from nashnet.agents.player import Player
+
+    def lockstep_player(node, sc, jammer: bool):
+        return Player(node, sc, 1, "lockstep", "carrier", jammer, 0.1, 100, 0.1)
 
 
 class _Pub:
@@ -34,7 +45,7 @@ class _Pub:
 
 
 class _Node:
-    """What Player and Jammer use of a Node, minus Zenoh: puts are counted and dropped."""
+    """What a player and the jammer use of a Node, minus Zenoh: puts are counted and dropped."""
 
     def __init__(self, keys, loop):
         self.keys, self.loop, self.rejected, self._pubs = keys, loop, wire.RejectCounter(), {}
@@ -81,7 +92,7 @@ async def measure(N: int, rounds: int, per_round: int = 2000, cold_mb: float = 0
     thrash = np.zeros(int(cold_mb * 2**17)) if cold_mb else None
     sc = scenario(N, rounds * per_round + 10, False)
     keys, loop = Keys("bench", N), asyncio.get_running_loop()
-    p = Player(_Node(keys, loop), sc, 1, "lockstep", "carrier", True, 0.1, 100, 0.1)
+    p = lockstep_player(_Node(keys, loop), sc, True)
     p.declare()
     p.finished, p.running = loop.create_future(), True
     p.publish(0)
@@ -105,7 +116,7 @@ async def measure(N: int, rounds: int, per_round: int = 2000, cold_mb: float = 0
               for r in range(rounds)]
     assert jam.messages == len(msgs)
     # with no jammer: a step's estimates from each in-neighbour on out/<j>, one callback each
-    d = Player(_Node(keys, loop), sc, 1, "lockstep", "carrier", False, 0.1, 100, 0.1)
+    d = lockstep_player(_Node(keys, loop), sc, False)
     d.declare()
     d.finished, d.running = loop.create_future(), True
     d.publish(0)

@@ -54,7 +54,7 @@ SPECS: tuple[Spec, ...] = (
          "this role's credentials file: mutual TLS and access control (`--credentials`)"),
     Spec("NASHNET_PARENT_PID", "parent_pid", "int", None, "internal", "runtime/orphan.py",
          "the launcher's pid; a child whose launcher is gone stops itself"),
-    Spec("NASHNET_STALL_TIMEOUT", "stall_timeout", "float", 30.0, "deploy", "agents/player.py",
+    Spec("NASHNET_STALL_TIMEOUT", "stall_timeout", "float", 30.0, "deploy", "agents/lockstep.py",
          "seconds a lockstep player waits for a step's estimates before it fails the run"),
     Spec("NASHNET_SCHED", "sched", "choice:batch|normal", "batch", "switch", "runtime/tuning.py",
          "`normal` keeps the OS's default scheduling policy instead of SCHED_BATCH for lockstep"),

@@ -1,0 +1,116 @@
+"""The realtime player (``[runtime] mode = "realtime"``): a clock, not a barrier.
+
+It ticks at ``rate_hz`` from the launcher's shared epoch and at each tick steps with the freshest
+estimate of each neighbour; a neighbour counts as lost while its latest delivery is a jam notice
+(carrier) or older than ``staleness_ms`` (timeout). The jammer relays each estimate at once, a
+bundle of one; with no jammer the estimates come straight from ``out/<j>``.
+
+State of its own: the freshest estimate and its step, time and kind per neighbour
+(``nbr``/``fresh_*``), the newest network attack state, and the report's tick jitter, data
+ages and late ticks.
+"""
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+
+from ..core.games import UserCodeError
+from .base import Player, summary
+
+
+class RealtimePlayer(Player):
+    MODE = "realtime"
+
+    def __init__(self, node, scenario, i: int, detection: str, jammer: bool, rate_hz: float,
+                 staleness_s: float):
+        super().__init__(node, scenario, i, detection, jammer)
+        self.rate_hz, self.staleness_s = rate_hz, staleness_s
+        m = self.m
+        self.nbr = np.zeros((m, self.n))  # the freshest estimate of each neighbour
+        self.fresh_k = np.full(m, -1)  # step of the freshest delivery per neighbour
+        self.fresh_ns = np.zeros(m, np.int64)  # ... its sender's stamp
+        self.fresh_jam = np.zeros(m, bool)  # ... and whether it was a jam notice
+        self.fresh_atk_k, self.fresh_atk = -1, False  # the newest announcement of the network's state
+        self.jitter: list[float] = []  # ms each tick began after its due time
+        self.ages: list[float] = []  # ms since each estimate used was sent, at its tick
+        self.ticks_late = 0  # ticks that began more than a period late
+
+    # --- inputs --------------------------------------------------------------------------
+    def _on_bundle(self, key, payload):
+        """What the jammer relayed: one estimate or jam notice (a bundle of one)."""
+        with self.lock:
+            got = self.reader.bundle(payload, self.i)
+            if got is None:  # not sure: the strict decoder decides, and counts the reason
+                rec = self._strict_bundle(key, payload)
+                if rec is None:
+                    return
+                got = rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], rec.jam, rec.atk
+            self.node.rejected.accepted += 1
+            k, stamp, est, jam, atk = got
+            if atk is not None and k >= self.fresh_atk_k:
+                self.fresh_atk_k, self.fresh_atk = k, atk
+            col = self.col
+            for j in jam:
+                self._deliver(col[j], k, None, stamp)
+            for j, xb, st in est:
+                self._deliver(col[j], k, xb, st)
+
+    def _deliver(self, c, k, x, stamp):  # under the lock; x: bytes, None for a jam notice
+        """Keep in-edge c's step k as the freshest if it is."""
+        j = self.senders[c]
+        if k > self.last_k[c]:
+            self.last_k[c] = k
+        if x is None:
+            self.c_notices[j] += 1
+        else:
+            self.c_received[j] += 1
+        if k >= self.fresh_k[c]:
+            self.fresh_k[c], self.fresh_ns[c], self.fresh_jam[c] = k, stamp, x is None
+            if x is not None:
+                self.nbr[c] = np.frombuffer(x)
+
+    def _maybe_step(self):  # steps follow the clock, not the deliveries
+        pass
+
+    # --- steps ---------------------------------------------------------------------------
+    async def run(self, start):
+        """Tick k at ``start.epoch_ns + k / rate_hz``: publish x(k), then step with what is fresh."""
+        period_ns = int(1e9 / self.rate_hz)
+        stale_ns = int(self.staleness_s * 1e9)
+        epoch_ns = start.epoch_ns
+        for k in range(self.steps):
+            target = epoch_ns + k * period_ns
+            delay = (target - time.time_ns()) / 1e9
+            if delay > 0:
+                await asyncio.sleep(delay)
+            elif -delay * 1e9 > period_ns:
+                self.ticks_late += 1  # started after the next tick was due: the rate was not kept
+            with self.lock:
+                now = time.time_ns()
+                self.jitter.append((now - target) / 1e6)
+                self.k = k
+                self.publish(k)
+                have = self.fresh_k >= 0
+                up = have & ~self.fresh_jam
+                if self.detection == "timeout":
+                    up &= now - self.fresh_ns <= stale_ns
+                for c in np.flatnonzero(~up):
+                    self.c_lost[self.senders[c]] += 1
+                if up.any():
+                    self.ages.extend(((now - self.fresh_ns[up]) / 1e6).tolist())
+                try:
+                    self.advance(k, up.tobytes(), self.nbr, self.fresh_atk)
+                except UserCodeError as exc:
+                    self.failure = self._user_code_failed(exc, k)  # the loop stops at once
+                    break
+        self.k = self.steps
+
+    def _mode_report(self) -> dict:
+        data = {"late": {str(j): 0 for j in self.senders}, "lost_steps": {str(j): [] for j in self.senders},
+                "ticks_late": self.ticks_late}
+        for name, vals in (("tick_jitter_ms", self.jitter), ("data_age_ms", self.ages)):
+            if vals:
+                data[name] = summary(vals)
+        return data
