@@ -5,9 +5,17 @@ estimate of each neighbour; a neighbour counts as lost while its latest delivery
 (carrier) or older than ``staleness_ms`` (timeout). The jammer relays each estimate at once, a
 bundle of one; with no jammer the estimates come straight from ``out/<j>``.
 
+Every (in-edge, step) is delivered once by a genuine network (the jammer relays each sender's
+step once, and a sender publishes it once), so, as in lockstep, a second message for one is
+refused and counted, never used: the same bytes (a jam notice again is the same) are a harmless
+``duplicate``; other bytes -- a jam notice and data for one step among them, which the jammer
+never sends both of -- ``conflict:<key>``; a step whose ring slot a newer one has taken
+``stale_duplicate:<key>``; a step past the run ``beyond_run:<key>``. The launcher fails a run on
+any of them (``nashnet.runtime.checks``).
+
 State of its own: the freshest estimate and its step, time and kind per neighbour
-(``nbr``/``fresh_*``), the newest network attack state, and the report's tick jitter, data
-ages and late ticks.
+(``nbr``/``fresh_*``), the newest network attack state, the ring of what each in-edge delivered
+(step and bytes), and the report's tick jitter, data ages and late ticks.
 """
 from __future__ import annotations
 
@@ -17,7 +25,7 @@ import time
 import numpy as np
 
 from ..core.games import UserCodeError
-from .base import Player, summary
+from .base import RING, RING_MASK, Player, summary
 
 
 class RealtimePlayer(Player):
@@ -33,6 +41,11 @@ class RealtimePlayer(Player):
         self.fresh_ns = np.zeros(m, np.int64)  # ... its sender's stamp
         self.fresh_jam = np.zeros(m, bool)  # ... and whether it was a jam notice
         self.fresh_atk_k, self.fresh_atk = -1, False  # the newest announcement of the network's state
+        # what each in-edge delivered: the step held at k & RING_MASK (-1: none yet) and its bytes
+        # (None: a jam notice). The step is kept beside the bytes because realtime has no step
+        # barrier to say which steps came: a slot holding k is k again, one holding less, k's first
+        self.ring_k = [[-1] * RING for _ in range(m)]
+        self.ring_x = [[None] * RING for _ in range(m)]
         self.jitter: list[float] = []  # ms each tick began after its due time
         self.ages: list[float] = []  # ms since each estimate used was sent, at its tick
         self.ticks_late = 0  # ticks that began more than a period late
@@ -49,16 +62,33 @@ class RealtimePlayer(Player):
                 got = rec.k, rec.stamp, [(e.src, e.x.tobytes(), e.stamp) for e in rec.est], rec.jam, rec.atk
             self.node.rejected.accepted += 1
             k, stamp, est, jam, atk = got
-            if atk is not None and k >= self.fresh_atk_k:
-                self.fresh_atk_k, self.fresh_atk = k, atk
-            col = self.col
+            col, took = self.col, False
             for j in jam:
-                self._deliver(col[j], k, None, stamp)
+                took |= self._deliver(col[j], k, None, stamp)
             for j, xb, st in est:
-                self._deliver(col[j], k, xb, st)
+                took |= self._deliver(col[j], k, xb, st)
+            # the network's attack state, from a bundle that delivered something (a refused one
+            # says nothing the run may use)
+            if took and atk is not None and k >= self.fresh_atk_k:
+                self.fresh_atk_k, self.fresh_atk = k, atk
 
-    def _deliver(self, c, k, x, stamp):  # under the lock; x: bytes, None for a jam notice
-        """Keep in-edge c's step k as the freshest if it is."""
+    def _deliver(self, c, k, x, stamp) -> bool:  # under the lock; x: bytes, None for a jam notice
+        """Keep in-edge c's step k as the freshest if it is; False if refused (and counted)."""
+        if k >= self.steps:
+            self.node.rejected.add(f"beyond_run:{self.via[c]}")
+            return False
+        slot = k & RING_MASK
+        ks = self.ring_k[c]
+        had = ks[slot]
+        if had >= k:
+            if had == k:  # a second message for this step
+                same = self.ring_x[c][slot] == x
+                self.node.rejected.add("duplicate" if same else f"conflict:{self.via[c]}")
+            else:  # a newer step holds the slot: whether k came cannot be told
+                self.node.rejected.add(f"stale_duplicate:{self.via[c]}")
+            return False
+        ks[slot] = k
+        self.ring_x[c][slot] = x
         j = self.senders[c]
         if k > self.last_k[c]:
             self.last_k[c] = k
@@ -70,6 +100,7 @@ class RealtimePlayer(Player):
             self.fresh_k[c], self.fresh_ns[c], self.fresh_jam[c] = k, stamp, x is None
             if x is not None:
                 self.nbr[c] = np.frombuffer(x)
+        return True
 
     def _maybe_step(self):  # steps follow the clock, not the deliveries
         pass

@@ -2,6 +2,7 @@
 credentials for the wrong role, forges estimates, jam notices, reports, starts and flags.
 On an authenticated run (the default) nothing of it arrives: the run equals the simulator.
 On an --insecure run the same intruder is named in the run's problems."""
+import asyncio
 import json
 import os
 import stat
@@ -462,3 +463,114 @@ def test_a_forged_give_up_on_an_insecure_run_says_anyone_could_have_sent_it(tmp_
     assert puts == 1  # step 20 was seen: 1,000 steps leave the outsider time to be found by gossip
     assert isinstance(res, RuntimeError), res
     assert "jammer gave up: forged" in str(res) and "anyone on its network can publish" in str(res)
+
+
+# ---------------------------------------------------------------- realtime compares copies too
+
+def _rt_estimate(run_id, src, k, x):
+    psi = np.zeros(5, np.int8)
+    return wire.Estimate(run=run_id, src=src, k=k, t=k * 0.01, x=np.full(5, float(x)), psi_in=psi,
+                         psi_out=psi).encode()
+
+
+@pytest.mark.net
+def test_a_realtime_player_refuses_a_second_message_for_one_step():
+    """Player 3 (one in-neighbour, player 2) on a real session, fed bundles the way the jammer's
+    realtime relay puts them (one message each) straight into its subscription's callback: the
+    first message for an (in-edge, step) is taken, any other is refused and counted by what it is,
+    and none of them counts as received or moves the freshest estimate."""
+    from nashnet.agents.player import RING, RealtimePlayer
+    from nashnet.runtime.node import Node
+
+    run_id = "rt-copies"
+    sc = nashnet.scenario_from_dict(energy_dict(duration=11.0, attack=False, mode="realtime", rate_hz=100))
+    assert sc.steps > RING + 10
+
+    async def main():
+        session = zenoh.open(zconf.loopback_config(None, []))
+        try:
+            p = RealtimePlayer(Node(session, Keys(run_id, sc.N), "player/3"), sc, 3, "carrier", True, 100, 0.05)
+            p.declare()
+            key = p.keys.inbox(3)
+
+            def put(k, x=None, atk=None):  # data x from player 2 for step k, or (x None) a jam notice
+                est = [] if x is None else [_rt_estimate(run_id, 2, k, x)]
+                p._on_bundle(key, wire.Bundle.assemble(run_id, 3, k, est, [] if est else [2], atk=atk))
+                return dict(p.node.rejected.counts)
+
+            assert put(0, 1.0) == {}
+            assert put(0, 1.0) == {"duplicate": 1}  # a byte-for-byte copy: harmless, only counted
+            assert put(0, 7.0) == {"duplicate": 1, "conflict:in/3": 1}
+            put(1)  # a jam notice
+            assert put(1)["duplicate"] == 2  # the same notice again
+            assert put(1, 1.0)["conflict:in/3"] == 2  # data for a step the jammer said it dropped
+            put(5, 5.0)
+            assert put(4, 4.0)["conflict:in/3"] == 2  # an earlier step's first message: taken
+            assert p.fresh_k[0] == 5 and p.nbr[0][0] == 5.0  # ... but not the freshest
+            put(6, 6.0, atk=True)
+            assert put(6, 8.0, atk=False)["conflict:in/3"] == 3
+            assert p.fresh_atk is True and p.nbr[0][0] == 6.0  # a refused bundle changes nothing
+            put(2, 2.0)
+            put(2 + RING, 2.0)  # the same ring slot, a newer step
+            assert put(2, 2.0)["stale_duplicate:in/3"] == 1  # step 2 can no longer be compared
+            assert put(sc.steps, 1.0)["beyond_run:in/3"] == 1
+            assert p.c_received[2] == 6 and p.c_notices[2] == 1  # steps 0, 5, 4, 6, 2, 2 + RING; 1
+            assert p.last_k[0] == 2 + RING
+            rep = p.report_data(1.0)
+            assert rep["mode"] == "realtime" and rep["rejected"]["reasons"]["duplicate"] == 2
+        finally:
+            session.close()
+
+    asyncio.run(main())
+
+
+def _realtime(duration=3.0, **runtime):
+    return nashnet.scenario_from_dict(energy_dict(duration=duration, mode="realtime", rate_hz=100, **runtime))
+
+
+def _not_rate(problems):
+    """The run's problems other than a loaded machine's missed rate (checks.realtime_rate)."""
+    return [p for p in problems if "could not keep" not in p]
+
+
+@pytest.mark.net
+@pytest.mark.parametrize("jammer", [True, False], ids=["jammer", "no-jammer"])
+def test_a_normal_realtime_run_refuses_nothing(tmp_path, jammer):
+    """The control for the two below: realtime delivers every (in-edge, step) once, so a run
+    with nobody else on the network refuses nothing, jam notices and all."""
+    sc = _realtime(jammer=jammer) if jammer else nashnet.scenario_from_dict(
+        energy_dict(duration=3.0, attack=False, mode="realtime", rate_hz=100, jammer=False))
+    res = run(sc, out_dir=tmp_path, record=False, timeout=120, run_id=f"rt-normal-{jammer}")
+    assert not _not_rate(res.problems), res.problems
+    assert res.ok or res.problems
+    assert res.messages["rejected"] == 0 and res.messages["rejected_by"] == {}
+    if jammer:
+        assert res.messages["jam_notices"] == res.messages["dropped"] > 0
+
+
+@pytest.mark.net
+def test_a_forged_bundle_on_in_3_fails_a_realtime_run(tmp_path):
+    """The jammer's certificate, a bent bundle for player 3's next step after each real one: in
+    realtime too, player 3 takes one of each pair and refuses the other as a conflict on in/3
+    (it used to take the freshest and compare nothing), and the run ends ok=false naming it."""
+    sc = _realtime()
+    res, puts = race_run(tmp_path, sc, "jammer", "in/3", bent_next_bundle, run_id="rt-bundle")
+    assert puts > 10
+    _failed_naming(res, "in/3", "jammer's key", "player/3 refused", "whoever holds jammer's certificate")
+    if not isinstance(res, RuntimeError):
+        assert res.messages["rejected_by"]["player/3"].get("conflict:in/3", 0) > 0
+
+
+@pytest.mark.net
+def test_a_second_sender_on_out_2_fails_a_realtime_run_with_no_jammer(tmp_path):
+    """Player 2's certificate racing the real player 2 with each next step, bent, and no jammer
+    in between to refuse the second: its receivers (players 1 and 3) take one of each pair and
+    refuse the other as a conflict on out/2; the run ends ok=false naming it."""
+    sc = nashnet.scenario_from_dict(energy_dict(duration=3.0, attack=False, mode="realtime", rate_hz=100,
+                                                jammer=False))
+    res, puts = race_run(tmp_path, sc, "player/2", "out/2", bent_next_estimate, run_id="rt-out2")
+    assert puts > 10
+    _failed_naming(res, "out/2", "player/2's key", "player/3 refused", "whoever holds player/2's certificate")
+    if not isinstance(res, RuntimeError):
+        by = res.messages["rejected_by"]
+        assert by["player/3"].get("conflict:out/2", 0) > 0 and by["player/1"].get("conflict:out/2", 0) > 0
