@@ -551,8 +551,8 @@ def test_a_normal_realtime_run_refuses_nothing(tmp_path, jammer):
 @pytest.mark.net
 def test_a_forged_bundle_on_in_3_fails_a_realtime_run(tmp_path):
     """The jammer's certificate, a bent bundle for player 3's next step after each real one: in
-    realtime too, player 3 takes one of each pair and refuses the other as a conflict on in/3
-    (it used to take the freshest and compare nothing), and the run ends ok=false naming it."""
+    realtime too, player 3 takes one of each pair and refuses the other as a conflict on in/3,
+    and the run ends ok=false naming it."""
     sc = _realtime()
     res, puts = race_run(tmp_path, sc, "jammer", "in/3", bent_next_bundle, run_id="rt-bundle")
     assert puts > 10
