@@ -14,11 +14,21 @@ from nashnet.reproduce import worst as W
 from conftest import energy_dict
 
 
+def batches(n_random: int, n_local: int):
+    """Search.left() counting batches instead of seconds (budget 1): n_random batches of random
+    schedules, then n_local of local moves. Every phase runs, and the same work on any machine:
+    a wall-clock budget on a loaded one may end the search before the random phase."""
+    left = iter([1.0] * n_random + [0.5] * (n_local + 1) + [0.0])
+    return lambda self: next(left)
+
+
 @pytest.mark.parametrize("law", ["resilient", "hold"])
-def test_worst_schedule_is_within_the_bounds_and_slower_than_the_bundled_one(law):
+def test_worst_schedule_is_within_the_bounds_and_slower_than_the_bundled_one(law, monkeypatch):
     d = energy_dict(duration=25.0)
     sc = nashnet.scenario_from_dict(d)
-    res = W.worst(sc, law, budget=4.0)
+    monkeypatch.setattr(W.Search, "left", batches(1, 1))
+    res = W.worst(sc, law, budget=1.0)
+    assert res["tried"]["random"] > 0 and res["tried"]["local"] > 0  # the search's every phase ran
     a = d["attack"]
     s = sched.Schedule.from_intervals(res["intervals"], sc.edge_index(), sc.duration)
     m = sched.measure(s, a["N0"], a["T0"])
