@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,10 +88,67 @@ def variant(sc: Scenario, name: str | None = None, **tables) -> Scenario:
     return from_dict(raw, source=sc.path)
 
 
+_SHARED: dict | None = None  # within shared(): what was computed, by scenario (see there)
+
+
+@contextmanager
+def shared():
+    """Within it, a scenario that several experiments run is simulated once, and its K-seed band
+    per law computed once: the energy game's own scenario is the resilient run of four
+    experiments (energy, comparison, kappa = 10, the paper's digraph), and its band that of three.
+    The same scenario gives the same bits, so the tables are those of separate runs.
+    ``nashnet reproduce`` runs its experiments in one; outside, nothing is kept."""
+    global _SHARED
+    outer, _SHARED = _SHARED, ({} if _SHARED is None else _SHARED)
+    try:
+        yield
+    finally:
+        _SHARED = outer
+
+
+def _numbers(v):
+    """The raw scenario with every number a float: kappa = 10 and 10.0 are one scenario."""
+    if isinstance(v, dict):
+        return {k: _numbers(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_numbers(x) for x in v]
+    return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+
+def _key(sc: Scenario) -> str:
+    return json.dumps([str(sc.path), _numbers(sc.raw)], sort_keys=True)
+
+
+def _memo(what: tuple, compute: Callable):
+    if _SHARED is None:
+        return compute()
+    if what not in _SHARED:
+        _SHARED[what] = compute()
+    return _SHARED[what]
+
+
 def simulate_run(label: str, sc: Scenario) -> Run:
     """Simulate ``sc`` and evaluate the theorem for its game, graph, kappa and schedule (for a
     baseline too: the conditions then say what the resilient law would be promised)."""
-    return Run(label, sc, api.simulate(sc, tol=TOL), api.theory(sc))
+    sim, th = _memo(("run", _key(sc)), lambda: (api.simulate(sc, tol=TOL), api.theory(sc)))
+    return Run(label, sc, sim, th)
+
+
+def law_bands(sc: Scenario, K: int, laws) -> dict:
+    """bands.bands(sc, K, laws=laws)["laws"], a law's entry shared within shared() (each law's
+    band is computed on its own, so taking it from another call changes nothing)."""
+    from . import bands
+    key = _key(sc)
+    if _SHARED is not None:
+        missing = tuple((lb, alg) for lb, alg in laws if ("band", key, K, lb, json.dumps(alg, sort_keys=True))
+                        not in _SHARED)
+    else:
+        missing = tuple(laws)
+    got = bands.bands(sc, K, laws=missing)["laws"] if missing else {}
+    out = {}
+    for lb, alg in laws:
+        out[lb] = _memo(("band", key, K, lb, json.dumps(alg, sort_keys=True)), lambda: got[lb])
+    return out
 
 
 def _bundled(name: str) -> Scenario:
@@ -118,9 +176,8 @@ def seeds(quick: bool) -> int:
 
 def add_bands(runs: list[Run], quick: bool) -> None:
     """Each (resilient) run gets the band of its own scenario over K seeds of its random schedule."""
-    from . import bands
     for r in runs:
-        r.band = bands.bands(r.scenario, seeds(quick), laws=RESILIENT_ONLY)["laws"]["resilient"]
+        r.band = law_bands(r.scenario, seeds(quick), RESILIENT_ONLY)["resilient"]
 
 
 def band_text(b: dict | None) -> str:
@@ -168,7 +225,7 @@ def comparison(quick: bool = False) -> Experiment:
     runs = [simulate_run(lbl, b) for lbl, b in _baselines(sc)]
     runs += [simulate_run(PAVEL_LABEL, variant(sc, algorithm={"kind": "pavel"})), simulate_run("resilient", sc)]
     from . import bands
-    bd = bands.bands(sc, seeds(quick))["laws"]
+    bd = law_bands(sc, seeds(quick), bands.LAWS)
     for r, key in zip(runs, ("baseline/hold", "baseline/zero", "pavel", "resilient")):
         r.band = bd[key]
     f = [f"{r.label}: {_conv(r)} (seed 1); {band_text(r.band)}" for r in runs]

@@ -13,7 +13,7 @@ from pathlib import Path
 from .. import api
 from ..core.jsonable import jsonable
 from . import exactmap, figures, metrics, table
-from .experiments import EXPERIMENTS, Experiment, lossmap_csv_rows, variant
+from .experiments import EXPERIMENTS, Experiment, lossmap_csv_rows, shared, variant
 
 NETWORK_QUICK_DURATION = 10.0  # s of algorithm time per networked run with --quick
 NETWORK_TOL = 1e-9  # networked lockstep = simulator, relative
@@ -105,9 +105,10 @@ def reproduce(names, out_dir, network: bool = False, quick: bool = False, log=pr
     out.mkdir(parents=True, exist_ok=True)
     check_plot_extra()
     outcomes = []
-    for name in [n for n in EXPERIMENTS if n in set(names)]:
-        log(f"reproduce {name} ...")
-        outcomes.append(run_experiment(name, out, network=network, quick=quick, log=log))
+    with shared():  # a scenario several experiments run is simulated once
+        for name in [n for n in EXPERIMENTS if n in set(names)]:
+            log(f"reproduce {name} ...")
+            outcomes.append(run_experiment(name, out, network=network, quick=quick, log=log))
     rows = [r for oc in outcomes for r in oc.experiment.rows()]
     (out / "results.md").write_text(table.markdown(rows))
     (out / "results.json").write_text(json.dumps([oc.to_dict() for oc in outcomes], indent=1) + "\n")
