@@ -22,6 +22,7 @@ that is not there at step k (c_e = 0), with no memory and no made-up signal; it 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -376,25 +377,35 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
         raise ValueError("announced must have one entry per step")
     some = any_denied | told if everyone else any_denied  # a step that is not the normal law's
     report_every = max(1, steps // 100)
-    norm = np.linalg.norm
+    # Per step, the cheaper numpy calls that do the same arithmetic (a step is ~30 numpy calls on
+    # arrays of N x n, each costing microseconds of overhead, not of work): the error norm as
+    # np.linalg.norm computes it (sqrt of the dot product of the ravelled difference), gathers
+    # with take (not fancy indexing), and with scalar actions the own coordinates as the
+    # diagonal's view (not a fancy-indexed subtraction). The same bits (check_law, below).
+    sqrt = math.sqrt
+    diag = game.N + 1 if np.array_equal(owner, cols) else None  # owner[c] = c: X[i, i] is i's own
+    take = np.take
+    sample_at = sample_steps.tolist() + [-1]  # and Python bools and ints where the loop reads one a step
+    some_at, told_at = some.tolist(), told.tolist()
     for k in range(steps + 1):
-        err[k] = norm(X - x_star) / denom
-        if si < len(sample_steps) and sample_steps[si] == k:
+        d = (X - x_star).ravel()
+        err[k] = sqrt(d.dot(d)) / denom
+        if sample_at[si] == k:
             samples[si] = X
             si += 1
         if k == steps:
             break
-        if not some[k] and not hold:
-            e = slot_w[0] * X[slot_rows[0]]
+        if not some_at[k] and not hold:
+            e = slot_w[0] * take(X, slot_rows[0], axis=0)
             for s in range(1, D):
-                e += slot_w[s] * X[slot_rows[s]]
+                e += slot_w[s] * take(X, slot_rows[s], axis=0)
             e -= kwsum_col * X
         else:
-            Xs = X[S]
+            Xs = take(X, S, axis=0)
             c, csum = KW, kwsum
-            if some[k]:
+            if some_at[k]:
                 dm[rcv, pos] = denied[k]
-                if everyone and (announced is None or told[k]):
+                if everyone and (announced is None or told_at[k]):
                     c = gain * (valid & ~dm)
                     csum = c.sum(axis=1)
                     attacked[k] = N
@@ -415,7 +426,10 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
             elif hold:
                 held = Xs
             e = (c[:, :, None] * Xs).sum(axis=1) - csum[:, None] * X
-        e[owner, cols] -= game.partials(X)
+        if diag is None:
+            e[owner, cols] -= game.partials(X)
+        else:
+            e.reshape(-1)[::diag] -= game.partials(X)
         X = X + h * e
         if progress is not None and k % report_every == 0:
             progress(k, steps, err[k])
