@@ -59,10 +59,14 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     # and their errors taken together: the per-step loop is left with the arithmetic on X.
     # Elementwise the same operations as one step at a time, so the same bits.
     block = int(max(1, min(BLOCK, BLOCK_ELEMENTS // max(X.size, B * E, 1))))
+    # with scalar actions the own coordinates are the diagonal of each member's (N, N): a view,
+    # not a fancy-indexed subtraction; gathers with take: the same arithmetic, fewer microseconds
+    diag = game.N + 1 if np.array_equal(owner, cols) else None
+    take = np.take
     for k0 in range(0, steps, block):
         dblk = np.asarray(denied[:, k0:k0 + block])  # (B, K, E)
         K = dblk.shape[1]
-        hit = dblk.any(axis=(0, 2))  # (K,): some member has a denied edge at that step
+        hit = dblk.any(axis=(0, 2)).tolist()  # (K,): some member has a denied edge at that step
         if resilient or pavel:
             if resilient:
                 if everyone:
@@ -78,7 +82,7 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
         for j in range(K):
             if curve:
                 states[j] = X
-            Xs = X[:, snd]
+            Xs = take(X, snd, axis=1)
             c, csum = C, Csum
             if hit[j]:
                 d = dblk[:, j]  # (B, E)
@@ -93,7 +97,10 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
                 held = held if hit[j] else Xs  # nothing denied: every held copy is the latest
                 Xs = held
             e = np.add.reduceat(c[:, :, None] * Xs, starts, axis=1) - csum[:, :, None] * X
-            e[:, owner, cols] -= partials(X)
+            if diag is None:
+                e[:, owner, cols] -= partials(X)
+            else:
+                e.reshape(B, -1)[:, ::diag] -= partials(X)
             X = X + law.h * e
         if curve:
             errs[:, k0:k0 + K] = (np.linalg.norm((states - x_star).reshape(K, B, -1), axis=2) / denom).T
