@@ -765,6 +765,11 @@ def _string_map(body: bytes, pos: int, kind: str) -> tuple[dict[str, str], int]:
     return out, end
 
 
+def _digits(s: str) -> bool:
+    """s is a whole number int() reads: ASCII digits only (str.isdigit also takes '¹', which int refuses)."""
+    return s.isascii() and s.isdigit()
+
+
 def _parse_metadata(body: bytes) -> tuple[str, dict[str, str]]:
     name, pos = _string(body, 0, "metadata record", "name")
     rec, _ = _string_map(body, pos, "metadata record")
@@ -1270,7 +1275,7 @@ def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str],
     written = log.metadata.get(COUNTS_METADATA)
     if written is not None:
         for t, n in sorted(written.items()):
-            if not n.isdigit() or int(n) != counts.get(t, 0):
+            if not _digits(n) or int(n) != counts.get(t, 0):
                 problems.append(f"{t}: the recorder wrote {n[:20]!r}, the file holds {counts.get(t, 0)}")
         extra = sorted(t for t in counts if t not in written)
         if extra:
@@ -1307,7 +1312,7 @@ def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str],
                 problems.append(f"ne: the metadata says {_vec_text(ne_md)}, the file's scenario solves to "
                                 f"{_vec_text(ne_sc)} (replay uses the scenario's)")
         n_md = log.metadata.get("graph", {}).get("n")
-        if n_md is not None and n_md.strip().isdigit() and int(n_md) != sc.N:
+        if n_md is not None and _digits(n_md.strip()) and int(n_md) != sc.N:
             problems.append(f"graph.n: the metadata says {int(n_md)}, the file's scenario has {sc.N} players")
         e_md = log.metadata.get("graph", {}).get("edges")
         if e_md is not None:  # _sanitize_metadata kept it: a list of [i, j]
@@ -1330,9 +1335,9 @@ def verify_metadata(log: McapLog, counts: Mapping[str, int]) -> tuple[list[str],
     n = sc.N if sc is not None else None
     if n is None:
         g = log.metadata.get("graph", {}).get("n")
-        n = int(g) if g is not None and g.strip().isdigit() else None
+        n = int(g) if g is not None and _digits(g.strip()) else None
     if n is not None:
-        seen = sorted({int(t.rsplit("/", 1)[1]) for t in counts if "/out/" in t and t.rsplit("/", 1)[1].isdigit()})
+        seen = sorted({int(t.rsplit("/", 1)[1]) for t in counts if "/out/" in t and _digits(t.rsplit("/", 1)[1])})
         beyond = [j for j in seen if not 1 <= j <= n]
         if beyond:
             problems.append(f"estimates from player(s) {', '.join(map(str, beyond[:10]))}, in a run of {n} players")

@@ -5,6 +5,7 @@ import json
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -273,6 +274,29 @@ def test_mutated_mcap_metadata_never_escapes_replay(tmp_path_factory, data):
     recs[i] = (0x0C, mc.string(name.encode()) + len(pairs).to_bytes(4, "little") + pairs)
     p = tmp_path_factory.getbasetemp() / "fuzz-md.mcap"
     p.write_bytes(mc.file_of(recs))
+    _read_never_raises(p, replay_too=True)
+
+
+@pytest.mark.parametrize("value", ["\u00b9", "\u00b2\u00b3", "\u0661"])  # '¹', '²³': isdigit, yet not int's
+def test_a_count_or_player_number_in_other_digits_is_a_problem_not_a_crash(tmp_path_factory, value):
+    """Found by the metadata fuzz: a count of '¹' passed str.isdigit and int() raised in check."""
+    import mcap_craft as mc
+    from nashnet.recorder import mcap_log as ml
+
+    recs = mc.records(_mcap_base(tmp_path_factory))
+    for i, (op, body) in enumerate(recs):
+        if op == 0x0C:
+            name, rec = ml._parse_metadata(body)
+            if name == ml.COUNTS_METADATA:
+                rec = {k: value for k in rec}
+            elif name == "graph":
+                rec["n"] = value
+            pairs = b"".join(mc.string(a.encode()) + mc.string(b.encode()) for a, b in rec.items())
+            recs[i] = (0x0C, mc.string(name.encode()) + len(pairs).to_bytes(4, "little") + pairs)
+    p = tmp_path_factory.getbasetemp() / "digits.mcap"
+    p.write_bytes(mc.file_of(recs))
+    info = ml.check(p)
+    assert not info["intact"] and any("the recorder wrote" in q for q in info["problems"])
     _read_never_raises(p, replay_too=True)
 
 
