@@ -252,7 +252,11 @@ def test_mutated_mcap_chunk_contents_never_escape_replay(tmp_path_factory, data)
     _read_never_raises(p, replay_too=True)
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 100 examples, not 200: each is a whole replay (a Rerun recording set up, written and flushed,
+# ~25 ms, three quarters of the example), and what varies is one value of one metadata record:
+# 100 draws still put every key (about 15, sampled_from) under several values, the fixed
+# adversarial ones included (2.8 s less of the pure suite).
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_mcap_metadata_never_escapes_replay(tmp_path_factory, data):
     """The metadata records' values (graph, ne, scenario, algorithm, counts) replaced by fuzz."""

@@ -68,7 +68,7 @@ def test_a_starved_idle_writer_is_stood_in_for_and_nothing_is_written_twice(tmp_
     and ends the record; the writer, waking later, writes nothing more."""
     buf = collections.deque()
     mw, wt, report = _writer(tmp_path, buf, "idle")
-    monkeypatch.setattr(wt, "POLL_S", 2.0)
+    monkeypatch.setattr(wt, "POLL_S", 1.0)  # 4 x STARVED_S: the stand-in (after 0.25 s) writes all 1001 first
     wt.start()
     started = wt.beat
     deadline = time.monotonic() + 5
