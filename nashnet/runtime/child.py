@@ -9,7 +9,7 @@ import argparse
 import os
 import sys
 
-CHILDREN = ("player", "jammer", "recorder")  # their entries in nashnet.cli.COMMANDS
+CHILDREN = ("player", "jammer", "recorder", "router")  # their entries in nashnet.cli.COMMANDS
 HOST = "host"  # several players in one process (nashnet.runtime.host): the launcher's only
 
 

@@ -44,7 +44,8 @@ from ..core.keys import PREFIX
 ENV = "NASHNET_CREDENTIALS"
 DIR_NAME = "credentials"
 MAX_FILE_BYTES = 64 * 1024
-_USER = re.compile(r"^(player-[1-9][0-9]{0,5}|jammer|recorder|launcher)$")
+_USER = re.compile(r"^(player-[1-9][0-9]{0,5}|jammer|recorder|launcher|router)$")
+ROUTER = "router"  # the one identity every Zenoh router of a run holds (docs/security.md, "Behind routers")
 _OPENSSL_AT_ONCE = 32  # openssl processes running together while a run's credentials are made
 _DAYS = 30  # a run's certificates outlive any run, and die with it in practice (the CA key is gone)
 
@@ -122,12 +123,15 @@ def _openssl_all(commands: list[list[str]], cwd: Path) -> None:
             raise CredentialsError(failed)
 
 
-def generate(run_dir: str | os.PathLike, n_players: int, dir_name: str = DIR_NAME) -> RunCredentials:
-    """A fresh CA and one certificate per role in ``run_dir/<dir_name>`` (see the module doc)."""
+def generate(run_dir: str | os.PathLike, n_players: int, dir_name: str = DIR_NAME, *,
+             router: bool = False) -> RunCredentials:
+    """A fresh CA and one certificate per role in ``run_dir/<dir_name>`` (see the module doc);
+    ``router``: also ``router.json``, the identity of the run's Zenoh routers (a local run has none)."""
     out = Path(run_dir) / dir_name
     out.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(out, 0o700)
-    users = [f"player-{i}" for i in range(1, n_players + 1)] + ["jammer", "recorder", "launcher"]
+    users = [f"player-{i}" for i in range(1, n_players + 1)] + ["jammer", "recorder", "launcher"] + \
+        ([ROUTER] if router else [])
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     with tempfile.TemporaryDirectory(dir=out) as tmp:  # the CA key never leaves this directory
         t = Path(tmp)
@@ -183,7 +187,7 @@ def load(path: str | os.PathLike, role: str | None = None) -> RoleCredentials:
         raise CredentialsError(f"{p}: players: expected a positive integer")
     if not _USER.match(user_of(doc["role"])) or doc["role"] != role_of(user_of(doc["role"])):
         raise CredentialsError(f"{p}: role: {doc['role']!r} is not a nashnet role "
-                               f"(player/<i>, jammer, recorder, launcher)")
+                               f"(player/<i>, jammer, recorder, launcher, router)")
     if role is not None and doc["role"] != role:
         raise CredentialsError(f"{p}: role: these are {doc['role']}'s credentials, this process is {role}: "
                                f"give it credentials/{user_of(role)}.json")
@@ -238,6 +242,12 @@ def acl_config(players: int) -> dict:
         subjects.append({"id": f"s-{user}", "cert_common_names": [user]})
         policies.append({"id": f"p-{user}", "rules": ["declare", "egress", f"put-{user}", f"alive-{user}"],
                          "subjects": [f"s-{user}"]})
+    # a router forwards every role's messages: what arrives from one was checked, under these
+    # same rules, by the first router it entered (where the ACL saw its sender's own certificate)
+    rules.append({"id": "forward-router", "messages": ["put", "liveliness_token"], "flows": ["ingress"],
+                  "permission": "allow", "key_exprs": [f"{PREFIX}/**"]})
+    subjects.append({"id": f"s-{ROUTER}", "cert_common_names": [ROUTER]})
+    policies.append({"id": f"p-{ROUTER}", "rules": ["declare", "egress", "forward-router"], "subjects": [f"s-{ROUTER}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 

@@ -124,7 +124,8 @@ def _role_of_args(args) -> str | None:
     if getattr(args, "id", None):
         return f"player/{args.id}"
     name = getattr(getattr(args, "fn", None), "__name__", "")
-    return {"cmd_jammer": "jammer", "cmd_recorder": "recorder", "cmd_run": "launcher"}.get(name)
+    return {"cmd_jammer": "jammer", "cmd_recorder": "recorder", "cmd_run": "launcher",
+            "router_main": credentials.ROUTER}.get(name)
 
 
 def secure(conf: zenoh.Config, creds: "credentials.RoleCredentials") -> zenoh.Config:
