@@ -190,6 +190,85 @@ def test_acl_allows_each_role_only_its_own_keys():
             assert "**" not in r["key_exprs"]
 
 
+
+# ---------------------------------------------------------------- behind routers
+
+def _client(creds, endpoint):
+    """A Zenoh client of ``endpoint`` (a router), over mTLS with ``creds`` (None: plain TCP)."""
+    c = zenoh.Config()
+    for k, v in (("mode", '"client"'), ("connect/endpoints", json.dumps([endpoint])),
+                 ("scouting/multicast/enabled", "false")):
+        c.insert_json5(k, v)
+    return zenoh.open(zconf.secure(c, creds) if creds else c)
+
+
+@pytest.mark.net
+def test_routers_refuse_a_wrong_role_put_on_the_link_it_arrived_on(tmp_path):
+    """Two ``nashnet router`` processes with the run's router certificate, the second dialling the
+    first. Player 2 (a client of the second) puts on its own out/2, and on out/3, in/1 and
+    ctl/start, which are others'; the jammer (a client of the first) hears only out/2. Every
+    participant sees each message arrive from a router, so the first router it entered is the
+    only node that can tell who sent it. A client with no certificate cannot even connect."""
+    import sys
+
+    from deploy_util import Procs, base_env
+
+    creds = cr.generate(tmp_path, 3, router=True)
+    a, b = zconf.free_ports(2)
+    ep = lambda port: f"tls/127.0.0.1:{port}"  # noqa: E731
+    procs = Procs(tmp_path)
+    sessions = []
+    try:
+        for name, port, dial in (("router-a", a, []), ("router-b", b, ["-e", ep(a)])):
+            procs.start(name, [sys.executable, "-m", "nashnet.runtime.child", "router", "--credentials",
+                               str(creds.file_for("router")), "-l", ep(port), *dial, "--no-multicast-scouting"],
+                        base_env())
+        for name in ("router-a", "router-b"):
+            deadline = time.monotonic() + 20
+            while "listening on" not in procs.stdout(name):
+                assert procs.procs[name].poll() is None and time.monotonic() < deadline, procs.logs()
+                time.sleep(0.05)
+        with pytest.raises(zenoh.ZError, match="Unable to connect"):  # no certificate: no link at all
+            sessions.append(_client(None, f"tcp/127.0.0.1:{a}"))
+        heard = []
+        jammer = _client(creds.role("jammer"), ep(a))
+        sessions.append(jammer)
+        sub = jammer.declare_subscriber("nashnet/r/**", lambda smp: heard.append(str(smp.key_expr)))  # noqa: F841
+        p2 = _client(creds.role("player/2"), ep(b))
+        sessions.append(p2)
+        deadline = time.monotonic() + 20
+        while not heard:  # until routes exist end to end: the allowed key is heard
+            assert time.monotonic() < deadline, f"nothing reached the jammer through two routers: {procs.logs()}"
+            for key in ("out/3", "in/1", "ctl/start", "out/2"):
+                p2.put(f"nashnet/r/{key}", b"x")
+            time.sleep(0.1)
+        for _ in range(20):  # and then, all of them many times more
+            for key in ("out/3", "in/1", "ctl/start", "out/2"):
+                p2.put(f"nashnet/r/{key}", b"x")
+        time.sleep(1.0)
+    finally:
+        for s in sessions:
+            s.close()
+        procs.stop_all()
+    assert set(heard) == {"nashnet/r/out/2"} and len(heard) >= 20, heard
+
+
+@pytest.mark.net
+@pytest.mark.parametrize("flags, says", [
+    (lambda c: ["--credentials", str(c.dir / "nowhere.json")], "a router needs the run's router certificate"),
+    (lambda c: ["--credentials", str(c.file_for("launcher"))], "give it credentials/router.json"),
+    (lambda c: ["--credentials", str(c.file_for("router")), "-l", "udp/127.0.0.1:7447"],
+     "--listen udp/127.0.0.1:7447: an authenticated router links over TLS only"),
+    (lambda c: ["--credentials", str(c.file_for("router")), "-e", "ws/127.0.0.1:7447"],
+     "--connect ws/127.0.0.1:7447"),
+])
+def test_a_bad_router_is_one_line_naming_the_flag(tmp_path, capsys, flags, says):
+    c = cr.generate(tmp_path, 2, router=True)
+    rc = main(["router", *flags(c)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and says in err[0] and err[0].startswith("nashnet router: error: --"), err
+
 # ---------------------------------------------------------------- damaged and crafted MCAP logs
 
 def _synthetic(path, metadata_edit=None, steps=200):

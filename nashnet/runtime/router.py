@@ -74,4 +74,7 @@ def _check_authenticated(args) -> None:
         raise ValueError(f"--credentials {path}: no such file: a router needs the run's router certificate, "
                          f"<run>/credentials/{credentials.ROUTER}.json (made by nashnet compose --credentials DIR, "
                          f"or credentials.generate(DIR, N, router=True))")
-    credentials.load(path, credentials.ROUTER)  # another role's file: one line naming router.json
+    try:
+        credentials.load(path, credentials.ROUTER)
+    except credentials.CredentialsError as exc:  # another role's file, say: one line naming router.json
+        raise ValueError(f"--credentials: {exc}") from None
