@@ -271,13 +271,18 @@ def endpoints(argv: list[str]) -> tuple[list[str], list[str]]:
     return listen, connect
 
 
-def netns_commands(compose: dict, address: dict[str, str], scenario: str, runs: str) -> dict[str, tuple]:
+def netns_commands(compose: dict, address: dict[str, str], scenario: str, runs: str,
+                   cwd: Path | None = None) -> dict[str, tuple]:
     """Every compose service as (argv, env) to run on the test's "hosts", changed only by:
-    ``tcp/<service>:<port>`` -> ``tcp/<address[service]>:<port>``; the scenario in the image
-    (NASHNET_SCENARIO, and ``energy`` as ``nashnet run``'s argument) -> ``scenario`` (a shorter
-    one); ``/runs`` -> ``runs``; the ``nashnet`` entrypoint -> this Python's ``-m nashnet``;
-    ``--json`` appended (but not to ``nashnet router``, which prints no result), so the test
-    can read each result."""
+    ``tcp/<service>:<port>`` (or ``tls/``) -> ``tcp/<address[service]>:<port>``; the scenario in
+    the image (NASHNET_SCENARIO, and ``energy`` as ``nashnet run``'s argument) -> ``scenario``
+    (a shorter one); ``/runs`` -> ``runs``; a secret, ``/run/secrets/<name>`` -> its file
+    (relative to ``cwd``, where compose was run); the ``nashnet`` entrypoint -> this Python's
+    ``-m nashnet``; ``--json`` appended (but not to ``nashnet router``, which prints no result),
+    so the test can read each result."""
+    secret_files = {f"/run/secrets/{name}": str(Path(cwd or ".") / s["file"])
+                    for name, s in compose.get("secrets", {}).items()}
+
     def sub(s: str) -> str:
         m = ENDPOINT.match(s)
         if m and m.group(2) in compose["services"]:
@@ -286,6 +291,8 @@ def netns_commands(compose: dict, address: dict[str, str], scenario: str, runs: 
             return scenario
         if s == RUNS_IN_IMAGE or s.startswith(RUNS_IN_IMAGE + "/"):
             return runs + s[len(RUNS_IN_IMAGE):]
+        if s in secret_files:
+            return secret_files[s]
         return s
 
     cmds = {}

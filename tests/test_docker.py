@@ -243,8 +243,9 @@ def test_compose_run_equals_the_simulator(docker):
 
 def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_path, capsys, monkeypatch):
     """On the authenticated variant (``nashnet compose energy --credentials DIR``: mutual TLS,
-    the run's ACL, no router), so that one run covers both: it starts and steps like the
-    plain one, and a killed player still fails it fast."""
+    the run's ACL, every participant a client of the router that holds the run's router
+    certificate), so that one run covers both: it starts and steps like the plain one, and a
+    killed player still fails it fast."""
     from nashnet.cli import main
 
     d = docker.tmp / "kill"
@@ -253,7 +254,7 @@ def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_pat
     capsys.readouterr()
     assert main(["compose", "energy", "--credentials", "secrets"]) == 0
     secure = yaml.safe_load(capsys.readouterr().out)
-    assert "router" not in secure["services"] and len(secure["secrets"]) == 5 + 3
+    assert "router" in secure["services"] and len(secure["secrets"]) == 5 + 4
     # every link is TLS (a tls/ listener takes nothing else), each process with its own identity
     for name, svc in secure["services"].items():
         assert all(ep.startswith("tls/") for ep in svc["command"] if "/" in ep and ":" in ep), name

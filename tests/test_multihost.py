@@ -1,4 +1,5 @@
-"""docker-compose.yml across "hosts": three Linux network namespaces on a private bridge,
+"""docker-compose.yml (and its authenticated variant, ``nashnet compose energy --credentials``)
+across "hosts": three Linux network namespaces on a private bridge,
 running the compose services' own command lines (tests/deploy_util.py, ``netns_commands``:
 service names become the namespaces' addresses, the scenario a shorter one, /runs a
 temporary directory; the router is `nashnet router`, as in the containers). Host A holds the router, the jammer, the recorder and the
@@ -87,9 +88,9 @@ def _tcp_peers(pid: int) -> set[str]:
     return out
 
 
-def test_compose_deployment_across_network_namespaces(tmp_path, hosts):
-    sc, scen = short_energy(tmp_path, duration=4.0)
-    compose = load_compose()
+def _run_on_namespaces(tmp_path, hosts, compose, scen):
+    """Every service of ``compose`` on its PLACEMENT host, in start order; returns (the services'
+    command lines, host -> the addresses its processes held TCP links to, {role: its JSON})."""
     services = compose["services"]
     address = {svc: ADDR[PLACEMENT[svc]] for svc in services}
     runs = tmp_path / "runs"
@@ -97,10 +98,6 @@ def test_compose_deployment_across_network_namespaces(tmp_path, hosts):
     cmds = netns_commands(compose, address, str(scen), str(runs))
     players = sorted(s for s in services if s.startswith("player"))
     assert {PLACEMENT[s] for s in players} == {"b", "c"}
-    router_ep = f"tcp/{ADDR['a']}:7447"
-    for svc in players:  # a player can only reach the others through another namespace
-        listen, connect = endpoints(cmds[svc][0])
-        assert connect == [router_ep] and listen == [f"tcp/{address[svc]}:{7450 + int(svc[6:])}"], svc
 
     nashnet_svcs = [s for s in start_order(compose) if s != "router"]  # the run's; the router stays up
     procs = Procs(tmp_path)
@@ -122,10 +119,46 @@ def test_compose_deployment_across_network_namespaces(tmp_path, hosts):
     assert codes == {s: 0 for s in nashnet_svcs}, procs.logs()
     assert router_alive, procs.logs()
     assert all(p.poll() is not None for p in procs.procs.values())  # nothing left behind
-
     out = {("player/" + s[6:] if s in players else s): procs.json(s) for s in nashnet_svcs}
+    return cmds, seen, out
+
+
+def test_compose_deployment_across_network_namespaces(tmp_path, hosts):
+    sc, scen = short_energy(tmp_path, duration=4.0)
+    compose = load_compose()
+    cmds, seen, out = _run_on_namespaces(tmp_path, hosts, compose, scen)
+    router_ep = f"tcp/{ADDR['a']}:7447"
+    for svc in (s for s in compose["services"] if s.startswith("player")):
+        # a player can only reach the others through another namespace
+        listen, connect = endpoints(cmds[svc][0])
+        assert connect == [router_ep] and listen == [f"tcp/{ADDR[PLACEMENT[svc]]}:{7450 + int(svc[6:])}"], svc
     check_attach_run(sc, out, run_id="demo")
+    assert out["coordinator"]["security"] == "insecure"
     # the players did talk across namespaces: B's to A and to C, C's to A and to B
     assert {ADDR["a"], ADDR["c"]} <= seen["b"], dict(seen)
     assert {ADDR["a"], ADDR["b"]} <= seen["c"], dict(seen)
     assert set().union(*seen.values()) <= set(ADDR.values()) | {"127.0.0.1"}, dict(seen)
+
+
+def test_authenticated_compose_deployment_across_network_namespaces(tmp_path, hosts, capsys, monkeypatch):
+    """``nashnet compose energy --credentials DIR``: the router holds the run's router
+    certificate and ACL, every other process is its client over mutual TLS, each with its own
+    secret (here its file); so B's and C's players reach anyone only through A's router."""
+    import yaml
+
+    from nashnet.cli import main
+
+    sc, scen = short_energy(tmp_path, duration=4.0)
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    assert main(["compose", "energy", "--credentials", str(tmp_path / "secrets")]) == 0
+    compose = yaml.safe_load(capsys.readouterr().out)
+    cmds, seen, out = _run_on_namespaces(tmp_path, hosts, compose, scen)
+    router_ep = f"tls/{ADDR['a']}:7447"
+    for svc in compose["services"]:
+        listen, connect = endpoints(cmds[svc][0])
+        assert (listen, connect) == (([router_ep], []) if svc == "router" else ([], [router_ep])), svc
+    check_attach_run(sc, out, run_id="demo")
+    assert out["coordinator"]["security"] == "mtls+acl"
+    # B's and C's processes held links to A's router and to nothing else
+    assert seen["b"] == {ADDR["a"]} and seen["c"] == {ADDR["a"]}, dict(seen)
