@@ -24,6 +24,12 @@ an ACL acts only on the node that holds it, so every participant holds the same 
 Declarations (subscribers, liveliness subscribers and queries, replies) are allowed for every
 role (without them subscriptions never propagate); egress is open: the receiver decides.
 Keys are matched as ``nashnet/*/...`` so one set of files serves a run and its baseline run.
+
+Routers (``generate(..., router=True)``: one ``router`` certificate for all of a run's Zenoh
+routers) hold the same rules, and every node admits what a router forwards (``router`` may put
+on ``nashnet/**``): Zenoh's ACL judges a message by the certificate of the link it arrived on, so
+behind a router only the first router a message enters sees its sender's own name, and that
+is where the per-role rules act (docs/security.md, "Behind routers").
 """
 from __future__ import annotations
 
