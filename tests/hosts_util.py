@@ -133,9 +133,11 @@ def peers_of(sc, i: int) -> str:
 
 
 def start_routed_run(procs, sc, scen: Path, run_id: str, hosts: list[Host], creds, out_dir: Path,
-                     timeout: float = 60.0) -> dict[str, str]:
+                     timeout: float = 60.0, per_process: int | None = None) -> dict[str, str]:
     """Start a run's every process on ``hosts`` (see the module doc); returns process name -> host
-    name. The routers first (the first host's, then the others dialling it), the coordinator last."""
+    name. The routers first (the first host's, then the others dialling it), the coordinator last.
+    ``per_process``: at most that many players in each player host process (default: a host's
+    players all in one)."""
     N = sc.N
     first = hosts[0]
     cred = lambda role: ["--credentials", str(creds.file_for(role))]  # noqa: E731
@@ -158,24 +160,31 @@ def start_routed_run(procs, sc, scen: Path, run_id: str, hosts: list[Host], cred
     start("jammer", first, [*CHILD, "jammer", *common, "--tap", "--peers",
                             ",".join([player_role(i) for i in range(1, N + 1)] + ["recorder"]),
                             *cred("jammer"), *client(first)])
-    log_dir = procs.log_dir
     for h in hosts:
-        spec = []
-        for role in placement(N, hosts)[h.name]:
-            i = int(role.split("/")[1])
-            safe = role.replace("/", "-")
-            spec.append({"role": role, "argv": [*common, "--id", str(i), "--peers", peers_of(sc, i),
-                                                *cred(role), *client(h)],
-                         "out": str(log_dir / f"{safe}.out"), "log": str(log_dir / f"{safe}.err"),
-                         "rc": str(log_dir / f"{safe}.rc")})
-        if spec:
-            (log_dir / f"host-{h.name}.json").write_text(json.dumps(spec))
-            start(f"host-{h.name}", h, [*CHILD, "host", "--spec", str(log_dir / f"host-{h.name}.json"),
-                                        "--name", h.name])
+        mine = placement(N, hosts)[h.name]
+        step = per_process or max(1, len(mine))
+        for at in range(0, len(mine), step):
+            _start_players(start, h, mine[at:at + step], f"{h.name}{'' if step >= len(mine) else f'-{at // step + 1}'}",
+                           sc, common, cred, client, procs.log_dir)
     start("coordinator", first, [*NASHNET, "run", str(scen), "--attach", "--run", run_id, "--json",
                                  "--timeout", str(timeout), "--out", str(out_dir), *cred("launcher"),
                                  *client(first)])
     return where
+
+
+def _start_players(start, h: Host, roles: list[str], name: str, sc, common, cred, client, log_dir: Path) -> None:
+    """One player host process on ``h`` running ``roles``, each player's report, log and exit
+    code in ``log_dir/player-<i>.{out,err,rc}`` (where deploy_util.Procs looks for them)."""
+    spec = []
+    for role in roles:
+        i = int(role.split("/")[1])
+        safe = role.replace("/", "-")
+        spec.append({"role": role, "argv": [*common, "--id", str(i), "--peers", peers_of(sc, i), *cred(role), *client(h)],
+                     "out": str(log_dir / f"{safe}.out"), "log": str(log_dir / f"{safe}.err"),
+                     "rc": str(log_dir / f"{safe}.rc")})
+    if spec:
+        (log_dir / f"host-{name}.json").write_text(json.dumps(spec))
+        start(f"host-{name}", h, [*CHILD, "host", "--spec", str(log_dir / f"host-{name}.json"), "--name", name])
 
 
 def _wait_listening(h: Host, procs, name: str, timeout: float = 20.0) -> None:
