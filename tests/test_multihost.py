@@ -15,6 +15,7 @@ import secrets
 import shutil
 import socket
 import subprocess
+import time
 
 import pytest
 
@@ -112,6 +113,11 @@ def _run_on_namespaces(tmp_path, hosts, compose, scen):
         for svc in start_order(compose):  # router first, the coordinator last (depends_on)
             argv, env = cmds[svc]
             procs.start(svc, argv, env, netns=hosts[PLACEMENT[svc]])
+            if svc == "router":  # its dependents wait for service_healthy (a Zenoh client does not retry)
+                deadline = time.monotonic() + 30
+                while "listening on" not in procs.stdout("router"):
+                    assert procs.procs["router"].poll() is None and time.monotonic() < deadline, procs.logs()
+                    time.sleep(0.05)
         codes = procs.wait(nashnet_svcs, timeout=60, poll=sample)
         router_alive = procs.procs["router"].poll() is None
     finally:
