@@ -257,7 +257,15 @@ def _forge(creds_file: str, router: str, scen: str, run_id: str) -> int:
         c.insert_json5(k, v)
     me = cr.load(creds_file)
     zconf.secure(c, me)
-    s = zenoh.open(c)
+    deadline = time.monotonic() + 30
+    while True:  # a client fails at once while its router is not listening yet: started beside it, retry
+        try:
+            s = zenoh.open(c)
+            break
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
     keys, N, x = Keys(run_id, sc.N), sc.N, np.full(sc.game.n, 1e3)
     heard = [0]
     sub = s.declare_subscriber(f"{keys.prefix}/out/*", lambda _s: heard.__setitem__(0, heard[0] + 1))  # noqa: F841
