@@ -280,9 +280,10 @@ def test_killed_player_container_fails_the_run_fast_and_is_named(docker, tmp_pat
         assert code != 0, (stdout, stderr)
         assert "player/3" in stdout + stderr, (stdout, stderr)
         assert elapsed < 20, f"the coordinator took {elapsed:.1f} s to fail"  # ~2-3 s; lenient for a loaded machine
-        # and nobody is left waiting: every other service stops once the coordinator has gone
+        # and nobody is left waiting: every other participant stops once the coordinator has gone
+        # (the router is not a participant: it stays up until `down`, as in the plain file)
         for svc in secure["services"]:
-            if svc in ("coordinator", "player3"):
+            if svc in ("coordinator", "player3", "router"):
                 continue
             assert proj.wait(svc, timeout=30) != 0, svc
             out, err = proj.logs(svc)
