@@ -367,7 +367,9 @@ def test_keys_layout():
     assert k.tap() == "nashnet/r1/tap/jammer"
     assert k.all() == "nashnet/r1/**"
     # a tap-fed recorder hears every key kind but the hot two
-    assert sorted(c.split("/")[2] for c in k.cold()) == sorted(set(K.KEY_KINDS) - {"out", "in", "alive", "start"}
+    assert k.ready("player/4") == "nashnet/r1/ready/player/4" and k.ready_any() == "nashnet/r1/ready/**"
+    # liveliness tokens (alive, ready) are no messages: the recorder does not subscribe to them
+    assert sorted(c.split("/")[2] for c in k.cold()) == sorted(set(K.KEY_KINDS) - {"out", "in", "alive", "ready", "start"}
                                                                 | {"ctl"})
     assert k.flags_to(1) == "nashnet/r1/flag/*/1"
     assert k.out_any() == "nashnet/r1/out/*" and k.alive_any() == "nashnet/r1/alive/**"

@@ -721,6 +721,7 @@ _KEY_KINDS: dict[str, tuple[str, ...]] = {
     "start": ("start",),
     "tap": ("tap",),
     "alive": (),
+    "ready": (),  # liveliness tokens: no message is ever put there
 }
 
 REASONS: tuple[str, ...] = (
