@@ -40,7 +40,6 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
-import msgpack
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
@@ -49,6 +48,7 @@ from mcap.writer import CompressionType, Writer
 
 from nashnet import settings
 from nashnet.core import wire
+from nashnet.core.hotpath import stamp_of
 from . import transcode
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -97,8 +97,6 @@ def _schema_bytes() -> tuple[str, bytes]:
     return wire.SCHEMA_NAME, data
 
 
-_unpackb = msgpack.unpackb
-
 
 def wire_kinds() -> frozenset:
     """The record kinds that have a JSON schema of their own (all but ``tap``: the recorder
@@ -126,32 +124,6 @@ def _fast_path(writer: Writer, chunk_size: int) -> tuple | None:
             not callable(getattr(writer, "_Writer__maybe_finalize_chunk", None)):
         return None
     return chunk, stats, rec, chunk_size
-
-
-_STAMP_KEY = b"\xa5stamp\xcf"  # msgpack: the key "stamp", then a uint64's marker
-_U64_AT = struct.Struct(">Q").unpack_from
-
-
-def stamp_of(data: bytes) -> int | None:
-    """The sender's ``stamp`` of a wire message, or None when the bytes do not carry one.
-
-    Cheap on purpose, no schema check: the recorder calls it for every message, and strict
-    checking is replay's job. nashnet's encoders write the envelope (v, kind, run, stamp) first,
-    and a stamp of our epoch is a msgpack uint64, so a byte search of the first 96 bytes finds
-    it; anything else takes one msgpack unpack.
-    """
-    i = data.find(_STAMP_KEY, 0, 96)
-    if i >= 0 and i + 15 <= len(data):
-        return _U64_AT(data, i + 7)[0]
-    try:
-        obj = _unpackb(data)
-    except Exception:
-        return None
-    if type(obj) is dict:
-        st = obj.get("stamp")
-        if type(st) is int and 0 <= st < 1 << 64:
-            return st
-    return None
 
 
 @dataclass(frozen=True)

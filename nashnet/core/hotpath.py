@@ -333,3 +333,30 @@ class Reader:
                 return None
             seen.add(j)
         return k, stamp, est, jam, atk
+
+
+# ------------------------------------------------------------ the envelope, for the recorder
+_STAMP_KEY = _packb("stamp") + b"\xcf"  # msgpack: the key "stamp", then a uint64's marker
+_U64_AT = struct.Struct(">Q").unpack_from
+
+
+def stamp_of(data: bytes) -> int | None:
+    """The sender's ``stamp`` of a wire message, or None when the bytes do not carry one.
+
+    Cheap on purpose, no schema check: the recorder and the exporter call it for every message
+    (its MCAP log time), and strict checking is replay's job. nashnet's encoders write the envelope (v, kind, run, stamp) first,
+    and a stamp of our epoch is a msgpack uint64, so a byte search of the first 96 bytes finds
+    it; anything else takes one msgpack unpack.
+    """
+    i = data.find(_STAMP_KEY, 0, 96)
+    if i >= 0 and i + 15 <= len(data):
+        return _U64_AT(data, i + 7)[0]
+    try:
+        obj = _unpackb(data)
+    except Exception:
+        return None
+    if type(obj) is dict:
+        st = obj.get("stamp")
+        if type(st) is int and 0 <= st < 1 << 64:
+            return st
+    return None
