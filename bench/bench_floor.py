@@ -63,7 +63,8 @@ def floor_command(N: int, steps: int, relay: str = "per-edge", tls: bool = False
     return [sys.executable, tool, "--players", str(N), "--steps", str(steps), *args, "--json"]
 
 
-def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool = False) -> float:
+def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool = False,
+          timeout: float | None = None) -> float:
     """The floor tool in its own process group, with a timeout: under heavy load a first put
     can beat a subscription to the relay, and the bare topology (no barrier) then waits forever.
     tls: the same tool over nashnet's default transport, mutual TLS (floor_tls.py).
@@ -74,7 +75,7 @@ def floor(N: int, steps: int, relay: str = "per-edge", tries: int = 3, tls: bool
         p = subprocess.Popen(floor_command(N, steps, relay, tls), stdout=subprocess.PIPE, text=True,
                              start_new_session=True)
         try:
-            out, _ = p.communicate(timeout=30 + steps / 20)
+            out, _ = p.communicate(timeout=timeout if timeout is not None else 30 + steps / 20)
             if p.returncode == 0:
                 return json.loads(out.strip().splitlines()[-1])["steps_per_s"]
         except subprocess.TimeoutExpired:

@@ -1,7 +1,7 @@
-"""Many players, one process each: step rate, start-up, memory and links per process against N.
+"""Many players: step rate, start-up, memory and links per process against N.
 
     python bench/bench_scale.py [--players 5,10,20,50,100,200] [--steps 300] [--per-process 1,auto]
-                                [--plot docs/figures/scale.png]
+                                [--floor] [--plot docs/figures/scale.png]
 
 Each N runs the energy game on a ring-with-chords digraph through the jammer, under a bounded
 random attack schedule, with no recorder, twice: a 10-step run and a ``--steps`` run. The rate
@@ -15,7 +15,9 @@ While each long run goes, a thread samples every child process (``/proc/PID/stat
 RssAnon, Threads) and counts its established TCP connections (its socket inodes in
 ``/proc/net/tcp``): the largest player and the jammer are reported at their peak. ``--detail``
 prints the per-role peaks. Memory and link counts do not depend on how loaded the machine is;
-the rates do, so compare rates only within one invocation on a quiet machine.
+the rates do, so compare rates only within one invocation on a quiet machine. ``--floor``
+adds, for each N, the bare topology over Zenoh with no algorithm (the per-edge floor anchor, the
+same steps, run right after nashnet's) and nashnet's steps/s as a ratio to it.
 
 ``--per-process`` runs each N once per ``runtime.players_per_process`` value given (k: 1 is a
 process per player, "auto" the launcher's choice): "k" is the value used, "procs" the player
@@ -213,7 +215,20 @@ def main():
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--per-process", default="1", metavar="K,...",
                     help="runtime.players_per_process values to run each N with (whole numbers or auto)")
+    ap.add_argument("--floor", action="store_true",
+                    help="also the bare topology over Zenoh at each N (the per-edge floor anchor, "
+                         "../shared/bench/zenoh_lockstep_floor.py; skipped with the reason when absent)")
+    ap.add_argument("--floor-max", type=int, default=50, metavar="N",
+                    help="the floor only up to this N (default 50: the anchor, a process per player, did "
+                         "not finish at N = 100 on a 2-core machine)")
     args = ap.parse_args()
+    floor_skip = ""
+    if args.floor:
+        from _common import FLOOR_TOOL, anchor
+
+        floor_skip = anchor(FLOOR_TOOL)[1]
+        if floor_skip:
+            print(f"floor column skipped: {floor_skip}")
     ks = [k.strip() for k in args.per_process.split(",") if k.strip()]
     if not ks or any(k != "auto" and not (k.isdigit() and int(k) >= 1) for k in ks):
         ap.error(f"--per-process: expected comma-separated whole numbers >= 1 or auto, got {args.per_process!r}")
@@ -226,8 +241,9 @@ def main():
     out = tempfile.mkdtemp(prefix="nashnet-scale-")
     print(f"{'N':>4} {'k':>3} {'procs':>5} {'steps/s':>8} {'pl-steps/s':>10} {'x N0':>5} {'start s':>7} "
           f"{'10-step s':>9} {'proc MB':>7} {'MB/pl':>6} {'jammer MB':>9} {'pl links':>8} {'jam links':>9} "
-          f"{'|run-sim|':>9} {'ok':>3}")
+          f"{'|run-sim|':>9} {'ok':>3}" + (f" {'floor/s':>8} {'x floor':>7}" if args.floor and not floor_skip else ""))
     rows = []
+    floors: dict[int, float] = {}
     for N, kk in [(N, kk) for N in Ns for kk in ks]:
         k = players_per_process(with_k(N, SHORT + 1, kk))
         try:
@@ -259,13 +275,25 @@ def main():
                "jammer_links": jam.get("links", 0), "launcher_links": peak.get("launcher", {}).get("links", 0),
                "sim_diff": diff, "ok": bool(short.ok and long.ok), "load": os.getloadavg()[0],
                "problems": (short.problems + long.problems)[:3]}
+        if args.floor and not floor_skip and N <= args.floor_max:
+            if N not in floors:  # the same steps through the bare topology, right after nashnet's run
+                from bench_floor import floor
+
+                try:  # N processes to start: its start-up grows with N
+                    floors[N] = floor(N, args.steps, tries=2, timeout=60 + 1.5 * N + args.steps / 10)
+                except SystemExit as e:
+                    print(f"  (N = {N}: the floor did not finish: {e})", flush=True)
+                    floors[N] = float("nan")
+            row["floor_steps_per_s"] = floors[N]
         rows.append(row)
         row["ratio"] = row["player_steps_per_s"] / rows[0]["player_steps_per_s"] if rows[0]["ok"] else float("nan")
         st = f"{row['startup_s']:.1f}" if row["startup_s"] is not None else "-"
         print(f"{N:>4} {k:>3} {len(players):>5} {rate:>8.1f} {N * rate:>10.0f} {row['ratio']:>5.2f} {st:>7} "
               f"{short_wall:>9.1f} {row['player_rss_mb']:>7.1f} {per_player:>6.1f} {row['jammer_rss_mb']:>9.1f} "
               f"{row['player_links']:>8} "
-              f"{row['jammer_links']:>9} {diff:>9.1e} {'yes' if row['ok'] else 'NO':>3}", flush=True)
+              f"{row['jammer_links']:>9} {diff:>9.1e} {'yes' if row['ok'] else 'NO':>3}" +
+              (f" {row['floor_steps_per_s']:>8.1f} {rate / row['floor_steps_per_s']:>7.2f}"
+               if "floor_steps_per_s" in row else ""), flush=True)
         if row["problems"]:
             print(f"  problems: {row['problems']}")
         if args.detail:
@@ -296,6 +324,11 @@ def plot(rows, path):
         a.plot(x, [r["player_steps_per_s"] for r in rs], "o-", label=f"through the jammer, k = {kk}")
         b.plot(x, [r["player_rss_mb"] for r in rs], "o-", label=f"largest player process, k = {kk}")
         b.plot(x, [r["player_mb_per_player"] for r in rs], "^--", label=f"per player, k = {kk}")
+    fl = [r for r in rows if "floor_steps_per_s" in r]
+    if fl:
+        fx = sorted({r["N"] for r in fl})
+        fy = [next(r for r in fl if r["N"] == n)["floor_steps_per_s"] * n for n in fx]
+        a.plot(fx, fy, "s:", c="grey", label="the bare topology (per-edge floor)")
     a.set_xscale("log")
     a.set_xlabel("players N")
     a.set_ylabel("player-steps/s (start-up excluded)")
