@@ -13,12 +13,12 @@ import collections
 import os
 import secrets
 import shutil
-import socket
 import subprocess
 import time
 
 import pytest
 
+from hosts_util import tcp_peers
 from deploy_util import (PLACEMENT, Procs, check_attach_run, endpoints, load_compose,
                          netns_commands, short_energy, start_order)
 
@@ -74,21 +74,6 @@ def hosts():
         assert not left, f"network namespaces left behind: {left}"
 
 
-def _tcp_peers(pid: int) -> set[str]:
-    """Remote IPv4 addresses of the ESTABLISHED TCP connections in pid's network namespace."""
-    try:
-        with open(f"/proc/{pid}/net/tcp") as f:
-            lines = f.read().splitlines()[1:]
-    except OSError:
-        return set()
-    out = set()
-    for ln in lines:
-        f = ln.split()
-        if f[3] == "01":
-            out.add(socket.inet_ntoa(bytes.fromhex(f[2].split(":")[0])[::-1]))
-    return out
-
-
 def _run_on_namespaces(tmp_path, hosts, compose, scen):
     """Every service of ``compose`` on its PLACEMENT host, in start order; returns (the services'
     command lines, host -> the addresses its processes held TCP links to, {role: its JSON})."""
@@ -107,7 +92,7 @@ def _run_on_namespaces(tmp_path, hosts, compose, scen):
     def sample():
         for svc, p in procs.procs.items():
             if p.poll() is None:
-                seen[PLACEMENT[svc]] |= _tcp_peers(p.pid)
+                seen[PLACEMENT[svc]] |= tcp_peers(p.pid)
 
     try:
         for svc in start_order(compose):  # router first, the coordinator last (depends_on)
