@@ -155,6 +155,23 @@ def test_credentials_are_fresh_private_and_one_role_each(tmp_path):
         cr.load(a.file_for("player/1"), "jammer")
 
 
+@pytest.mark.net  # openssl
+def test_the_credentials_command_makes_one_file_per_role_and_keeps_old_ones(tmp_path, capsys):
+    out = tmp_path / "secrets" / "credentials"
+    assert main(["credentials", "energy", "--router", "--out", str(out)]) == 0
+    roles = [f"player/{i}" for i in range(1, 6)] + ["jammer", "recorder", "launcher", "router"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(cr.user_of(r) + ".json" for r in roles)
+    assert stat.S_IMODE(os.stat(out).st_mode) == 0o700
+    for r in roles:  # each file is that role's, and they share the run's CA
+        assert cr.load(out / f"{cr.user_of(r)}.json", r).ca == cr.load(out / "jammer.json", "jammer").ca
+    before = (out / "player-1.json").read_bytes()
+    capsys.readouterr()
+    assert main(["credentials", "energy", "--out", str(out)]) == 2  # a new CA would orphan the old files
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and "holds credentials already" in err[0], err
+    assert (out / "player-1.json").read_bytes() == before
+
+
 @pytest.mark.parametrize("spoil, says", [
     (lambda p: p.chmod(0o644), "readable by others"),
     (lambda p: p.write_bytes(b"\xff\xfe"), "not a nashnet credentials file"),

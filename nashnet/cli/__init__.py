@@ -189,6 +189,8 @@ COMMANDS: tuple[Command, ...] = (
             "nashnet.cli.compose:add_compose_args", "nashnet.cli.compose:compose_main"),
     Command("router", "a Zenoh router (zenoh-python, router mode), for containers",
             "nashnet.cli.compose:add_router_args", "nashnet.cli.compose:router_main"),
+    Command("credentials", "a run's certificates, one file per role, for participants started elsewhere",
+            "nashnet.cli.credentials:add_credentials_args", "nashnet.cli.credentials:credentials_main"),
 )
 COMMAND = {c.name: c for c in COMMANDS}
 
