@@ -317,8 +317,15 @@ class CountingPublisher:
         self.pub, self.count = pub, 0
 
     def put(self, payload: bytes) -> None:
-        self.pub.put(payload)
+        # Counted before it goes: a put returns to a thread that must take the GIL back before
+        # it could count, and meanwhile its receiver may finish and the report be read (seen:
+        # "in/1: sent 49, recorded 50" in a 50-step run); a put that raises is not counted.
         self.count += 1
+        try:
+            self.pub.put(payload)
+        except BaseException:
+            self.count -= 1
+            raise
 
     def undeclare(self) -> None:
         self.pub.undeclare()
