@@ -5,10 +5,15 @@ out/2 and on others' keys, the jammer listening; each line says what reached the
     python bench/probe_router_acl.py
 """
 import json
+import os
+import sys
 import tempfile
 import time
 
 import zenoh
+
+sys.path.insert(0, os.path.dirname(__file__))
+from _common import parser  # noqa: E402
 
 from nashnet.runtime import credentials as cr
 from nashnet.runtime import zconf
@@ -62,6 +67,7 @@ def trial(creds, name, router_acl, jammer_acl, two_routers=False, pmode="client"
 
 
 def main():
+    parser(__doc__).parse_args()  # no options: --help says what it does instead of running it
     creds = cr.generate(tempfile.mkdtemp(), 3, router=True)
     full = acl(True)
     print("player 2 puts on out/2 (its own), out/3, in/1, ctl/start; participants are Zenoh clients")
