@@ -151,6 +151,15 @@ class Player:
             return None
         return rec
 
+    def _count_input(self, c, k, x) -> None:  # under the lock: an input taken (not refused), one at a time
+        """In-edge c's step k counted as received (x its bytes) or as a jam notice (x None)."""
+        if k > self.last_k[c]:
+            self.last_k[c] = k
+        if x is None:
+            self.c_notices[self.senders[c]] += 1
+        else:
+            self.c_received[self.senders[c]] += 1
+
     def _on_flag(self, key, payload):
         with self.lock:
             rec = wire.safe_decode(payload, self.node.rejected, run=self.keys.run, key=key, players=self.N)

@@ -130,19 +130,13 @@ class LockstepPlayer(Player):
             self.node.rejected.add("duplicate" if same is True else
                                    f"{'conflict' if same is False else 'stale_duplicate'}:{self.via[c]}")
             return
-        j = self.senders[c]
-        if k > self.last_k[c]:
-            self.last_k[c] = k
-        if x is None:
-            self.c_notices[j] += 1
-        else:
-            self.c_received[j] += 1
+        self._count_input(c, k, x)
         if k == self.k:
             self._place(c, x)
         elif k > self.k:
             self.ahead.setdefault(k, []).append((c, x))
         else:
-            self.c_late[j] += 1  # missed its deadline: counted, not used
+            self.c_late[self.senders[c]] += 1  # missed its deadline: counted, not used
             if self.k - k <= RING:
                 self.ring[c][k & RING_MASK] = x  # what came for it, to compare any copy with
 

@@ -89,13 +89,7 @@ class RealtimePlayer(Player):
             return False
         ks[slot] = k
         self.ring_x[c][slot] = x
-        j = self.senders[c]
-        if k > self.last_k[c]:
-            self.last_k[c] = k
-        if x is None:
-            self.c_notices[j] += 1
-        else:
-            self.c_received[j] += 1
+        self._count_input(c, k, x)
         if k >= self.fresh_k[c]:
             self.fresh_k[c], self.fresh_ns[c], self.fresh_jam[c] = k, stamp, x is None
             if x is not None:
