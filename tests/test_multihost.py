@@ -10,15 +10,11 @@ Every address the test uses belongs to a namespace it created (10.213.7.0/24 liv
 inside them: nothing is added to the root namespace, no route leads out). Needs root and
 iproute2's ``ip``; skipped otherwise. The namespaces go away at the end, whatever happens."""
 import collections
-import os
-import secrets
-import shutil
-import subprocess
 import time
 
 import pytest
 
-from hosts_util import tcp_peers
+from hosts_util import NoNamespaces, namespaces, tcp_peers, why_no_namespaces
 from deploy_util import (PLACEMENT, Procs, check_attach_run, endpoints, load_compose,
                          netns_commands, short_energy, start_order)
 
@@ -29,49 +25,20 @@ ADDR = {"a": f"{SUBNET}.1", "b": f"{SUBNET}.2", "c": f"{SUBNET}.3"}
 pytestmark = [pytest.mark.net, pytest.mark.slow]  # the whole file starts Zenoh peers / child processes
 
 
-def _ip(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], check=False, capture_output=True, text=True, timeout=20)
-
-
 @pytest.fixture
 def hosts():
-    """{"a": netns, "b": netns, "c": netns}: A holds a bridge (ADDR["a"]); B and C each hang on
-    it by a veth pair (ADDR["b"], ADDR["c"]); ``lo`` is up everywhere."""
-    if os.geteuid() != 0:
-        pytest.skip("needs root (to create network namespaces)")
-    if shutil.which("ip") is None:
-        pytest.skip("needs iproute2 `ip`")
-    tag = f"nn-{os.getpid()}-{secrets.token_hex(2)}"
-    ns = {h: f"{tag}-{h}" for h in ADDR}
-    created = []
+    """{"a": netns, "b": netns, "c": netns} (tests/hosts_util.py ``namespaces``): A holds a bridge
+    (ADDR["a"]); B and C each hang on it by a veth pair (ADDR["b"], ADDR["c"]); ``lo`` is up
+    everywhere."""
+    why = why_no_namespaces()
+    if why:
+        pytest.skip(why)
     try:
-        for name in ns.values():
-            r = _ip("netns", "add", name)
-            if r.returncode != 0:
-                pytest.skip(f"ip netns add failed: {r.stderr.strip()}")
-            created.append(name)
-        a = ns["a"]
-        steps = [("-n", a, "link", "add", "br0", "type", "bridge"),
-                 ("-n", a, "addr", "add", f"{ADDR['a']}/24", "dev", "br0"),
-                 ("-n", a, "link", "set", "br0", "up")]
-        for h in ("b", "c"):
-            steps += [("link", "add", "name", f"v{h}", "netns", a, "type", "veth", "peer", "name", "eth0",
-                       "netns", ns[h]),
-                      ("-n", a, "link", "set", f"v{h}", "master", "br0"),
-                      ("-n", a, "link", "set", f"v{h}", "up"),
-                      ("-n", ns[h], "addr", "add", f"{ADDR[h]}/24", "dev", "eth0"),
-                      ("-n", ns[h], "link", "set", "eth0", "up")]
-        steps += [("-n", name, "link", "set", "lo", "up") for name in ns.values()]
-        for args in steps:
-            r = _ip(*args)
-            if r.returncode != 0:
-                pytest.skip(f"ip {' '.join(args)} failed: {r.stderr.strip()}")
-        yield ns
-    finally:
-        for name in created:
-            _ip("netns", "del", name)
-        left = [n for n in created if n in _ip("netns", "list").stdout.split()]
-        assert not left, f"network namespaces left behind: {left}"
+        with namespaces(len(ADDR), SUBNET) as made:
+            assert [h.addr for h in made] == list(ADDR.values())
+            yield {name: h.netns for name, h in zip(ADDR, made)}
+    except NoNamespaces as exc:
+        pytest.skip(str(exc))
 
 
 def _run_on_namespaces(tmp_path, hosts, compose, scen):
