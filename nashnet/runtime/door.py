@@ -179,7 +179,7 @@ def declare_alive(session: zenoh.Session, keys: Keys, role: str) -> zenoh.Liveli
 
 def declare_ready(session: zenoh.Session, keys: Keys, role: str) -> zenoh.LivelinessToken:
     """Declare ``P/ready/<role>``: this participant has seen the tokens of every peer it
-    exchanges data with (``wait_for_roles``), so it may be started (docs/protocol.md, "Start")."""
+    exchanges data with (``wait_for_roles``), so it may be started (docs/protocol.md, "Start-up")."""
     return session.liveliness().declare_token(keys.ready(role))
 
 

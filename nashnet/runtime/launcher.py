@@ -432,7 +432,7 @@ def _ready_roles(roles: list[str]) -> list[str]:
 
 async def _barrier(session, keys: Keys, roles: list[str], children: Children, timeout: float) -> None:
     """Every participant's liveliness token, then the ready token of each that steps or relays
-    (it has seen its peers' tokens): only then may the start go out (docs/protocol.md, "Start").
+    (it has seen its peers' tokens): only then may the start go out (docs/protocol.md, "Start-up").
     A child that exits meanwhile fails the run."""
     deadline = time.monotonic() + timeout
     for kind, want in (("alive", roles), ("ready", _ready_roles(roles))):

@@ -207,7 +207,7 @@ class Node:
         ``ready`` token, then wait for the launcher's start, which comes once every
         participant is ready. Waiting for the peers *after* the start let a neighbour that
         needs nothing from us run a short run to its end and leave before we saw its token,
-        and we then waited for it for ever (docs/protocol.md, "Start").
+        and we then waited for it for ever (docs/protocol.md, "Start-up").
         With ``scenario``, the start must name the same scenario digest (a coordinator and
         participants started from different files would otherwise compute nonsense)."""
         from .door import wait_for_roles

@@ -72,8 +72,8 @@ def _check_authenticated(args) -> None:
     path = Path(args.credentials)
     if not path.exists():
         raise ValueError(f"--credentials {path}: no such file: a router needs the run's router certificate, "
-                         f"<run>/credentials/{credentials.ROUTER}.json (made by nashnet compose --credentials DIR, "
-                         f"or credentials.generate(DIR, N, router=True))")
+                         f"<run>/credentials/{credentials.ROUTER}.json (made by `nashnet credentials SCENARIO --router` "
+                         f"or `nashnet compose --credentials DIR`)")
     try:
         credentials.load(path, credentials.ROUTER)
     except credentials.CredentialsError as exc:  # another role's file, say: one line naming router.json
