@@ -33,6 +33,7 @@ information flows, from j to i.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import tomllib
@@ -96,6 +97,12 @@ def paths(name: str) -> dict[str, str]:
         "net": f"{r}/net",
         "events": f"{r}/events",
     }
+
+
+# The Arrow type of each run property; a value of another type (a doctored metadata record) is
+# left out rather than sent, since Rerun keeps the first type it saw under a name.
+PROPERTY_TYPES = {"scenario": str, "law": str, "switching": str, "kappa": float, "seed": int, "N": int,
+                  "step": float, "attack": str, "run_id": str}
 
 
 @dataclass
@@ -197,7 +204,16 @@ class RunInfo:
         props = {"scenario": name, "law": law, "switching": alg.get("switching"), "kappa": alg.get("kappa"),
                  "seed": att.get("seed"), "N": self.n_players, "step": self.step if self.step is not None else alg.get("step"),
                  "attack": att.get("kind"), "run_id": self.run}
-        return {k: v for k, v in props.items() if isinstance(v, (str, int, float)) and not isinstance(v, bool)}
+        out = {}
+        for k, v in props.items():  # one Arrow type per property: Rerun refuses a second type for a name
+            want = PROPERTY_TYPES[k]
+            if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+                continue
+            if want is float and isinstance(v, int):
+                v = float(v)
+            if isinstance(v, want) and (want is not float or math.isfinite(v)):
+                out[k] = v
+        return out
 
 
 def send_run_properties(rec: rr.RecordingStream, name: str, info: RunInfo) -> dict[str, Any]:

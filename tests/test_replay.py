@@ -229,3 +229,16 @@ def test_replay_keeps_each_runs_rerun_properties_side_by_side(tmp_path, rerun_ho
     assert props["/__properties/resilient"] == {"law": "resilient", "kappa": 10, "N": ra.N, "step": ra.h,
                                                 "run_id": ra.run}
     assert props["/__properties/baseline"]["law"] == "baseline" and props["/__properties/baseline"]["run_id"] == "synth-b"
+
+
+def test_run_properties_keep_one_type_per_name_and_drop_a_doctored_value():
+    # Rerun keeps the first Arrow type it saw under a property name and warns on another:
+    # an int kappa is sent as a float, a doctored string kappa is left out, not sent
+    from nashnet.display.entities import PROPERTY_TYPES, RunInfo
+
+    props = RunInfo(run="r1", algorithm={"kappa": "10", "step": "0.01"}, n_players=5).properties()
+    assert props["kappa"] == 10.0 and type(props["kappa"]) is float and props["N"] == 5
+    doctored = RunInfo(run="r2", algorithm={"kappa": '"ten"', "step": "nan"}, n_players=5).properties()
+    assert "kappa" not in doctored and "step" not in doctored and doctored["run_id"] == "r2"
+    for p in (props, doctored):
+        assert all(type(v) is PROPERTY_TYPES[k] for k, v in p.items())
