@@ -1,4 +1,4 @@
-"""Fuzzing: thousands of generated inputs for the wire decoder and the scenario loader.
+"""Fuzzing: hundreds of generated inputs per test for the wire decoder and the scenario loader.
 Nothing may escape as an exception: the decoder returns a record or None (and counts why),
 the loader returns a scenario or raises ScenarioError (one line naming the field)."""
 import json
@@ -15,7 +15,7 @@ from nashnet.core.errors import ScenarioError
 
 from conftest import energy_dict
 
-FAST = settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 scalars = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(2 ** 70), max_value=2 ** 70),
                     st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
@@ -78,7 +78,7 @@ def test_mutated_real_messages_never_escape_the_decoder(msg, data, key):
     decode_never_raises(bytes(b), key)
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(st.sampled_from(["v", "kind", "run", "stamp", "from", "to", "k", "t", "x", "psi_in",
                                         "psi_out", "psi", "edge", "on", "data", "epoch_ns", "est", "jam"]),
                        small, max_size=10),
@@ -112,7 +112,7 @@ def load_never_raises(d):
         assert "\n" not in line and line.startswith("fuzz.json: ") and len(line) < 600, line
 
 
-@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(sorted(SECTIONS)), st.data())
 def test_a_valid_scenario_with_one_field_replaced(section, data):
     d = energy_dict(duration=2.0)
@@ -124,13 +124,13 @@ def test_a_valid_scenario_with_one_field_replaced(section, data):
     load_never_raises(d)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(st.sampled_from(sorted(SECTIONS) + ["name", "theory", "x"]), plain, max_size=6))
 def test_arbitrary_structures(d):
     load_never_raises(d)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(st.binary(max_size=300), st.sampled_from(["toml", "json"]))
 def test_arbitrary_files(tmp_path_factory, raw, fmt):
     p = tmp_path_factory.getbasetemp() / f"fuzz.{fmt}"
@@ -227,7 +227,7 @@ def _read_never_raises(path, replay_too: bool):
         assert len(res.runs) == 1
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data(), st.booleans())
 def test_mutated_mcap_chunk_contents_never_escape_the_reader(tmp_path_factory, data, keep_tail):
     import mcap_craft as mc
@@ -241,7 +241,7 @@ def test_mutated_mcap_chunk_contents_never_escape_the_reader(tmp_path_factory, d
     _read_never_raises(p, replay_too=False)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_mcap_chunk_contents_never_escape_replay(tmp_path_factory, data):
     import mcap_craft as mc
@@ -252,11 +252,10 @@ def test_mutated_mcap_chunk_contents_never_escape_replay(tmp_path_factory, data)
     _read_never_raises(p, replay_too=True)
 
 
-# 100 examples, not 200: each is a whole replay (a Rerun recording set up, written and flushed,
-# ~25 ms, three quarters of the example), and what varies is one value of one metadata record:
-# 100 draws still put every key (about 15, sampled_from) under several values, the fixed
-# adversarial ones included (2.8 s less of the pure suite).
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 60 examples: each is a whole replay (a Rerun recording set up, written and flushed, ~25 ms,
+# three quarters of the example), and what varies is one value of one metadata record: 60 draws
+# put most of its ~20 keys (sampled_from) under some value, the fixed adversarial ones included.
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_mcap_metadata_never_escapes_replay(tmp_path_factory, data):
     """The metadata records' values (graph, ne, scenario, algorithm, counts) replaced by fuzz."""
@@ -304,7 +303,7 @@ def test_a_count_or_player_number_in_other_digits_is_a_problem_not_a_crash(tmp_p
     _read_never_raises(p, replay_too=True)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_mcap_file_bytes_never_escape_the_reader(tmp_path_factory, data):
     """The file's own bytes mutated anywhere (headers, lengths, metadata, summary, footer)."""

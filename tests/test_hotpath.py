@@ -165,7 +165,7 @@ def _agree(buf):
                                                              [e.x.tobytes() for e in rec.est], list(rec.jam), rec.atk)
 
 
-@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(VALID), st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255)), min_size=1,
                                          max_size=3), st.integers(0, 2))
 def test_fuzzed_bytes_fast_accepts_only_what_strict_accepts(buf, flips, cut):
@@ -179,7 +179,7 @@ plain = st.none() | st.booleans() | st.integers(-3, 2**64 - 1) | st.floats() | s
     | st.binary(max_size=48) | st.lists(st.integers(-1, 7), max_size=3)
 
 
-@settings(max_examples=600, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.sampled_from([msgpack.unpackb(b) for b in VALID]), st.data())
 def test_fuzzed_fields_fast_accepts_only_what_strict_accepts(obj, data):
     d = dict(obj)

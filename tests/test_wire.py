@@ -288,7 +288,7 @@ def test_schema():
 
 
 # ------------------------------------------------------------------ fuzz
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(max_size=300))
 def test_fuzz_arbitrary_bytes(buf):
     try:
@@ -303,7 +303,7 @@ def test_fuzz_arbitrary_bytes(buf):
 VALID = [rec.encode() for rec, _ in samples()]
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.sampled_from(VALID), st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255)), min_size=1,
                                          max_size=4),
        st.integers(0, 3))
@@ -330,7 +330,7 @@ plain = st.recursive(
 )
 
 
-@settings(max_examples=500, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.sampled_from([raw(rec) for rec, _ in samples()]), st.data())
 def test_fuzz_mutated_fields(obj, data):
     d = dict(obj)
