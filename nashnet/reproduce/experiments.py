@@ -304,7 +304,7 @@ def nonquadratic(quick: bool = False) -> Experiment:
     return Experiment("nonquadratic", "Non-quadratic game, Example 2", "Fig. 12", [r], f)
 
 
-WORST_BUDGET, WORST_BUDGET_QUICK = 8.0, 1.0  # s of search per scenario and law
+WORST_BUDGET, WORST_BUDGET_QUICK = 8.0, 0.5  # s of search per scenario and law
 WORST_QUICK_HORIZON = 40.0  # s, with --quick
 
 
