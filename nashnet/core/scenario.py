@@ -16,6 +16,7 @@ import numpy as np
 
 from . import behaviour as behave
 from . import schedule as sched
+from .attack_kinds import SCHEDULES, register_schedule, schedule_kind
 from .dynamics import KINDS, SWITCHINGS, Law, initial_estimates
 from .errors import ScenarioError
 from .games import GAMES, Game, UserCodeError, build_game, solve_ne
@@ -26,15 +27,10 @@ ALLOWED = {
     "graph": {"edges", "weights", "kind", "n", "seed", "chords"},
     "algorithm": {"kind", "kappa", "step", "duration", "init_own", "init_others", "init",
                   "attack_gain", "on_loss", "switching"},
-    "attack.none": {"kind", "behaviour"},
-    "attack.intervals": {"kind", "intervals", "behaviour"},
-    "attack.periodic": {"kind", "edges", "period", "duty", "phase", "behaviour"},
-    "attack.random": {"kind", "seed", "edges", "N0", "Tf", "T0", "Ta", "behaviour"},
     "runtime": {"mode", "detection", "jammer", "rate_hz", "time_scale", "deadline_ms", "staleness_ms",
                 "players_per_process"},
     "theory": {"alpha", "beta", "N0", "T0", "eta_star"},
 }
-ATTACK_KINDS = ("none", "intervals", "periodic", "random")
 MODES = ("lockstep", "realtime")
 DETECTIONS = ("carrier", "timeout")
 
@@ -58,7 +54,12 @@ def _table(d, key, where):
 
 
 def _check_keys(tbl, allowed_key, where):
-    allowed = GAMES[allowed_key[5:]].fields if allowed_key.startswith("game.") else ALLOWED[allowed_key]
+    if allowed_key.startswith("game."):
+        allowed = GAMES[allowed_key[5:]].fields
+    elif allowed_key.startswith("attack."):
+        allowed = SCHEDULES[allowed_key[7:]].fields
+    else:
+        allowed = ALLOWED[allowed_key]
     unknown = sorted(set(tbl) - allowed)
     if unknown:
         name = unknown[0] if str(unknown[0]).isprintable() and len(str(unknown[0])) <= 60 else _short(unknown[0])
@@ -300,30 +301,52 @@ def _interval_count(period, horizon, h, fld, extra=0.0):
 
 
 def _build_schedule(a: dict, graph: Graph, horizon: float, h: float):
-    kind = _choice(a, "kind", "attack", ATTACK_KINDS, "none")
-    _check_keys(a, f"attack.{kind}", "attack.")
-    all_edges = [tuple(e) for e in graph.edge_list()]
-    if kind == "none":
-        return sched.Schedule.none(all_edges, horizon)
-    if kind == "intervals":
-        iv = a.get("intervals", [])
-        if not isinstance(iv, list):
-            raise ScenarioError("attack.intervals", "expected a list of {edge = [i, j], start, duration}")
-        if len(iv) > MAX_INTERVALS_PER_EDGE:
-            raise ScenarioError("attack.intervals", f"{len(iv)} intervals: at most {MAX_INTERVALS_PER_EDGE}")
-        return sched.Schedule.from_intervals(iv, all_edges, horizon)
-    edges = _attack_edges(a, graph)
-    if kind == "periodic":
-        _interval_count(a.get("period"), horizon, h, "attack.period")
-        return sched.periodic(edges, a.get("period"), a.get("duty"), a.get("phase", 0.0), horizon)
-    _interval_count(_num(a, "Tf", "attack", positive=True), horizon, h, "attack.Tf",
-                    extra=_num(a, "N0", "attack", positive=True))
+    kind = schedule_kind(a.get("kind", "none"))
+    _check_keys(a, f"attack.{kind.name}", "attack.")
+    run = SimpleNamespace(graph=graph, horizon=horizon, h=h, all_edges=[tuple(e) for e in graph.edge_list()])
+    return kind.build(a, run, ATTACK_FIELDS)
+
+
+def _no_attack(a, run, f):
+    return sched.Schedule.none(run.all_edges, run.horizon)
+
+
+def _intervals(a, run, f):
+    iv = a.get("intervals", [])
+    if not isinstance(iv, list):
+        raise ScenarioError("attack.intervals", "expected a list of {edge = [i, j], start, duration}")
+    if len(iv) > MAX_INTERVALS_PER_EDGE:
+        raise ScenarioError("attack.intervals", f"{len(iv)} intervals: at most {MAX_INTERVALS_PER_EDGE}")
+    return sched.Schedule.from_intervals(iv, run.all_edges, run.horizon)
+
+
+def _periodic(a, run, f):
+    edges = f.edges(a, run.graph)
+    f.interval_count(a.get("period"), run.horizon, run.h, "attack.period")
+    return sched.periodic(edges, a.get("period"), a.get("duty"), a.get("phase", 0.0), run.horizon)
+
+
+def _random(a, run, f):
+    edges = f.edges(a, run.graph)
+    f.interval_count(f.num(a, "Tf", "attack", positive=True), run.horizon, run.h, "attack.Tf",
+                     extra=f.num(a, "N0", "attack", positive=True))
     seed = a.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
         raise ScenarioError("attack.seed", f"expected a non-negative integer, got {_short(seed)}")
-    return sched.random(edges, seed=a.get("seed", 0), N0=_num(a, "N0", "attack", positive=True),
-                        Tf=_num(a, "Tf", "attack", positive=True), T0=_num(a, "T0", "attack", nonneg=True),
-                        Ta=_num(a, "Ta", "attack"), horizon=horizon)
+    return sched.random(edges, seed=seed, N0=f.num(a, "N0", "attack", positive=True),
+                        Tf=f.num(a, "Tf", "attack", positive=True), T0=f.num(a, "T0", "attack", nonneg=True),
+                        Ta=f.num(a, "Ta", "attack"), horizon=run.horizon)
+
+
+# The field helpers a schedule kind's ``build(table, run, f)`` validates with
+# (attack_kinds.register_schedule): ``edges`` is the table's ``edges`` ("all" or [i, j] pairs of
+# the graph), ``interval_count`` refuses a period shorter than a step or one with too many intervals.
+ATTACK_FIELDS = SimpleNamespace(num=_num, edges=_attack_edges, interval_count=_interval_count)
+
+register_schedule("none", (), _no_attack)
+register_schedule("intervals", {"intervals"}, _intervals)
+register_schedule("periodic", {"edges", "period", "duty", "phase"}, _periodic)
+register_schedule("random", {"seed", "edges", "N0", "Tf", "T0", "Ta"}, _random)
 
 
 def from_dict(d: dict, source: str | None = None, text: str | None = None) -> Scenario:
