@@ -142,3 +142,20 @@ def test_the_version_is_written_in_one_place(capsys):
     with pytest.raises(SystemExit):
         main(["--version"])
     assert capsys.readouterr().out.strip() == f"nashnet {nashnet.__version__}"
+
+
+def test_the_extending_examples_are_the_tested_modules():
+    """Each example docs/extending.md introduces with "This is `tests/NAME.py`" is that module's
+    code, line for line in order (its docstring and comments aside): the doc shows what the
+    tests run, not a copy that drifts."""
+    text = (REPO / "docs" / "extending.md").read_text()
+    cited = re.findall(r"This is\s+`(tests/\w+\.py)`[^`]*?```python\n(.*?)```", text, flags=re.S)
+    assert len(cited) >= 3, [c[0] for c in cited]  # the game, the schedule kind, the behaviour
+    for path, block in cited:
+        source = [ln.split("  #")[0].rstrip() for ln in (REPO / path).read_text().splitlines()]
+        at = 0
+        for line in (ln.split("  #")[0].rstrip() for ln in block.splitlines()):
+            if not line.strip() or line.lstrip().startswith(('"""', "#")) or line.strip().startswith("J_i"):
+                continue
+            assert line in source[at:], f"{path}: {line!r} is not in the module (after line {at})"
+            at = source.index(line, at) + 1
