@@ -380,11 +380,11 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
     # Per step, the cheaper numpy calls that do the same arithmetic (a step is ~30 numpy calls on
     # arrays of N x n, each costing microseconds of overhead, not of work): the error norm as
     # np.linalg.norm computes it (sqrt of the dot product of the ravelled difference), gathers
-    # with take (not fancy indexing), and with scalar actions the own coordinates as the
-    # diagonal's view (not a fancy-indexed subtraction). The same bits (check_law, below).
+    # with the array's take method (not fancy indexing, not np.take's wrapper), and with scalar
+    # actions the own coordinates as the diagonal's view (not a fancy-indexed subtraction). The
+    # same bits (check_law, below).
     sqrt = math.sqrt
     diag = game.N + 1 if np.array_equal(owner, cols) else None  # owner[c] = c: X[i, i] is i's own
-    take = np.take
     sample_at = sample_steps.tolist() + [-1]  # and Python bools and ints where the loop reads one a step
     some_at, told_at = some.tolist(), told.tolist()
     for k in range(steps + 1):
@@ -396,12 +396,12 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
         if k == steps:
             break
         if not some_at[k] and not hold:
-            e = slot_w[0] * take(X, slot_rows[0], axis=0)
+            e = slot_w[0] * X.take(slot_rows[0], axis=0)
             for s in range(1, D):
-                e += slot_w[s] * take(X, slot_rows[s], axis=0)
+                e += slot_w[s] * X.take(slot_rows[s], axis=0)
             e -= kwsum_col * X
         else:
-            Xs = take(X, S, axis=0)
+            Xs = X.take(S, axis=0)
             c, csum = KW, kwsum
             if some_at[k]:
                 dm[rcv, pos] = denied[k]
@@ -430,7 +430,9 @@ def simulate_arrays(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: 
             e[owner, cols] -= game.partials(X)
         else:
             e.reshape(-1)[::diag] -= game.partials(X)
-        X = X + h * e
+        e *= h  # X + h e, in e's buffer: the same bits as a new array, one allocation fewer
+        e += X
+        X = e
         if progress is not None and k % report_every == 0:
             progress(k, steps, err[k])
     t = np.arange(steps + 1) * h

@@ -20,6 +20,9 @@ import numpy as np
 
 from .errors import ConvergenceError, ScenarioError
 
+# X.sum(axis) is this with two wrappers around it (the same bits): the simulators call it each step
+_add_reduce = np.add.reduce
+
 
 class Game:
     """Base class. Subclasses set N, dims and implement ``partials``."""
@@ -111,11 +114,11 @@ class AggregativeGame(Game):
         raise NotImplementedError
 
     def partials(self, X):
-        return self.gradient(self, np.diagonal(X), X.sum(axis=1))
+        return self.gradient(self, X.diagonal(), _add_reduce(X, 1))
 
     def batched(self):
         g = self.gradient
-        return lambda X: g(self, np.diagonal(X, axis1=1, axis2=2), X.sum(axis=2))
+        return lambda X: g(self, X.diagonal(0, 1, 2), _add_reduce(X, 2))
 
     def player(self, i: int) -> SimpleNamespace:
         """Player i's parameters as Python floats."""

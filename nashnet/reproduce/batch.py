@@ -60,9 +60,9 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
     # Elementwise the same operations as one step at a time, so the same bits.
     block = int(max(1, min(BLOCK, BLOCK_ELEMENTS // max(X.size, B * E, 1))))
     # with scalar actions the own coordinates are the diagonal of each member's (N, N): a view,
-    # not a fancy-indexed subtraction; gathers with take: the same arithmetic, fewer microseconds
+    # not a fancy-indexed subtraction; gathers with the array's take method (not np.take's
+    # wrapper): the same arithmetic, fewer microseconds
     diag = game.N + 1 if np.array_equal(owner, cols) else None
-    take = np.take
     for k0 in range(0, steps, block):
         dblk = np.asarray(denied[:, k0:k0 + block])  # (B, K, E)
         K = dblk.shape[1]
@@ -82,7 +82,7 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
         for j in range(K):
             if curve:
                 states[j] = X
-            Xs = take(X, snd, axis=1)
+            Xs = X.take(snd, axis=1)
             c, csum = C, Csum
             if hit[j]:
                 d = dblk[:, j]  # (B, E)
@@ -101,7 +101,9 @@ def simulate_batch(game: Game, graph: Graph, law: Law, denied: np.ndarray, X0: n
                 e[:, owner, cols] -= partials(X)
             else:
                 e.reshape(B, -1)[:, ::diag] -= partials(X)
-            X = X + law.h * e
+            e *= law.h  # X + h e in e's buffer (the same bits)
+            e += X
+            X = e
         if curve:
             errs[:, k0:k0 + K] = (np.linalg.norm((states - x_star).reshape(K, B, -1), axis=2) / denom).T
     err = np.linalg.norm((X - x_star).reshape(B, -1), axis=1) / denom
