@@ -9,11 +9,10 @@ compare the built schedule's digest at Start, so a kind must be a pure function 
 and the run (graph, horizon, step)."""
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Callable
 
-from .errors import ScenarioError
+from .registry import lookup
 
 # Keys every kind's table may have besides its own: the kind's name and the behaviour.
 COMMON_FIELDS = frozenset({"kind", "behaviour"})
@@ -54,20 +53,4 @@ def schedule_kind(spec, field: str = "attack.kind") -> ScheduleKind:
     """The kind a scenario names: a registered name, or ``package.module:name`` (the module is
     imported first, and registers ``name``: how the processes of ``nashnet run`` learn it).
     Else one ScenarioError line listing the known kinds."""
-    known = ", ".join(SCHEDULES)
-    if not isinstance(spec, str):
-        raise ScenarioError(field, f"expected a name, got {spec!r:.60}; allowed: {known}")
-    name = spec
-    if ":" in spec:
-        mod_name, _, name = spec.partition(":")
-        try:
-            importlib.import_module(mod_name)
-        except Exception as exc:  # noqa: BLE001 - any import failure is this field's error
-            raise ScenarioError(field, f"cannot import module {mod_name!r:.60}: {str(exc):.200}") from None
-        if name not in SCHEDULES:
-            raise ScenarioError(field, f"module {mod_name!r:.60} registered no schedule kind {name!r:.60}; "
-                                       f"allowed: {', '.join(SCHEDULES)}")
-    if name not in SCHEDULES:
-        shown = spec if len(spec) <= 60 else spec[:57] + "..."
-        raise ScenarioError(field, f"unknown {shown!r}; allowed: {known}")
-    return SCHEDULES[name]
+    return lookup(spec, SCHEDULES, field, "schedule kind")

@@ -18,13 +18,13 @@ that the module registers when imported (so that a jammer process started by ``n
 finds it too). docs/extending.md, "A new attack behaviour"."""
 from __future__ import annotations
 
-import importlib
 from typing import NamedTuple
 
 import numpy as np
 
 from . import schedule as sched
 from .errors import ScenarioError
+from .registry import lookup
 
 Edge = tuple[int, int]
 
@@ -135,22 +135,7 @@ def unregister_behaviour(name: str) -> None:
 def behaviour(spec, field: str = "attack.behaviour") -> Behaviour:
     """The behaviour a scenario names: a registered name, or ``package.module:name`` (the module
     is imported first, and registers ``name``). Else one ScenarioError line listing the known."""
-    if not isinstance(spec, str):
-        raise ScenarioError(field, f"expected a name, got {spec!r}; allowed: {', '.join(BEHAVIOURS)}")
-    name = spec
-    if ":" in spec:
-        mod_name, _, name = spec.partition(":")
-        try:
-            importlib.import_module(mod_name)
-        except Exception as exc:  # noqa: BLE001 - any import failure is this field's error
-            raise ScenarioError(field, f"cannot import module {mod_name!r}: {exc}") from None
-        if name not in BEHAVIOURS:
-            raise ScenarioError(field, f"module {mod_name!r} registered no behaviour {name!r}; "
-                                       f"allowed: {', '.join(BEHAVIOURS)}")
-    if name not in BEHAVIOURS:
-        shown = spec if len(spec) <= 60 else spec[:57] + "..."
-        raise ScenarioError(field, f"unknown {shown!r}; allowed: {', '.join(BEHAVIOURS)}")
-    return BEHAVIOURS[name]
+    return lookup(spec, BEHAVIOURS, field, "behaviour")
 
 
 def check_maskable(b: Behaviour, who: str = "the simulator") -> None:
