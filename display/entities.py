@@ -207,7 +207,7 @@ class RunInfo:
         out = {}
         for k, v in props.items():  # one Arrow type per property: Rerun refuses a second type for a name
             want = PROPERTY_TYPES[k]
-            if isinstance(v, bool) or not isinstance(v, (str, int, float)):
+            if isinstance(v, bool):  # an int to isinstance, never a property here
                 continue
             if want is float and isinstance(v, int):
                 v = float(v)

@@ -155,7 +155,7 @@ def test_the_extending_examples_are_the_tested_modules():
         source = [ln.split("  #")[0].rstrip() for ln in (REPO / path).read_text().splitlines()]
         at = 0
         for line in (ln.split("  #")[0].rstrip() for ln in block.splitlines()):
-            if not line.strip() or line.lstrip().startswith(('"""', "#")) or line.strip().startswith("J_i"):
+            if not line.strip() or line.lstrip().startswith(('"""', "#")):
                 continue
             assert line in source[at:], f"{path}: {line!r} is not in the module (after line {at})"
             at = source.index(line, at) + 1

@@ -4,9 +4,10 @@ A kind turns its ``[attack]`` table into a ``Schedule`` (when each channel is de
 behaviour (``nashnet.core.behaviour``) says what the jammer does to a message on a denied one.
 The built-in kinds (none, intervals, periodic, random) register themselves in
 ``nashnet.core.scenario``; another is one module with a ``register_schedule`` call
-(docs/extending.md), named ``kind = "module:name"`` where every process must import it. Every process of a run builds the schedule itself, and the processes
-compare the built schedule's digest at Start, so a kind must be a pure function of its table
-and the run (graph, horizon, step)."""
+(docs/extending.md), named ``kind = "module:name"`` where every process must import it. Every
+process of a run builds the schedule itself, and the processes compare the built schedule's
+digest at Start, so a kind must be a pure function of its table and the run (graph, horizon,
+step)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
