@@ -1,5 +1,7 @@
 import copy
+import importlib
 import subprocess
+import sys
 
 import pytest
 
@@ -21,6 +23,19 @@ def energy_dict(duration=5.0, attack=True, **runtime):
     if runtime:
         d["runtime"] = runtime
     return d
+
+
+def registered(module: str, registry: dict, name: str, forget):
+    """For a fixture: import an example module that registers ``name`` in ``registry`` (afresh,
+    so that it registers again), yield the entry, then ``forget(name)`` and drop the module, so
+    that other tests see the built-in registry. ``yield from registered(...)``."""
+    sys.modules.pop(module, None)
+    importlib.import_module(module)
+    try:
+        yield registry[name]
+    finally:
+        forget(name)
+        sys.modules.pop(module, None)
 
 
 @pytest.fixture

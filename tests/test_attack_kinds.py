@@ -1,7 +1,6 @@
 """Schedule kinds (nashnet.core.attack_kinds): the built-in four through the registry, a
 registered kind (tests/burst_schedule.py) read by the simulator and by every process of a
 networked run, and its fields validated with the scenario's one-line errors."""
-import importlib
 import os
 import sys
 from pathlib import Path
@@ -13,7 +12,7 @@ import nashnet
 from nashnet.core import attack_kinds
 from nashnet.core.errors import ScenarioError
 
-from conftest import energy_dict
+from conftest import energy_dict, registered
 
 TOY = "burst_schedule"
 
@@ -21,11 +20,7 @@ TOY = "burst_schedule"
 @pytest.fixture
 def burst():
     """The example kind registered (by importing its module) and forgotten after."""
-    sys.modules.pop(TOY, None)
-    importlib.import_module(TOY)
-    yield attack_kinds.SCHEDULES["burst"]
-    attack_kinds.unregister_schedule("burst")
-    sys.modules.pop(TOY, None)
+    yield from registered(TOY, attack_kinds.SCHEDULES, "burst", attack_kinds.unregister_schedule)
 
 
 def with_attack(kind="burst", duration=6.0, **fields):

@@ -2,9 +2,7 @@
 denied_at on random schedules, a registered behaviour (tests/even_steps_behaviour.py) read the
 same by the simulator's mask and by the jammer of a networked run, and a behaviour the simulator
 cannot model refused rather than run with another meaning."""
-import importlib
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +14,7 @@ from nashnet.core import schedule as sched
 from nashnet.core.behaviour import DROP, FORWARD, Behaviour, Decision, UnsupportedBehaviour
 from nashnet.core.errors import ScenarioError
 
-from conftest import PAPER_EDGES, energy_dict
+from conftest import PAPER_EDGES, energy_dict, registered
 
 EDGES = [tuple(e) for e in PAPER_EDGES]
 TOY = "even_steps_behaviour"
@@ -25,11 +23,7 @@ TOY = "even_steps_behaviour"
 @pytest.fixture
 def even_steps():
     """The example behaviour registered (by importing its module) and forgotten after."""
-    sys.modules.pop(TOY, None)
-    importlib.import_module(TOY)
-    yield behave.BEHAVIOURS["even_steps"]
-    behave.unregister_behaviour("even_steps")
-    sys.modules.pop(TOY, None)
+    yield from registered(TOY, behave.BEHAVIOURS, "even_steps", behave.unregister_behaviour)
 
 
 def with_behaviour(name, **kw):
