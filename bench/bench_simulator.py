@@ -3,7 +3,12 @@
 ``nashnet.simulate`` against a lean numpy loop of the same step (energy game, no attacks),
 interleaved in one run: the ratio is what the simulator's generality costs.
 
-    python bench/bench_simulator.py [--steps 10000] [--rounds 3] [--lean-only]
+    python bench/bench_simulator.py [--steps 10000] [--rounds 3] [--lean-only] [--calls]
+
+--calls: what one numpy call of the step loop costs on the arrays it sees (energy game, N = 5
+and 10), each form beside the one it replaced, interleaved in one run: np.take against X.take,
+np.diagonal against X.diagonal, ndarray.sum against np.add.reduce, and the game's gradient
+against the same expression with its constant part (2 a) hoisted out.
 
 Targets on a 2-core machine: N = 100 runs 10,000 steps in under 2 s; N = 5 and N = 100 within
 1.5x of the lean loop."""
@@ -133,10 +138,45 @@ def versus_lean(steps: int, rounds: int) -> None:
                   f"{tb / tq:>8.2f}  {diff:.1e}")
 
 
+def per_call(rounds: int, number: int = 20_000) -> None:
+    """us per call, the best of ``rounds`` interleaved repeats; each pair gives the same bits."""
+    import timeit
+
+    print(f"\nus per call (best of {rounds} interleaved repeats of {number:,} calls); "
+          "ratio = the second form's time over the first's")
+    print(f"{'N':>4} {'call':>34} {'first us':>9} {'second us':>10} {'ratio':>6}")
+    for N in (5, 10):
+        sc = scenario(N, 100)
+        g = sc.game
+        X = np.random.default_rng(1).normal(size=(N, N))
+        rows = np.roll(np.arange(N), 1)
+        own, total = X.diagonal(), np.add.reduce(X, 1)
+        grad, a2, b, c, d = type(g).gradient, 2 * g.a, g.b, g.c, g.d
+
+        def hoisted(own, total):
+            return a2 * (own - b) + c * total + d + c * own
+
+        assert np.array_equal(grad(g, own, total), hoisted(own, total))
+        pairs = [("np.take(X, rows, 0) / X.take", lambda: np.take(X, rows, axis=0), lambda: X.take(rows, axis=0)),
+                 ("np.diagonal(X) / X.diagonal()", lambda: np.diagonal(X), lambda: X.diagonal()),
+                 ("X.sum(axis=1) / np.add.reduce", lambda: X.sum(axis=1), lambda: np.add.reduce(X, 1)),
+                 ("gradient / 2a hoisted", lambda: grad(g, own, total), lambda: hoisted(own, total))]
+        for label, first, second in pairs:
+            t1 = t2 = float("inf")
+            for _ in range(rounds):
+                t1 = min(t1, timeit.timeit(first, number=number) / number * 1e6)
+                t2 = min(t2, timeit.timeit(second, number=number) / number * 1e6)
+            print(f"{N:>4} {label:>34} {t1:>9.2f} {t2:>10.2f} {t2 / t1:>6.2f}")
+
+
 def main():
     ap = parser(__doc__, steps=10_000, rounds=3)
     ap.add_argument("--lean-only", action="store_true", help="only the comparison with the lean loop")
+    ap.add_argument("--calls", action="store_true", help="only the per-call costs of the step loop's numpy calls")
     args = ap.parse_args()
+    if args.calls:
+        per_call(args.rounds)
+        return
     if not args.lean_only:
         print(f"{'N':>4} {'law':>10} {'steps':>7} {'seconds':>8} {'steps/s':>10} {'final err':>10}")
         for N in (5, 20, 100):
